@@ -1,0 +1,311 @@
+"""Step and episode records with a lossless JSON round trip.
+
+Records keep what an evaluation needs to recompute every metric (selection probabilities, the
+oracle's acceptable set, the executed push-grasp, the outcome, timings); score maps are not
+stored (a (16, H, W) array per step would dwarf the rest). Non-finite floats are written as the
+strings "inf", "-inf" and "nan" so the files are strict JSON.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from unveiler.core.types import ExecutionPlan, Observation, Outcome, PushGrasp, Selection, Timings
+
+SCHEMA_VERSION = 1
+
+
+class RecordError(ValueError):
+    """A record file or dictionary is malformed; the message names the field (and file)."""
+
+
+def to_jsonable(value: Any) -> Any:
+    """``value`` with numpy scalars and arrays turned into Python numbers and lists, tuples into
+    lists and non-finite floats into "inf" / "-inf" / "nan"."""
+    if isinstance(value, Mapping):
+        return {str(k): to_jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return to_jsonable(value.tolist())
+    if isinstance(value, enum.Enum):
+        return to_jsonable(value.value)
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        if math.isfinite(number):
+            return number
+        return "nan" if math.isnan(number) else ("inf" if number > 0 else "-inf")
+    if value is None or isinstance(value, str):
+        return value
+    raise TypeError(f"cannot write {type(value).__name__} to JSON: {value!r}")
+
+
+def _float_from_json(value: Any) -> float:
+    if isinstance(value, str):
+        if value not in ("inf", "-inf", "nan"):
+            raise RecordError(f"expected a number or 'inf'/'-inf'/'nan', got {value!r}")
+        return float(value)
+    return float(value)
+
+
+def _require(data: Mapping[str, Any], key: str, where: str) -> Any:
+    if key not in data:
+        raise RecordError(f"{where}: missing key {key!r}")
+    return data[key]
+
+
+@dataclass(frozen=True)
+class ObservationSummary:
+    """The parts of an :class:`Observation` a record keeps (not the arrays)."""
+
+    n_objects: int
+    target_index: int | None
+    target_prior_px: tuple[float, float]
+    shape: tuple[int, int]
+
+    @classmethod
+    def of(cls, obs: Observation) -> "ObservationSummary":
+        return cls(obs.n_objects, obs.target_index, obs.target_prior_px, obs.shape)
+
+    @property
+    def target_visible(self) -> bool:
+        return self.target_index is not None
+
+
+def _selection_to_dict(selection: Selection) -> dict[str, Any]:
+    return {
+        "probs": to_jsonable(selection.probs),
+        "index": selection.index,
+        "scores": None if selection.scores is None else to_jsonable(selection.scores),
+        "info": to_jsonable(selection.info),
+    }
+
+
+def _selection_from_dict(data: Mapping[str, Any]) -> Selection:
+    scores = data.get("scores")
+    return Selection(
+        probs=np.array([_float_from_json(p) for p in _require(data, "probs", "selection")]),
+        index=int(_require(data, "index", "selection")),
+        scores=None if scores is None else np.array([_float_from_json(s) for s in scores]),
+        info=data.get("info", {}),
+    )
+
+
+def _grasp_to_dict(grasp: PushGrasp | None) -> dict[str, Any] | None:
+    if grasp is None:
+        return None
+    return {
+        "position": list(grasp.position),
+        "angle": grasp.angle,
+        "aperture": grasp.aperture,
+        "pixel": None if grasp.pixel is None else list(grasp.pixel),
+        "rotation_bin": grasp.rotation_bin,
+    }
+
+
+def _grasp_from_dict(data: Mapping[str, Any] | None) -> PushGrasp | None:
+    if data is None:
+        return None
+    pixel = data.get("pixel")
+    return PushGrasp(
+        position=tuple(_require(data, "position", "grasp")),
+        angle=float(_require(data, "angle", "grasp")),
+        aperture=float(_require(data, "aperture", "grasp")),
+        pixel=None if pixel is None else (int(pixel[0]), int(pixel[1])),
+        rotation_bin=data.get("rotation_bin"),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class StepRecord:
+    """One decision and what it led to.
+
+    Attributes:
+        step: 0-based step index in the episode.
+        observation: summary of what the policy saw.
+        selection: the selector's full answer.
+        acceptable: the oracle's acceptable next removals (indices into the observation's
+            masks), or None when no oracle labelled the step.
+        plan: the executor's plan (score maps are not recorded).
+        outcome: what the step ended in.
+        timings: selector and executor wall time.
+        info: JSON-serialisable extras from the environment (which objects moved, and how far).
+    """
+
+    step: int
+    observation: ObservationSummary
+    selection: Selection
+    acceptable: tuple[int, ...] | None
+    plan: ExecutionPlan
+    outcome: Outcome
+    timings: Timings
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def selection_correct(self) -> bool | None:
+        """Whether the selected object is in the oracle's acceptable set (None without labels)."""
+        return None if self.acceptable is None else self.selection.index in self.acceptable
+
+    def to_dict(self) -> dict[str, Any]:
+        obs = self.observation
+        return {
+            "step": self.step,
+            "observation": {
+                "n_objects": obs.n_objects,
+                "target_index": obs.target_index,
+                "target_prior_px": list(obs.target_prior_px),
+                "shape": list(obs.shape),
+            },
+            "selection": _selection_to_dict(self.selection),
+            "acceptable": None if self.acceptable is None else list(self.acceptable),
+            "plan": {"grasp": _grasp_to_dict(self.plan.grasp), "info": to_jsonable(self.plan.info)},
+            "outcome": self.outcome.value,
+            "timings": {"selector_s": self.timings.selector_s, "executor_s": self.timings.executor_s},
+            "info": to_jsonable(self.info),
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "StepRecord":
+        try:
+            obs = _require(data, "observation", "step")
+            plan = _require(data, "plan", "step")
+            timings = _require(data, "timings", "step")
+            acceptable = data.get("acceptable")
+            return cls(
+                step=int(_require(data, "step", "step")),
+                observation=ObservationSummary(
+                    n_objects=int(obs["n_objects"]),
+                    target_index=obs["target_index"],
+                    target_prior_px=tuple(obs["target_prior_px"]),
+                    shape=tuple(obs["shape"]),
+                ),
+                selection=_selection_from_dict(_require(data, "selection", "step")),
+                acceptable=None if acceptable is None else tuple(int(i) for i in acceptable),
+                plan=ExecutionPlan(grasp=_grasp_from_dict(plan.get("grasp")), info=plan.get("info", {})),
+                outcome=Outcome(_require(data, "outcome", "step")),
+                timings=Timings(float(timings["selector_s"]), float(timings["executor_s"])),
+                info=data.get("info", {}),
+            )
+        except RecordError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError) as exc:
+            raise RecordError(f"malformed step record: {type(exc).__name__}: {exc}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class EpisodeRecord:
+    """One episode: its steps, how it ended, and what produced it.
+
+    Attributes:
+        episode_id: a name unique within an evaluation (e.g. the case file and seed).
+        seed: the episode seed, when there is one.
+        max_steps: the step cap the episode ran under.
+        steps: the step records in order.
+        error: a one-line description of a fault that ended the episode early (policy or
+            simulator exception), or None.
+        info: JSON-serialisable extras (scene spec, component names and configs).
+    """
+
+    episode_id: str
+    seed: int | None
+    max_steps: int
+    steps: tuple[StepRecord, ...]
+    error: str | None = None
+    info: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        """True when some step retrieved the target."""
+        return any(s.outcome is Outcome.TARGET_RETRIEVED for s in self.steps)
+
+    @property
+    def n_steps(self) -> int:
+        """Steps taken, the final grasp included."""
+        return len(self.steps)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "schema": SCHEMA_VERSION,
+            "episode_id": self.episode_id,
+            "seed": self.seed,
+            "max_steps": self.max_steps,
+            "error": self.error,
+            "info": to_jsonable(self.info),
+            "steps": [s.to_dict() for s in self.steps],
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "EpisodeRecord":
+        if not isinstance(data, Mapping):
+            raise RecordError(f"an episode record must be a JSON object, got {type(data).__name__}")
+        schema = data.get("schema")
+        if schema != SCHEMA_VERSION:
+            raise RecordError(f"episode record schema {schema!r} is not the supported version {SCHEMA_VERSION}")
+        seed = data.get("seed")
+        return cls(
+            episode_id=str(_require(data, "episode_id", "episode")),
+            seed=None if seed is None else int(seed),
+            max_steps=int(_require(data, "max_steps", "episode")),
+            steps=tuple(StepRecord.from_dict(s) for s in _require(data, "steps", "episode")),
+            error=data.get("error"),
+            info=data.get("info", {}),
+        )
+
+    def to_json(self, indent: int | None = None) -> str:
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+    @classmethod
+    def from_json(cls, text: str) -> "EpisodeRecord":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise RecordError(f"episode record is not valid JSON: {exc}") from None
+        return cls.from_dict(data)
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the record as JSON atomically (a temporary file in the same folder, then rename)."""
+        return write_text_atomic(path, self.to_json(indent=1))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "EpisodeRecord":
+        path = Path(path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise RecordError(f"cannot read episode record {path}: {exc}") from None
+        try:
+            return cls.from_json(text)
+        except RecordError as exc:
+            raise RecordError(f"{path}: {exc}") from None
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` to ``path`` so that a reader sees the old file or the whole new one, never
+    a part: write a temporary file beside it, flush to disk, then ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(text)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+

@@ -1,0 +1,75 @@
+"""Seeding helpers: every stochastic function takes an ``np.random.Generator`` (DESIGN section 3).
+
+Episode seeds of the train, validation and evaluation splits come from disjoint integer ranges,
+so no evaluation episode can replay a training scene, by construction rather than by chance.
+"""
+
+from __future__ import annotations
+
+import random
+import zlib
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from unveiler.core.types import Observation
+
+Split = Literal["train", "val", "eval"]
+
+SPLIT_OFFSETS: dict[str, int] = {"train": 0, "val": 1_000_000_000, "eval": 2_000_000_000}
+"""First seed of each split; each split owns the next 10**9 integers."""
+
+SPLIT_SIZE = 1_000_000_000
+
+
+def make_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
+    """A Generator from an int seed (or the Generator itself). ``None`` is refused: results must
+    be reproducible, so the caller picks the seed."""
+    if isinstance(seed, np.random.Generator):
+        return seed
+    if seed is None or isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise ValueError(f"seed must be an integer or np.random.Generator, got {seed!r}")
+    if seed < 0:
+        raise ValueError(f"seed must be non-negative, got {seed}")
+    return np.random.default_rng(int(seed))
+
+
+def split_seed(split: Split, index: int) -> int:
+    """Seed of episode ``index`` (0-based) of ``split``: disjoint across splits."""
+    if split not in SPLIT_OFFSETS:
+        raise ValueError(f"split must be one of {sorted(SPLIT_OFFSETS)}, got {split!r}")
+    if not 0 <= int(index) < SPLIT_SIZE:
+        raise ValueError(f"episode index must be in [0, {SPLIT_SIZE}), got {index}")
+    return SPLIT_OFFSETS[split] + int(index)
+
+
+def split_of_seed(seed: int) -> str:
+    """The split an episode seed belongs to."""
+    for split, offset in SPLIT_OFFSETS.items():
+        if offset <= seed < offset + SPLIT_SIZE:
+            return split
+    raise ValueError(f"seed {seed} belongs to no split (splits cover [0, {3 * SPLIT_SIZE}))")
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python's ``random`` and torch (when installed) for code we do not control.
+
+    Project code never reads global random state; this is for third-party code and torch's
+    weight initialisation in training scripts.
+    """
+    make_rng(seed)  # validates
+    random.seed(seed)
+    try:
+        import torch
+    except ImportError:
+        return
+    torch.manual_seed(seed)
+
+
+def observation_rng(seed: int, obs: "Observation", *extra: int) -> np.random.Generator:
+    """A Generator that depends only on ``seed``, the observation's heightmap and masks, and
+    ``extra`` integers: a component drawing from it gives the same answer for the same state
+    whatever ran before it (episode order, worker process)."""
+    digest = zlib.crc32(obs.masks.tobytes(), zlib.crc32(obs.heightmap.tobytes()))
+    return np.random.default_rng([int(seed), digest, *(int(e) for e in extra)])

@@ -1,0 +1,228 @@
+"""The ``analytic`` executor: push-grasps planned from the heightmap and the object's mask.
+
+Two variants behind one name (``make_executor("analytic", variant=...)``):
+
+``"sample"`` - the paper's grasp-pose heuristic (Algorithm 2), used for demonstrations:
+  1. V: start pixels whose gripper centre is free (height below the grasp height) and far
+     enough inside the workspace that both fingers stay on the table at the widest aperture.
+  2. C: the object's contour pixels. Algorithm 2 samples p1 ~ U(V) until some contour point
+     lies within L-inf distance ``push_distance`` of it; we sample p1 uniformly from the
+     pixels of V that have such a point, which is the same distribution without the loop
+     (and tells "no valid action" apart from "unlucky").
+  3. p2 ~ U(contour points within the push distance of p1); theta = the direction p1 -> p2
+     quantised to 22.5 degrees. The paper writes -arctan2(p2 - p1) because image rows grow
+     downward: in world terms theta = atan2(-(r2 - r1), c2 - c1).
+  4. aperture ~ U(aperture limits); the push starts at p1's cell centre.
+  The paper's ``1.05 * p1`` is not used: scaling a position by 1.05 moves it away from the
+  workspace origin by up to 12.5 mm at the table's edge and by nothing at its centre, which
+  has no geometric meaning in a frame where pixel centres map exactly to world points (it
+  compensated a calibration offset in the authors' setup). Draws depend only on (seed,
+  observation, object), see :func:`~unveiler.core.seeding.observation_rng`.
+
+``"clearance"`` (default) - a deterministic planner that scores every (rotation bin, start
+  pixel) and returns its best, with the scores as its (16, H, W) map. In the frame of bin k
+  (push along +col, see :mod:`unveiler.perception.rotation`) a push-grasp starting at (r, c)
+  has its two fingers on rows at distance [a/2, a/2 + thickness] from row r, and sweeps them
+  from column c to c + push. It is feasible when
+    - the object's height exceeds the grasp height somewhere (else fingers pass over it);
+    - the aperture a = object width across the push + 2 * ``side_margin``, within the limits
+      (the object must fit between the fingers), and the whole object lies between the finger
+      rows;
+    - both finger footprints are free (below the grasp height) where they descend, else the
+      primitive aborts with a collision;
+    - both finger footprints stay inside the workspace at the start and the end of the push;
+    - at the end of the push the object lies between the finger pads and nothing else does
+      (else a multi-object grasp).
+  Its score is ``capture * (1 - plough)``: capture is the fraction of the pad area the object
+  fills at closing (relative to the most it could fill), plough the fraction of the fingers'
+  swept path occupied by anything (the clutter the fingers would shove). The map holds
+  ``score / temperature`` as logits, -inf where infeasible.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import cv2
+import numpy as np
+
+from unveiler.core.geometry import N_ROTATIONS, GripperSpec, angle_bin, bin_angle
+from unveiler.core.registry import register_executor
+from unveiler.core.seeding import observation_rng
+from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
+from unveiler.perception.masks import mask_contours
+from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
+
+VARIANTS = ("clearance", "sample")
+
+
+class _BoxSums:
+    """Sums of a (P, P) binary map over a box at a fixed offset from every anchor pixel.
+
+    ``box(rows, cols)`` gives, for each anchor (r, c), the sum over rows r+rows[0]..r+rows[1]
+    and columns c+cols[0]..c+cols[1] (inclusive), zeros outside the map. One integral image
+    makes every box O(1) per anchor; offsets must lie within ``margin``.
+    """
+
+    def __init__(self, binary: np.ndarray, margin: int) -> None:
+        self.size, self.margin = binary.shape[0], margin
+        padded = cv2.copyMakeBorder(binary.astype(np.uint8), margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0)
+        self.integral = cv2.integral(padded, sdepth=cv2.CV_32S)
+
+    def box(self, rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+        p, m, ii = self.size, self.margin, self.integral
+        r0, r1 = m + rows[0], m + rows[1] + 1
+        c0, c1 = m + cols[0], m + cols[1] + 1
+        return ii[r1 : r1 + p, c1 : c1 + p] - ii[r0 : r0 + p, c1 : c1 + p] - ii[r1 : r1 + p, c0 : c0 + p] + ii[r0 : r0 + p, c0 : c0 + p]
+
+
+@register_executor("analytic")
+class AnalyticExecutor:
+    """Push-grasps from geometry alone (variants and rules in the module docstring).
+
+    Args:
+        variant: ``"clearance"`` (deterministic, with score maps) or ``"sample"`` (Algorithm 2).
+        gripper: the gripper's dimensions, grasp height and push distance.
+        side_margin: free space in metres wanted on each side of the object inside the fingers.
+        temperature: divides the clearance scores (in [0, 1]) to give the maps' logits.
+        seed: the ``"sample"`` variant's seed.
+    """
+
+    def __init__(
+        self,
+        variant: str = "clearance",
+        gripper: GripperSpec | None = None,
+        side_margin: float = 0.005,
+        temperature: float = 0.05,
+        seed: int = 0,
+    ) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"analytic executor variant must be one of {VARIANTS}, got {variant!r}")
+        if not side_margin >= 0:
+            raise ValueError(f"side_margin must be >= 0 metres, got {side_margin}")
+        if not temperature > 0:
+            raise ValueError(f"temperature must be positive, got {temperature}")
+        self.variant = variant
+        self.gripper = gripper or GripperSpec()
+        self.side_margin = float(side_margin)
+        self.temperature = float(temperature)
+        self.seed = int(seed)
+
+    def plan(self, obs: Observation, index: int) -> ExecutionPlan:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < obs.n_objects:
+            raise ValueError(f"object index must be an integer in [0, {obs.n_objects}), got {index!r}")
+        if self.variant == "sample":
+            return self._plan_sampled(obs, int(index))
+        return self._plan_clearance(obs, int(index))
+
+    # -- Algorithm 2 ---------------------------------------------------------------------------
+
+    def _plan_sampled(self, obs: Observation, index: int) -> ExecutionPlan:
+        g, s = self.gripper, obs.pixel_size
+        h, w = obs.shape
+        reach = math.ceil((g.aperture_max / 2 + g.finger_thickness) / s)
+        valid = np.zeros(obs.shape, dtype=bool)
+        valid[reach : h - reach, reach : w - reach] = True
+        valid &= obs.heightmap < g.grasp_height
+        contour = mask_contours(obs.masks[index])
+        push_px = max(1, round(g.push_distance / s))
+        # L-inf distance < push_px from some contour point: a square dilation of the contour.
+        contour_map = np.zeros(obs.shape, dtype=np.uint8)
+        contour_map[contour[:, 0], contour[:, 1]] = 1
+        near = cv2.dilate(contour_map, np.ones((2 * push_px - 1, 2 * push_px - 1), np.uint8)).astype(bool)
+        starts = np.argwhere(valid & near)
+        if starts.size == 0:
+            return ExecutionPlan.no_valid_action("no free start pixel within the push distance of the object", variant="sample")
+        rng = observation_rng(self.seed, obs, index)
+        p1 = starts[rng.integers(len(starts))]
+        close = contour[np.max(np.abs(contour - p1), axis=1) < push_px]
+        p2 = close[rng.integers(len(close))]
+        rotation_bin = angle_bin(math.atan2(-(p2[0] - p1[0]), p2[1] - p1[1]))
+        aperture = float(rng.uniform(g.aperture_min, g.aperture_max))
+        x, y = obs.workspace.pixel_to_world(p1)
+        grasp = PushGrasp((x, y), bin_angle(rotation_bin), aperture, pixel=(int(p1[0]), int(p1[1])), rotation_bin=rotation_bin)
+        return ExecutionPlan(grasp, info={"variant": "sample", "push_target_px": [int(p2[0]), int(p2[1])], "n_starts": int(len(starts))})
+
+    # -- deterministic clearance planner -------------------------------------------------------
+
+    def _plan_clearance(self, obs: Observation, index: int) -> ExecutionPlan:
+        g, s = self.gripper, obs.pixel_size
+        mask = obs.masks[index]
+        if float(obs.heightmap[mask].max()) <= g.grasp_height:
+            return ExecutionPlan.no_valid_action(
+                f"object {index} is no taller than the grasp height {g.grasp_height} m", variant="clearance"
+            )
+        heights, padding = pad_for_rotation(obs.heightmap)
+        object_mask, _ = pad_for_rotation(mask)
+        inside, _ = pad_for_rotation(np.ones(obs.shape, dtype=bool))
+        finger_px = max(1, round(g.finger_width / s))
+        push_px = max(1, round(g.push_distance / s))
+        pad_cols = (-(finger_px // 2), finger_px - 1 - finger_px // 2)
+        end_cols = (pad_cols[0] + push_px, pad_cols[1] + push_px)
+        swept_cols = (pad_cols[0], end_cols[1])
+        margin = push_px + finger_px + math.ceil((g.aperture_max / 2 + g.finger_thickness) / s) + 2
+
+        logits = np.full((N_ROTATIONS, padding.size, padding.size), -np.inf, dtype=np.float32)
+        apertures = np.full(N_ROTATIONS, np.nan)
+        reasons: dict[str, int] = {}
+        for k in range(N_ROTATIONS):
+            rot_heights = rotate_to_bin(heights, k)
+            rot_object = rotate_to_bin(object_mask, k)
+            rot_inside = rotate_to_bin(inside, k)
+            occupied = rot_heights > g.grasp_height
+            graspable = occupied & rot_object
+            others = occupied & ~rot_object
+            rows = np.flatnonzero(graspable.any(axis=1))
+            if rows.size == 0:  # the object vanished under nearest-neighbour rotation (one-pixel sliver)
+                reasons["object_lost_in_rotation"] = reasons.get("object_lost_in_rotation", 0) + 1
+                continue
+            width = (rows[-1] - rows[0] + 1) * s
+            aperture = width + 2 * self.side_margin
+            if aperture > g.aperture_max:
+                reasons["too_wide"] = reasons.get("too_wide", 0) + 1
+                continue
+            aperture = max(aperture, g.aperture_min)
+            inner = math.ceil(aperture / (2 * s)) - 1  # rows |d| <= inner lie strictly between the fingers
+            outer = max(inner + 1, math.floor((aperture / 2 + g.finger_thickness) / s))
+            # Rows r for which every object row lies within r - inner .. r + inner.
+            row_ok = np.zeros(padding.size, dtype=bool)
+            row_ok[max(0, rows[-1] - inner) : rows[0] + inner + 1] = True
+
+            finger_rows = ((-outer, -(inner + 1)), (inner + 1, outer))
+            finger_area = (outer - inner) * finger_px
+            occupied_sums, inside_sums = _BoxSums(occupied, margin), _BoxSums(rot_inside, margin)
+            descent_hits = sum(occupied_sums.box(fr, pad_cols) for fr in finger_rows)
+            start_inside = sum(inside_sums.box(fr, pad_cols) for fr in finger_rows)
+            end_inside = sum(inside_sums.box(fr, end_cols) for fr in finger_rows)
+            plough = sum(occupied_sums.box(fr, swept_cols) for fr in finger_rows)
+            capture = _BoxSums(graspable, margin).box((-inner, inner), end_cols)
+            intruders = _BoxSums(others, margin).box((-inner, inner), end_cols)
+
+            feasible = (
+                row_ok[:, None]
+                & (descent_hits == 0)
+                & (start_inside == 2 * finger_area)
+                & (end_inside == 2 * finger_area)
+                & (capture > 0)
+                & (intruders == 0)
+            )
+            if not feasible.any():
+                reasons["no_feasible_start"] = reasons.get("no_feasible_start", 0) + 1
+                continue
+            best_capture = min(int(graspable.sum()), (2 * inner + 1) * finger_px)
+            swept_area = 2 * (outer - inner) * (swept_cols[1] - swept_cols[0] + 1)
+            score = (capture / best_capture) * (1.0 - plough / swept_area)
+            logits[k] = np.where(feasible, np.maximum(score, 1e-6) / self.temperature, -np.inf)
+            apertures[k] = aperture
+
+        score_maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
+        info: dict[str, Any] = {"variant": "clearance", "infeasible_bins": reasons}
+        if not np.isfinite(score_maps).any():
+            return ExecutionPlan.no_valid_action("no feasible push-grasp in any rotation", score_maps=score_maps, **info)
+        k, r, c = np.unravel_index(int(np.argmax(score_maps)), score_maps.shape)
+        x, y = obs.workspace.pixel_to_world((r, c))
+        grasp = PushGrasp((x, y), bin_angle(int(k)), float(apertures[k]), pixel=(int(r), int(c)), rotation_bin=int(k))
+        info["score"] = float(score_maps[k, r, c]) * self.temperature
+        info["n_feasible"] = int(np.isfinite(score_maps).sum())
+        return ExecutionPlan(grasp, score_maps=score_maps, info=info)

@@ -1,0 +1,175 @@
+"""Point clouds to heightmaps (highest point per cell) and heightmap normalisation for networks.
+
+The same functions serve a real RGB-D camera and the simulator's cameras: several views are
+back-projected with :func:`~unveiler.perception.camera.depth_to_points` and fused here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from unveiler.core.geometry import Workspace
+from unveiler.perception.camera import CameraIntrinsics, PerceptionError, depth_to_points
+
+NO_LABEL = -1
+"""Label-map value of a cell no labelled point fell into."""
+
+IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
+IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class FusedHeightmap:
+    """The result of fusing point clouds over a workspace.
+
+    Attributes:
+        heightmap: (H, W) float32 height above the table (z - zmin) in metres; 0 where no point fell.
+        color: (H, W, 3) uint8 colour of the highest point per cell; 0 where none.
+        labels: (H, W) int32 label of the highest point per cell; ``NO_LABEL`` where none.
+        observed: (H, W) bool, True where at least one point fell into the cell.
+    """
+
+    heightmap: np.ndarray
+    color: np.ndarray
+    labels: np.ndarray
+    observed: np.ndarray
+
+
+@dataclass(frozen=True)
+class CameraView:
+    """One RGB-D frame: depth (H, W) metres, optional colour (H, W, 3) uint8 and per-pixel
+    labels (H, W) int (e.g. a simulator's segmentation), with the camera that took it."""
+
+    depth: np.ndarray
+    intrinsics: CameraIntrinsics
+    pose: np.ndarray
+    color: np.ndarray | None = None
+    labels: np.ndarray | None = None
+
+
+def heightmap_from_points(
+    points: np.ndarray,
+    workspace: Workspace,
+    colors: np.ndarray | None = None,
+    labels: np.ndarray | None = None,
+) -> FusedHeightmap:
+    """Project world points into the workspace grid, keeping the highest point per cell.
+
+    Args:
+        points: (M, 3) world (x, y, z) in metres. Points outside the workspace box (x, y or z
+            out of bounds) are ignored.
+        workspace: bounds and pixel size of the grid (DESIGN section 3 layout).
+        colors: optional (M, 3) uint8 colour per point.
+        labels: optional (M,) integer label per point (>= 0).
+    Returns:
+        A :class:`FusedHeightmap`; ties in height keep the point that comes last in ``points``.
+    """
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise PerceptionError(f"points must have shape (M, 3), got {points.shape}")
+    m = points.shape[0]
+    if colors is not None:
+        colors = np.asarray(colors)
+        if colors.shape != (m, 3) or colors.dtype != np.uint8:
+            raise PerceptionError(f"colors must be ({m}, 3) uint8, got {colors.shape} {colors.dtype}")
+    if labels is not None:
+        labels = np.asarray(labels)
+        if labels.shape != (m,) or labels.dtype.kind not in "iu":
+            raise PerceptionError(f"labels must be ({m},) integers, got {labels.shape} {labels.dtype}")
+
+    h, w = workspace.shape
+    b = workspace.bounds
+    pts = points.astype(np.float64)
+    inside = (
+        np.all(np.isfinite(pts), axis=1)
+        & (pts[:, 0] >= b[0, 0]) & (pts[:, 0] < b[0, 1])
+        & (pts[:, 1] > b[1, 0]) & (pts[:, 1] <= b[1, 1])
+        & (pts[:, 2] >= b[2, 0]) & (pts[:, 2] <= b[2, 1])
+    )
+    keep = np.flatnonzero(inside)
+    pixel = workspace.world_to_pixel(pts[keep, :2])
+    # Floating-point rounding at the max edges can give index H or W; clip those into the grid.
+    rows = np.clip(pixel[:, 0], 0, h - 1)
+    cols = np.clip(pixel[:, 1], 0, w - 1)
+    cell = rows * w + cols
+    z = pts[keep, 2]
+    # Highest point per cell without relying on numpy's unspecified order of duplicate writes:
+    # sort by (cell, z, input order) and keep the last entry of each cell's run.
+    order = np.lexsort((np.arange(keep.size), z, cell))
+    sorted_cell = cell[order]
+    last = order[np.r_[sorted_cell[1:] != sorted_cell[:-1], True]] if keep.size else order
+    winners = keep[last]
+    winner_cells = cell[last]
+
+    heightmap = np.zeros(h * w, dtype=np.float32)
+    heightmap[winner_cells] = (pts[winners, 2] - b[2, 0]).astype(np.float32)
+    observed = np.zeros(h * w, dtype=bool)
+    observed[winner_cells] = True
+    color = np.zeros((h * w, 3), dtype=np.uint8)
+    if colors is not None:
+        color[winner_cells] = colors[winners]
+    label_map = np.full(h * w, NO_LABEL, dtype=np.int32)
+    if labels is not None:
+        label_map[winner_cells] = labels[winners]
+    return FusedHeightmap(heightmap.reshape(h, w), color.reshape(h, w, 3), label_map.reshape(h, w), observed.reshape(h, w))
+
+
+def fuse_views(views: Sequence[CameraView], workspace: Workspace) -> FusedHeightmap:
+    """Back-project every view and fuse all points into one heightmap (highest point per cell)."""
+    if len(views) == 0:
+        raise PerceptionError("fuse_views needs at least one CameraView")
+    all_points, all_colors, all_labels = [], [], []
+    with_color = all(v.color is not None for v in views)
+    with_labels = all(v.labels is not None for v in views)
+    for i, view in enumerate(views):
+        points, valid = depth_to_points(view.depth, view.intrinsics, view.pose)
+        all_points.append(points[valid])
+        if with_color:
+            color = np.asarray(view.color)
+            if color.shape != (*view.depth.shape, 3) or color.dtype != np.uint8:
+                raise PerceptionError(f"views[{i}].color must be {(*view.depth.shape, 3)} uint8, got {color.shape} {color.dtype}")
+            all_colors.append(color[valid])
+        if with_labels:
+            labels = np.asarray(view.labels)
+            if labels.shape != view.depth.shape or labels.dtype.kind not in "iu":
+                raise PerceptionError(f"views[{i}].labels must be {view.depth.shape} integers, got {labels.shape} {labels.dtype}")
+            all_labels.append(labels[valid])
+    return heightmap_from_points(
+        np.concatenate(all_points),
+        workspace,
+        colors=np.concatenate(all_colors) if with_color else None,
+        labels=np.concatenate(all_labels) if with_labels else None,
+    )
+
+
+def normalise_heightmap(heightmap: np.ndarray, max_height: float = 0.30) -> np.ndarray:
+    """Heights scaled to [0, 1] by ``max_height`` metres (the workspace's z range) and clipped.
+
+    Args:
+        heightmap: (..., H, W) float heights in metres.
+    Returns:
+        (..., H, W) float32 in [0, 1].
+    """
+    if not max_height > 0:
+        raise PerceptionError(f"max_height must be positive, got {max_height}")
+    return np.clip(np.asarray(heightmap, dtype=np.float32) / np.float32(max_height), 0.0, 1.0)
+
+
+def to_network_input(heightmap: np.ndarray, max_height: float = 0.30) -> np.ndarray:
+    """A heightmap as an ImageNet-normalised 3-channel image, as the paper feeds its ResNet-18.
+
+    The normalised height is replicated to three channels, then each channel is standardised
+    with the ImageNet mean and std, so pretrained weights see inputs on the scale they expect.
+
+    Args:
+        heightmap: (..., H, W) heights in metres.
+    Returns:
+        (..., 3, H, W) float32.
+    """
+    unit = normalise_heightmap(heightmap, max_height)[..., None, :, :]
+    mean = IMAGENET_MEAN.reshape(3, 1, 1)
+    std = IMAGENET_STD.reshape(3, 1, 1)
+    return ((unit - mean) / std).astype(np.float32)
