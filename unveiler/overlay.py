@@ -29,7 +29,9 @@ def decision_overlay(obs: Observation, decision: Decision, scale: int = 6, gripp
         cv2.drawContours(image, contours, -1, colour, 3 if colour != YELLOW else 1)
     for i, (r, c) in enumerate(mask_centroids(obs.masks)):
         text = f"{i}:{decision.selection.probs[i]:.2f}"
-        cv2.putText(image, text, (int((c + 0.5) * scale) - 18, int((r + 0.5) * scale) + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, WHITE, 1, cv2.LINE_AA)
+        origin = (int((c + 0.5) * scale) - 18, int((r + 0.5) * scale) + 4)
+        cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 3, cv2.LINE_AA)  # dark halo: readable on any height
+        cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, 0.4, WHITE, 1, cv2.LINE_AA)
     if obs.target_index is None:
         r, c = obs.target_prior_px
         cv2.drawMarker(image, (int((c + 0.5) * scale), int((r + 0.5) * scale)), RED, cv2.MARKER_TILTED_CROSS, 14, 2)

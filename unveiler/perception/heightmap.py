@@ -26,7 +26,8 @@ class FusedHeightmap:
     """The result of fusing point clouds over a workspace.
 
     Attributes:
-        heightmap: (H, W) float32 height above the table (z - zmin) in metres; 0 where no point fell.
+        heightmap: (H, W) float32 height above the table (z - zmin, at least 0) in metres; 0
+            where no point fell.
         color: (H, W, 3) uint8 colour of the highest point per cell; 0 where none.
         labels: (H, W) int32 label of the highest point per cell; ``NO_LABEL`` where none.
         observed: (H, W) bool, True where at least one point fell into the cell.
@@ -55,6 +56,7 @@ def heightmap_from_points(
     workspace: Workspace,
     colors: np.ndarray | None = None,
     labels: np.ndarray | None = None,
+    below_table_tolerance: float = 0.01,
 ) -> FusedHeightmap:
     """Project world points into the workspace grid, keeping the highest point per cell.
 
@@ -64,6 +66,8 @@ def heightmap_from_points(
         workspace: bounds and pixel size of the grid (DESIGN section 3 layout).
         colors: optional (M, 3) uint8 colour per point.
         labels: optional (M,) integer label per point (>= 0).
+        below_table_tolerance: points up to this many metres below zmin still count (as
+            height 0): depth noise puts half of the table's points just below its plane.
     Returns:
         A :class:`FusedHeightmap`; ties in height keep the point that comes last in ``points``.
     """
@@ -87,7 +91,7 @@ def heightmap_from_points(
         np.all(np.isfinite(pts), axis=1)
         & (pts[:, 0] >= b[0, 0]) & (pts[:, 0] < b[0, 1])
         & (pts[:, 1] > b[1, 0]) & (pts[:, 1] <= b[1, 1])
-        & (pts[:, 2] >= b[2, 0]) & (pts[:, 2] <= b[2, 1])
+        & (pts[:, 2] >= b[2, 0] - below_table_tolerance) & (pts[:, 2] <= b[2, 1])
     )
     keep = np.flatnonzero(inside)
     pixel = workspace.world_to_pixel(pts[keep, :2])
@@ -105,7 +109,7 @@ def heightmap_from_points(
     winner_cells = cell[last]
 
     heightmap = np.zeros(h * w, dtype=np.float32)
-    heightmap[winner_cells] = (pts[winners, 2] - b[2, 0]).astype(np.float32)
+    heightmap[winner_cells] = np.maximum(pts[winners, 2] - b[2, 0], 0.0).astype(np.float32)
     observed = np.zeros(h * w, dtype=bool)
     observed[winner_cells] = True
     color = np.zeros((h * w, 3), dtype=np.uint8)

@@ -1,0 +1,50 @@
+"""Decision-time benchmarks (`make bench`). DESIGN section 9's budget: one decision with 12
+objects on a 100 x 100 heightmap over 16 rotations, CPU, <= 50 ms median."""
+
+import numpy as np
+import pytest
+
+from unveiler import FactorisedPolicy, make_executor, make_selector
+from unveiler.core.seeding import make_rng
+from unveiler.synthetic import observe, random_scene
+
+
+@pytest.fixture(scope="module")
+def scene12():
+    objects, target = random_scene(make_rng(2026), n_objects=12)
+    return observe(objects, target)
+
+
+@pytest.fixture(scope="module")
+def hidden12():
+    objects, target = random_scene(make_rng(2027), n_objects=12, hidden_target=True)
+    return observe(objects, target)
+
+
+def test_decision_heuristic_analytic_12_objects(benchmark, scene12):
+    policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
+    decision = benchmark(policy.act, scene12)
+    assert decision.plan.is_valid
+
+
+def test_decision_heuristic_analytic_hidden_target(benchmark, hidden12):
+    policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
+    benchmark(policy.act, hidden12)
+
+
+def test_selector_heuristic(benchmark, scene12):
+    benchmark(make_selector("heuristic").select, scene12)
+
+
+def test_selector_proximity(benchmark, scene12):
+    benchmark(make_selector("proximity").select, scene12)
+
+
+def test_executor_analytic_sample(benchmark, scene12):
+    benchmark(make_executor("analytic", variant="sample").plan, scene12, 0)
+
+
+def test_action_distribution_12_objects(benchmark, scene12):
+    policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
+    dist = benchmark.pedantic(policy.action_distribution, args=(scene12,), rounds=5, iterations=1)
+    assert np.isclose(dist.sum(), 1.0)

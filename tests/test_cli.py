@@ -1,0 +1,45 @@
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import cv2
+
+from unveiler.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def test_demo_prints_a_decision(capsys, tmp_path):
+    image = tmp_path / "out" / "decision.png"
+    assert main(["demo", "--seed", "1", "--objects", "12", "--image", str(image)]) == 0
+    out = capsys.readouterr().out
+    assert "Selector 'heuristic': remove object" in out
+    assert re.search(r"push-grasp at \([+-]\d\.\d{3}, [+-]\d\.\d{3}\) m, angle [\d.]+ deg \(bin \d+\), aperture [\d.]+ mm", out)
+    assert cv2.imread(str(image)).shape == (600, 600, 3)
+
+
+def test_demo_with_hidden_target_and_options(capsys):
+    assert main(["demo", "--hidden", "--seed", "2", "--selector", "proximity", "--executor", "analytic", "--executor-opt", "variant=sample"]) == 0
+    out = capsys.readouterr().out
+    assert "target hidden" in out and "Selector 'proximity'" in out
+
+
+def test_components_lists_the_registry(capsys):
+    assert main(["components"]) == 0
+    out = capsys.readouterr().out
+    assert "heuristic" in out and "analytic" in out
+
+
+def test_console_script_runs():
+    result = subprocess.run([sys.executable, "-m", "unveiler.cli", "demo", "--objects", "6"], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "Executor 'analytic'" in result.stdout
+
+
+def test_readme_example_runs_as_written():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert blocks, "the README has a python example"
+    result = subprocess.run([sys.executable, "-c", blocks[0]], capture_output=True, text=True, cwd=README.parent)
+    assert result.returncode == 0, result.stderr
+    assert "remove object" in result.stdout
