@@ -30,6 +30,15 @@ def test_valid_observation_is_frozen_and_read_only():
         obs.masks[0, 0, 0] = True
 
 
+def test_observation_pickles_for_worker_processes():
+    import pickle
+
+    obs = Observation(**valid_kwargs())
+    back = pickle.loads(pickle.dumps(obs))
+    assert np.array_equal(back.masks, obs.masks) and back.target_prior_px == obs.target_prior_px
+    assert back.workspace.shape == obs.workspace.shape
+
+
 def test_observation_keeps_caller_arrays_writable():
     kwargs = valid_kwargs()
     Observation(**kwargs)

@@ -66,12 +66,16 @@ def test_object_against_the_boundary_keeps_fingers_inside():
     obs = observation_from_boxes([(46, 0, 54, 8)], target=0)
     plan = make_executor("analytic").plan(obs, 0)
     assert plan.is_valid
-    for at_end in (False, True):
-        for finger in finger_centres(plan.grasp, at_end):
-            assert WORKSPACE.contains_point(finger)
-    # Pushing from outside the table toward +x is impossible: every feasible bin-0 start is on the table.
-    bin0 = np.argwhere(np.isfinite(plan.score_maps[0]))
-    assert len(bin0) == 0 or bin0[:, 1].min() >= 0
+    # Every feasible action, not only the best, keeps both fingers on the table from start to end.
+    feasible = np.argwhere(np.isfinite(plan.score_maps))
+    assert len(feasible) > 0
+    for k, r, c in feasible:
+        probe = PushGrasp(tuple(WORKSPACE.pixel_to_world((r, c))), k * math.pi / 8, plan.info["bin_apertures"][k])
+        for at_end in (False, True):
+            for finger in finger_centres(probe, at_end):
+                assert WORKSPACE.contains_point(finger), (k, r, c, at_end)
+    # Pushing toward +x would have to start 0.12 m left of the object, off the table: bin 0 is empty.
+    assert not np.isfinite(plan.score_maps[0]).any()
 
 
 def test_boxed_in_object_has_no_valid_action():

@@ -217,7 +217,8 @@ class AnalyticExecutor:
             apertures[k] = aperture
 
         score_maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
-        info: dict[str, Any] = {"variant": "clearance", "infeasible_bins": reasons}
+        # The aperture belongs to the bin: with it, every finite map entry is a complete action.
+        info: dict[str, Any] = {"variant": "clearance", "infeasible_bins": reasons, "bin_apertures": [None if np.isnan(a) else float(a) for a in apertures]}
         if not np.isfinite(score_maps).any():
             return ExecutionPlan.no_valid_action("no feasible push-grasp in any rotation", score_maps=score_maps, **info)
         k, r, c = np.unravel_index(int(np.argmax(score_maps)), score_maps.shape)

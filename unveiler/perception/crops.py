@@ -45,7 +45,7 @@ def object_crops(
     Args:
         heightmap: (H, W) float heights in metres.
         masks: (N, H, W) bool.
-        size: output side in pixels.
+        size: output side in pixels (a ``"frame"`` smaller than the heightmap is shrunk to fit).
         mode: ``"frame"`` or ``"centred"`` (see the module docstring).
         window_px: side of the centred window in heightmap pixels (``"centred"`` only;
             48 px = 0.24 m at 5 mm, larger than the objects on a 0.5 m table).
@@ -57,10 +57,11 @@ def object_crops(
         raise PerceptionError(f"crop size must be positive, got {size}")
     isolated = np.where(masks, heightmap[None], 0.0).astype(np.float32)
     if mode == "frame":
-        h, w = heightmap.shape
-        if size >= max(h, w):
+        if size >= max(heightmap.shape):
             return pad_for_rotation(isolated, size=size)[0]
-        return np.stack([cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) for m in isolated]) if len(isolated) else np.zeros((0, size, size), np.float32)
+        # A square smaller than the heightmap: pad to a square, then shrink the whole frame.
+        square, _ = pad_for_rotation(isolated, size=max(heightmap.shape))
+        return np.stack([cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) for m in square]).reshape(-1, size, size)
     if mode == "centred":
         if window_px < 1:
             raise PerceptionError(f"window_px must be positive, got {window_px}")
