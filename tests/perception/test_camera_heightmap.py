@@ -93,6 +93,13 @@ def test_highest_point_per_cell_wins_with_its_colour_and_label():
     assert fused.observed.sum() == 1 and (fused.labels == NO_LABEL).sum() == 100 * 100 - 1
 
 
+def test_equal_heights_keep_the_last_point():
+    x, y = WS.pixel_to_world((40, 40))
+    points = np.array([[x, y, 0.03], [x, y, 0.03], [x, y, 0.01]])
+    fused = heightmap_from_points(points, WS, labels=np.array([1, 2, 3]))
+    assert fused.labels[40, 40] == 2
+
+
 def test_two_views_fuse_to_the_higher_surface():
     intrinsics, pose = top_camera()
     depth, _ = render_box_depth(intrinsics, pose)

@@ -95,15 +95,20 @@ def depth_to_points(depth: np.ndarray, intrinsics: CameraIntrinsics, camera_pose
     if depth.shape != (intrinsics.height, intrinsics.width):
         raise PerceptionError(f"depth shape {depth.shape} does not match intrinsics {intrinsics.height} x {intrinsics.width}")
     pose = check_pose(camera_pose)
-    z = depth.astype(np.float64)
+    z = depth.astype(np.float32)
     valid = np.isfinite(z) & (z > 0)
-    z = np.where(valid, z, 0.0)
-    rows, cols = np.indices(depth.shape, dtype=np.float64)
-    x = (cols - intrinsics.cx) * z / intrinsics.fx
-    y = (rows - intrinsics.cy) * z / intrinsics.fy
-    camera_points = np.stack([x, y, z], axis=-1)
-    world = camera_points @ pose[:3, :3].T + pose[:3, 3]
-    return world.astype(np.float32), valid
+    z[~valid] = 0.0
+    # Ray directions of the pixel grid (x/z, y/z) are separable: one row vector, one column vector.
+    ray_x = ((np.arange(intrinsics.width, dtype=np.float32) - intrinsics.cx) / intrinsics.fx)[None, :]
+    ray_y = ((np.arange(intrinsics.height, dtype=np.float32) - intrinsics.cy) / intrinsics.fy)[:, None]
+    rotation = pose[:3, :3].astype(np.float32)
+    translation = pose[:3, 3].astype(np.float32)
+    world = np.empty((*depth.shape, 3), dtype=np.float32)
+    for axis in range(3):
+        # World coordinate = R[axis] . (ray_x * z, ray_y * z, z) + t[axis], without a (H, W, 3) temporary per term.
+        coefficient = rotation[axis, 0] * ray_x + rotation[axis, 1] * ray_y + rotation[axis, 2]
+        world[..., axis] = coefficient * z + translation[axis]
+    return world, valid
 
 
 def look_at_pose(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:

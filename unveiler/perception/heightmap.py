@@ -101,8 +101,10 @@ def heightmap_from_points(
     cell = rows * w + cols
     z = pts[keep, 2]
     # Highest point per cell without relying on numpy's unspecified order of duplicate writes:
-    # sort by (cell, z, input order) and keep the last entry of each cell's run.
-    order = np.lexsort((np.arange(keep.size), z, cell))
+    # sort by (cell, z, input order) and keep the last entry of each cell's run. One stable
+    # argsort of cell + z-fraction in [0, 1) does it (float64 keeps ~1e-12 m of z resolution).
+    z_low = b[2, 0] - below_table_tolerance
+    order = np.argsort(cell + (z - z_low) / (b[2, 1] - z_low + 1e-6), kind="stable")
     sorted_cell = cell[order]
     last = order[np.r_[sorted_cell[1:] != sorted_cell[:-1], True]] if keep.size else order
     winners = keep[last]
