@@ -39,10 +39,12 @@ def test_observation_pickles_for_worker_processes():
     assert back.workspace.shape == obs.workspace.shape
 
 
-def test_observation_keeps_caller_arrays_writable():
+def test_observation_is_independent_of_the_callers_arrays():
     kwargs = valid_kwargs()
-    Observation(**kwargs)
-    kwargs["heightmap"][0, 0] = 0.01  # the caller's own array stays theirs
+    obs = Observation(**kwargs)
+    kwargs["heightmap"][0, 0] = 0.01  # the caller's own array stays theirs ...
+    kwargs["masks"][1] = False
+    assert obs.heightmap[0, 0] == 0.0 and obs.masks[1].any()  # ... and the observation keeps what it validated
 
 
 @pytest.mark.parametrize(

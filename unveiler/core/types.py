@@ -1,7 +1,8 @@
 """The core value types of DESIGN section 4: frozen dataclasses validated on construction.
 
-Arrays handed to these types are kept as read-only views (no copy when the dtype already
-matches), so a type that validated once cannot be changed behind its back.
+Arrays handed to these types are copied and made read-only, so a value that validated once
+cannot change afterwards, through it or through the caller's arrays (the copies cost well under
+a millisecond for a 100 x 100 heightmap and a dozen masks).
 """
 
 from __future__ import annotations
@@ -49,9 +50,9 @@ class Outcome(str, enum.Enum):
 
 
 def _readonly(array: np.ndarray) -> np.ndarray:
-    view = array.view()
-    view.flags.writeable = False
-    return view
+    frozen = np.array(array, copy=True)
+    frozen.flags.writeable = False
+    return frozen
 
 
 def _as_array(
