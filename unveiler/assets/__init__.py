@@ -1,0 +1,1 @@
+"""Files that ship with the package (the gripper URDF; later, model weights)."""

@@ -1,0 +1,136 @@
+"""From the simulated world to an :class:`~unveiler.core.types.Observation`.
+
+Cameras render, :mod:`unveiler.perception` fuses the views into the heightmap (the code a
+real camera uses), the simulator's segmentation gives the masks in the heightmap frame.
+:func:`degrade_masks` models the paper's segmentation mismatch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from unveiler.core.geometry import Workspace
+from unveiler.core.types import Observation
+from unveiler.perception import FusedHeightmap, dilate_mask, fuse_views, mask_centroids, masks_from_labels
+from unveiler.sim.cameras import SimCamera
+from unveiler.sim.world import World
+
+MIN_MASK_AREA = 4
+"""Cells a visible object needs to get a mask (a sliver is not a graspable object)."""
+
+
+@dataclass(frozen=True)
+class MaskDegradation:
+    """Probabilities, per step, of segmentation errors (all 0 = the simulator's true masks).
+
+    Attributes:
+        merge: for each pair of touching masks, the chance they come out as one.
+        split: for each mask, the chance it comes out as two halves (cut across its long axis).
+        drop: for each mask, the chance it is missing.
+    """
+
+    merge: float = 0.0
+    split: float = 0.0
+    drop: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("merge", "split", "drop"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"MaskDegradation.{name} must be a probability in [0, 1], got {getattr(self, name)}")
+
+    @property
+    def active(self) -> bool:
+        return self.merge > 0 or self.split > 0 or self.drop > 0
+
+
+def degrade_masks(masks: np.ndarray, bodies: Sequence[int], degradation: MaskDegradation, rng: np.random.Generator) -> tuple[np.ndarray, list[tuple[int, ...]]]:
+    """Seeded merges, splits and drops of (N, H, W) masks.
+
+    Returns the new masks and, for each, the tuple of bodies it covers (a merge covers two; a
+    split half covers its one body). Drops come first, then merges, then splits.
+    """
+    groups: list[tuple[int, ...]] = [(b,) for b in bodies]
+    current = [m for m in masks]
+    keep = [i for i in range(len(current)) if rng.random() >= degradation.drop]
+    if not keep and current:  # never drop everything: an empty scene is not a segmentation error
+        keep = [int(rng.integers(len(current)))]
+    current, groups = [current[i] for i in keep], [groups[i] for i in keep]
+    i = 0
+    while i < len(current):
+        grown = dilate_mask(current[i], 1)
+        for j in range(i + 1, len(current)):
+            if np.any(grown & current[j]) and rng.random() < degradation.merge:
+                current[i] = current[i] | current[j]
+                groups[i] = groups[i] + groups[j]
+                del current[j], groups[j]
+                break
+        else:
+            i += 1
+    result, result_groups = [], []
+    for mask, group in zip(current, groups):
+        if mask.sum() >= 2 * MIN_MASK_AREA and rng.random() < degradation.split:
+            rows, cols = np.nonzero(mask)
+            pts = np.stack([rows, cols], 1).astype(np.float64)
+            centred = pts - pts.mean(0)
+            axis = np.linalg.svd(centred, full_matrices=False)[2][0]  # long axis; cut across it
+            side = centred @ axis > 0
+            for half in (side, ~side):
+                part = np.zeros_like(mask)
+                part[rows[half], cols[half]] = True
+                result.append(part)
+                result_groups.append(group)
+        else:
+            result.append(mask)
+            result_groups.append(group)
+    return np.array(result, dtype=bool).reshape(-1, *masks.shape[1:]), result_groups
+
+
+def render_heightmap(world: World, cameras: Sequence[SimCamera], workspace: Workspace) -> FusedHeightmap:
+    """Fuse every camera's view (labels = body ids of objects, -1 elsewhere)."""
+    bodies = set(world.objects)
+    return fuse_views([camera.view(world, bodies) for camera in cameras], workspace)
+
+
+def observation_from_world(
+    fused: FusedHeightmap,
+    target_body: int,
+    target_reference: np.ndarray,
+    target_prior_px: tuple[float, float],
+    workspace: Workspace,
+    degradation: MaskDegradation | None = None,
+    rng: np.random.Generator | None = None,
+) -> tuple[Observation | None, list[tuple[int, ...]]]:
+    """The observation of a fused heightmap, and for each mask the bodies it covers.
+
+    The target index is the mask that covers the target body (the largest such mask after a
+    split). Returns (None, []) when no object is visible at all.
+    """
+    masks, labels = masks_from_labels(fused.labels, min_area=MIN_MASK_AREA)
+    groups: list[tuple[int, ...]] = [(int(b),) for b in labels]
+    if degradation is not None and degradation.active:
+        if rng is None:
+            raise ValueError("degraded masks need an rng")
+        masks, groups = degrade_masks(masks, [int(b) for b in labels], degradation, rng)
+    if len(masks) == 0:
+        return None, []
+    candidates = [i for i, g in enumerate(groups) if target_body in g]
+    target_index = max(candidates, key=lambda i: int(masks[i].sum())) if candidates else None
+    obs = Observation(
+        heightmap=fused.heightmap,
+        masks=masks,
+        target_reference=target_reference,
+        target_prior_px=target_prior_px,
+        target_index=target_index,
+        color=fused.color,
+        pixel_size=workspace.pixel_size,
+        bounds=workspace.bounds,
+    )
+    return obs, groups
+
+
+def centroid_px(mask: np.ndarray) -> tuple[float, float]:
+    r, c = mask_centroids(mask)[0]
+    return float(r), float(c)

@@ -1,0 +1,328 @@
+"""Cluttered scenes with controlled target occlusion, and JSON case files that replay them.
+
+:func:`generate_scene` builds a scene for a :class:`SceneSpec` and a seed in a scratch world:
+
+1. N is drawn uniformly from ``n_objects``; N models are drawn from the object set. For full
+   occlusion the smallest-footprint model is the target and the largest the cover.
+2. The target is dropped alone near the table centre and settles; the top camera's view of it
+   alone gives its footprint (the visible-fraction denominator) and the target reference crop.
+3. Occluders: ``"full"`` drops the cover centred on the target, ``"partial"`` drops one or two
+   objects overlapping the target's edge, ``"none"`` drops nothing on it.
+4. The other objects are dropped in free space packed around the target, then all settle.
+5. The visible fraction v = target pixels seen from above / footprint pixels alone (DESIGN
+   section 6) is measured on the fused heightmap; the scene is accepted when v suits the
+   level (none: v > 0.8, partial: 0.2 <= v <= 0.8, full: v < 0.05) and at least the minimum
+   count of objects is still on the table; otherwise the next attempt (seed, attempt) is tried.
+
+The result is a :class:`SceneCase`: object names and settled poses, the target, the reference
+crop and how it was made. Every environment instantiates scenes from cases, so a scene built
+from a seed and a scene loaded from its JSON file run the same code and replay exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from unveiler.core.geometry import Workspace
+from unveiler.core.records import write_text_atomic
+from unveiler.perception import mask_bboxes
+from unveiler.sim.cameras import SimCamera, default_cameras
+from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError, procedural_model, _random_urdf_model
+from unveiler.sim.observe import render_heightmap
+from unveiler.sim.world import World
+
+OCCLUSION_LEVELS = ("none", "partial", "full")
+CASE_SCHEMA = 1
+
+
+class SceneError(RuntimeError):
+    """No scene met the spec within the allowed attempts, or a case file is malformed."""
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    """What scene to build.
+
+    Attributes:
+        n_objects: (lo, hi) inclusive range of object counts, N drawn uniformly.
+        occlusion: ``"none"``, ``"partial"`` or ``"full"`` target occlusion (measured, not assumed).
+        object_set: ``"seen"``, ``"unseen"``, ``"all"``, ``"procedural-seen"`` or
+            ``"procedural-unseen"`` (names of the embedded library), or an :class:`ObjectSet`.
+        spread: standard deviation in metres of obstacle positions around the target.
+        max_attempts: attempts before :class:`SceneError`.
+    """
+
+    n_objects: tuple[int, int] = (6, 9)
+    occlusion: str = "partial"
+    object_set: Any = "unseen"
+    spread: float = 0.045
+    max_attempts: int = 40
+
+    def __post_init__(self) -> None:
+        lo, hi = self.n_objects
+        if not (isinstance(lo, int) and isinstance(hi, int) and 1 <= lo <= hi <= 20):
+            raise ValueError(f"SceneSpec.n_objects must be (lo, hi) integers with 1 <= lo <= hi <= 20, got {self.n_objects}")
+        if self.occlusion not in OCCLUSION_LEVELS:
+            raise ValueError(f"SceneSpec.occlusion must be one of {OCCLUSION_LEVELS}, got {self.occlusion!r}")
+        if self.occlusion != "none" and lo < 2:
+            raise ValueError("an occluded target needs at least 2 objects (n_objects lo >= 2)")
+        if self.max_attempts < 1:
+            raise ValueError("SceneSpec.max_attempts must be >= 1")
+
+    def resolve_set(self) -> ObjectSet:
+        if isinstance(self.object_set, ObjectSet):
+            return self.object_set
+        name = str(self.object_set)
+        if name.startswith("procedural-"):
+            return ObjectSet.procedural(name.removeprefix("procedural-"))
+        return ObjectSet.default(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["object_set"] = self.object_set.name if isinstance(self.object_set, ObjectSet) else self.object_set
+        data["n_objects"] = list(self.n_objects)
+        return data
+
+
+@dataclass(frozen=True)
+class PlacedObject:
+    """An object's model name and its settled pose (centre of mass, quaternion xyzw)."""
+
+    name: str
+    position: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, eq=False)
+class SceneCase:
+    """A scene that replays exactly.
+
+    Attributes:
+        objects: placed objects; ``objects[target]`` is the target.
+        target: index of the target in ``objects``.
+        target_reference: (h, w) float32 top-down heights (metres) of the target alone.
+        visible_fraction: the target's measured visible fraction when built.
+        spec: the spec it was built for (as a dict) and ``seed``, ``attempts``: its provenance.
+    """
+
+    objects: tuple[PlacedObject, ...]
+    target: int
+    target_reference: np.ndarray
+    visible_fraction: float
+    spec: dict[str, Any] = field(default_factory=dict)
+    seed: int | None = None
+    attempts: int = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "schema": CASE_SCHEMA,
+            "seed": self.seed,
+            "attempts": self.attempts,
+            "spec": self.spec,
+            "target": self.target,
+            "visible_fraction": self.visible_fraction,
+            "target_reference": np.round(self.target_reference.astype(np.float64), 6).tolist(),
+            "objects": [{"name": o.name, "position": list(o.position), "orientation": list(o.orientation)} for o in self.objects],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "case") -> "SceneCase":
+        try:
+            if data.get("schema") != CASE_SCHEMA:
+                raise SceneError(f"{where}: case schema {data.get('schema')!r} is not {CASE_SCHEMA}")
+            objects = tuple(PlacedObject(o["name"], tuple(map(float, o["position"])), tuple(map(float, o["orientation"]))) for o in data["objects"])
+            target = int(data["target"])
+            if not 0 <= target < len(objects):
+                raise SceneError(f"{where}: target {target} is not one of the {len(objects)} objects")
+            return cls(objects, target, np.asarray(data["target_reference"], dtype=np.float32), float(data["visible_fraction"]), data.get("spec", {}), data.get("seed"), int(data.get("attempts", 1)))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SceneError(f"{where}: malformed case ({type(exc).__name__}: {exc})") from None
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        return write_text_atomic(path, json.dumps(self.to_dict(), indent=1))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> "SceneCase":
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise SceneError(f"cannot read case file {path}: {exc}") from None
+        return cls.from_dict(data, where=str(path))
+
+
+def model_by_name(name: str, object_set: ObjectSet | None = None) -> ObjectModel:
+    """The model an object name refers to: an embedded-library name (``random_urdfs/017``,
+    ``box/12``) or a name in ``object_set``."""
+    if object_set is not None and name in object_set.names:
+        return object_set.model(object_set.names.index(name))
+    kind, _, index = name.partition("/")
+    if kind == "random_urdfs" and index.isdigit():
+        return _random_urdf_model(int(index))
+    if kind in ("box", "cylinder", "hull") and index.isdigit():
+        return procedural_model(kind, int(index))
+    raise ObjectSetError(f"unknown object {name!r}: not in the embedded library" + (f" nor in set {object_set.name!r}" if object_set else ""))
+
+
+def instantiate(world: World, case: SceneCase, object_set: ObjectSet | None = None) -> list[int]:
+    """Add the case's objects to ``world`` at their poses; returns body ids in case order."""
+    bodies = []
+    for i, placed in enumerate(case.objects):
+        colour = (0.85, 0.2, 0.2, 1.0) if i == case.target else _palette(i)
+        bodies.append(world.add_object(model_by_name(placed.name, object_set), placed.position, placed.orientation, colour))
+    return bodies
+
+
+def _palette(i: int) -> tuple[float, float, float, float]:
+    hue = (0.13 + 0.37 * i) % 1.0
+    return (0.3 + 0.5 * hue, 0.45 + 0.3 * (1 - hue), 0.55 + 0.35 * ((hue * 2) % 1), 1.0)
+
+
+def _footprint_radius(model: ObjectModel) -> float:
+    return float(np.sqrt((model.vertices[:, :2] ** 2).sum(axis=1)).max())
+
+
+def _rest_height(model: ObjectModel) -> float:
+    return float(-model.vertices[:, 2].min()) + 0.001
+
+
+def _yaw_quaternion(rng: np.random.Generator) -> tuple[float, float, float, float]:
+    yaw = float(rng.uniform(0, 2 * math.pi))
+    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+
+
+def visible_fraction(labels: np.ndarray, target_body: int, footprint_px: int) -> float:
+    """Target cells seen from above over its footprint cells when alone (DESIGN section 6)."""
+    return float((labels == target_body).sum()) / max(footprint_px, 1)
+
+
+def occlusion_holds(level: str, v: float) -> bool:
+    if level == "none":
+        return v > 0.8
+    if level == "partial":
+        return 0.2 <= v <= 0.8
+    return v < 0.05
+
+
+def generate_scene(spec: SceneSpec, seed: int, workspace: Workspace | None = None, cameras: Sequence[SimCamera] | None = None) -> SceneCase:
+    """Build a scene meeting ``spec`` (deterministic for ``seed``); raises SceneError after
+    ``spec.max_attempts`` failed attempts."""
+    workspace = workspace or Workspace()
+    top = (cameras or default_cameras())[0]
+    object_set = spec.resolve_set()
+    world = World()
+    try:
+        for attempt in range(spec.max_attempts):
+            case = _attempt(world, spec, object_set, np.random.default_rng([seed, attempt]), workspace, top)
+            if case is not None:
+                return SceneCase(case.objects, case.target, case.target_reference, case.visible_fraction, spec.to_dict(), seed, attempt + 1)
+            world.reset()
+    finally:
+        world.close()
+    raise SceneError(f"no scene met {spec.occlusion!r} occlusion with {spec.n_objects} objects in {spec.max_attempts} attempts (seed {seed})")
+
+
+def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.random.Generator, workspace: Workspace, top: SimCamera) -> SceneCase | None:
+    lo, hi = spec.n_objects
+    n = int(rng.integers(lo, hi + 1))
+    models = object_set.sample(rng, n)
+    radii = [_footprint_radius(m) for m in models]
+    if spec.occlusion == "full":
+        order = np.argsort(radii)
+        if radii[order[-1]] < 1.15 * radii[order[0]]:
+            return None  # no model is large enough to cover the target
+        target_i, cover_i = int(order[0]), int(order[-1])
+    else:
+        target_i, cover_i = 0, None
+    target_model = models[target_i]
+
+    centre = rng.uniform(-0.06, 0.06, size=2)
+    target_body = world.add_object(target_model, (*centre, _rest_height(target_model)), _yaw_quaternion(rng), (0.85, 0.2, 0.2, 1.0))
+    world.settle(max_steps=240)
+    alone = render_heightmap(world, [top], workspace)
+    footprint = alone.labels == target_body
+    footprint_px = int(footprint.sum())
+    if footprint_px < 4:
+        return None
+    r0, c0, r1, c1 = mask_bboxes(footprint)[0]
+    reference = np.pad(np.where(footprint, alone.heightmap, 0.0)[r0:r1, c0:c1], 2).astype(np.float32)
+    target_xy = world.pose(target_body)[0][:2]
+    target_top = world.aabb(target_body)[1][2]
+
+    placed: list[tuple[np.ndarray, float]] = [(target_xy, radii[target_i])]
+    others = [i for i in range(n) if i != target_i]
+    occluders: list[int] = []
+    if spec.occlusion == "full":
+        occluders = [cover_i]
+    elif spec.occlusion == "partial":
+        occluders = others[: int(rng.integers(1, min(2, len(others)) + 1))]
+    for i in occluders:
+        model = models[i]
+        if i == cover_i:
+            xy = target_xy + rng.normal(0, 0.003, size=2)
+        else:
+            angle = rng.uniform(0, 2 * math.pi)
+            xy = target_xy + (radii[target_i] * rng.uniform(0.4, 1.0) + 0.3 * radii[i]) * np.array([math.cos(angle), math.sin(angle)])
+        world.add_object(model, (*xy, target_top + _rest_height(model) + 0.005), _yaw_quaternion(rng), _palette(i))
+        placed.append((xy, radii[i]))
+    for i in (j for j in others if j not in occluders):
+        xy = _free_spot(rng, placed, radii[i], target_xy, spec.spread)
+        height = _rest_height(models[i]) if xy is not None else world.top_height() + _rest_height(models[i]) + 0.01
+        if xy is None:  # no free spot: drop it onto the pile near the target
+            xy = target_xy + rng.normal(0, spec.spread / 2, size=2)
+        world.add_object(models[i], (*xy, height), _yaw_quaternion(rng), _palette(i))
+        placed.append((xy, radii[i]))
+        world.step(24)
+    world.settle(max_steps=960)
+
+    bodies = list(world.objects)
+    for body in [b for b in bodies if world.off_table(b)]:
+        if body == target_body:
+            return None
+        world.remove_object(body)
+    if len(world.objects) < lo:
+        return None
+    fused = render_heightmap(world, [top], workspace)
+    v = visible_fraction(fused.labels, target_body, footprint_px)
+    if not occlusion_holds(spec.occlusion, v):
+        return None
+    objects = []
+    target_index = 0
+    for body, info in world.objects.items():
+        position, orientation = world.pose(body)
+        if body == target_body:
+            target_index = len(objects)
+        objects.append(PlacedObject(info.model.name, tuple(map(float, position)), tuple(map(float, orientation))))
+    return SceneCase(tuple(objects), target_index, reference, v)
+
+
+def _free_spot(rng: np.random.Generator, placed: list[tuple[np.ndarray, float]], radius: float, centre: np.ndarray, spread: float, tries: int = 60) -> np.ndarray | None:
+    """A point near ``centre`` where a disc of ``radius`` overlaps no placed disc by more than
+    a few millimetres (objects touch, as in clutter), inside the central 0.36 m of the table."""
+    for _ in range(tries):
+        xy = centre + rng.normal(0, spread, size=2)
+        if np.any(np.abs(xy) > 0.18):
+            continue
+        if all(np.linalg.norm(xy - p) >= radius + r - 0.006 for p, r in placed):
+            return xy
+    return None
+
+
+def generate_cases(spec: SceneSpec, seeds: Sequence[int], folder: str | os.PathLike[str]) -> list[Path]:
+    """Generate one case file per seed into ``folder`` (skipping files that exist, so an
+    interrupted run resumes)."""
+    folder = Path(folder)
+    paths = []
+    for seed in seeds:
+        path = folder / f"case-{seed}.json"
+        if not path.exists():
+            generate_scene(spec, seed).save(path)
+        paths.append(path)
+    return paths

@@ -1,0 +1,171 @@
+"""The PyBullet world: one client, the table, the objects, and stepping.
+
+:class:`World` owns the pybullet client: every call goes through its
+``pybullet_utils.bullet_client.BulletClient``, which passes the client id on each call, so
+several worlds live side by side in one process and no module keeps global simulator state.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from pybullet_utils.bullet_client import BulletClient
+from scipy.spatial.transform import Rotation
+
+from unveiler.sim.objects import ObjectModel
+
+TIME_STEP = 1.0 / 240.0
+TABLE_SIZE = 0.5
+FLOOR_Z = -0.30
+"""A floor below the table catches objects pushed off it (they are then 'lost')."""
+
+
+class SimulationFault(RuntimeError):
+    """The physics state became invalid (NaN poses, objects through the table)."""
+
+
+@dataclass
+class BodyInfo:
+    """What the world knows about one object body."""
+
+    body: int
+    model: ObjectModel
+
+
+class World:
+    """A table-top world in DIRECT mode (or GUI on request) at 240 Hz.
+
+    Args:
+        gui: open the PyBullet GUI (needs a display).
+        solver_iterations: constraint solver iterations per step.
+    """
+
+    def __init__(self, gui: bool = False, solver_iterations: int = 50) -> None:
+        self.client = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        self.solver_iterations = solver_iterations
+        self._build()
+
+    def _build(self) -> None:
+        solver_iterations = self.solver_iterations
+        self.client.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP, numSolverIterations=solver_iterations, deterministicOverlappingPairs=1)
+        self.client.setGravity(0, 0, -9.81)
+        half = TABLE_SIZE / 2
+        table_shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[half, half, 0.025])
+        table_visual = self.client.createVisualShape(pybullet.GEOM_BOX, halfExtents=[half, half, 0.025], rgbaColor=[0.55, 0.45, 0.35, 1])
+        self.table = self.client.createMultiBody(0, table_shape, table_visual, basePosition=[0, 0, -0.025])
+        floor_shape = self.client.createCollisionShape(pybullet.GEOM_BOX, halfExtents=[2, 2, 0.01])
+        self.floor = self.client.createMultiBody(0, floor_shape, -1, basePosition=[0, 0, FLOOR_Z - 0.01])
+        self.client.changeDynamics(self.table, -1, lateralFriction=0.6)
+        self.objects: dict[int, BodyInfo] = {}
+        self._shapes: dict[str, tuple[int, int]] = {}
+
+    def reset(self) -> None:
+        """Empty the world (a fresh physics state: results do not depend on what ran before)."""
+        self.client.resetSimulation()
+        self._build()
+
+    def close(self) -> None:
+        """Disconnect the client (the world is unusable afterwards)."""
+        if getattr(self, "client", None) is not None:
+            try:
+                self.client.disconnect()
+            except pybullet.error:
+                pass
+            self.client = None  # type: ignore[assignment]
+
+    def __del__(self) -> None:  # a dropped world must not leak its physics server
+        self.close()
+
+    # -- objects -------------------------------------------------------------------------------
+
+    def _shape(self, model: ObjectModel, colour: tuple[float, float, float, float]) -> tuple[int, int]:
+        if model.name not in self._shapes:
+            collision = self.client.createCollisionShape(pybullet.GEOM_MESH, vertices=model.vertices.tolist())
+            visual = self.client.createVisualShape(
+                pybullet.GEOM_MESH, vertices=model.vertices.tolist(), indices=model.faces.ravel().tolist(), rgbaColor=list(colour)
+            )
+            self._shapes[model.name] = (collision, visual)
+        return self._shapes[model.name]
+
+    def add_object(self, model: ObjectModel, position, orientation=(0.0, 0.0, 0.0, 1.0), colour=(0.3, 0.5, 0.8, 1.0)) -> int:
+        """Add ``model`` with its centre of mass at ``position`` (metres) and quaternion xyzw."""
+        collision, visual = self._shape(model, colour)
+        inertia_quat = Rotation.from_matrix(model.inertia_rotation).as_quat().tolist()  # xyzw, as pybullet wants
+        body = self.client.createMultiBody(
+            baseMass=model.mass,
+            baseCollisionShapeIndex=collision,
+            baseVisualShapeIndex=visual,
+            basePosition=list(map(float, position)),
+            baseOrientation=list(map(float, orientation)),
+            baseInertialFramePosition=[0, 0, 0],
+            baseInertialFrameOrientation=inertia_quat,
+        )
+        self.client.changeDynamics(
+            body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=0.8, spinningFriction=0.001, rollingFriction=0.0005
+        )
+        self.objects[body] = BodyInfo(body, model)
+        return body
+
+    def remove_object(self, body: int) -> None:
+        self.client.removeBody(body)
+        self.objects.pop(body, None)
+
+    def pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,), quaternion xyzw (4,)) of a body's centre of mass."""
+        position, orientation = self.client.getBasePositionAndOrientation(body)
+        return np.asarray(position), np.asarray(orientation)
+
+    def set_pose(self, body: int, position, orientation) -> None:
+        self.client.resetBasePositionAndOrientation(body, list(map(float, position)), list(map(float, orientation)))
+        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
+
+    def positions(self) -> dict[int, np.ndarray]:
+        """Centre-of-mass position (3,) of every object body."""
+        return {b: self.pose(b)[0] for b in self.objects}
+
+    def aabb(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.client.getAABB(body)
+        return np.asarray(lo), np.asarray(hi)
+
+    def top_height(self) -> float:
+        """Highest point of any object (metres), 0 with none."""
+        return max((self.aabb(b)[1][2] for b in self.objects), default=0.0)
+
+    # -- stepping ------------------------------------------------------------------------------
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.client.stepSimulation()
+
+    def settle(self, max_steps: int = 720, speed_tolerance: float = 0.01, check_every: int = 24) -> int:
+        """Step until every object moves slower than ``speed_tolerance`` m/s (or ``max_steps``).
+        Returns the steps taken."""
+        steps = 0
+        while steps < max_steps:
+            self.step(check_every)
+            steps += check_every
+            if all(np.linalg.norm(self.client.getBaseVelocity(b)[0]) < speed_tolerance for b in self.objects):
+                break
+        return steps
+
+    def check_state(self) -> None:
+        """Raise SimulationFault for NaN poses or objects sunk into the table."""
+        for body in self.objects:
+            position, _ = self.pose(body)
+            if not np.all(np.isfinite(position)):
+                raise SimulationFault(f"body {body} has a non-finite position {position.tolist()}")
+            lo, hi = self.aabb(body)
+            on_table = abs(position[0]) < TABLE_SIZE / 2 and abs(position[1]) < TABLE_SIZE / 2
+            if on_table and hi[2] < -0.005:
+                raise SimulationFault(f"body {body} fell through the table (top at z = {hi[2]:.3f} m)")
+
+    def off_table(self, body: int) -> bool:
+        """True when a body's centre has left the table top (fallen or outside the workspace)."""
+        position, _ = self.pose(body)
+        return bool(abs(position[0]) > TABLE_SIZE / 2 or abs(position[1]) > TABLE_SIZE / 2 or position[2] < -0.01)
+
+    def contacts(self, body_a: int, body_b: int | None = None) -> list:
+        return self.client.getContactPoints(bodyA=body_a) if body_b is None else self.client.getContactPoints(bodyA=body_a, bodyB=body_b)
+
