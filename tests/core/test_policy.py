@@ -89,3 +89,15 @@ def test_policy_checks_its_components():
 
     with pytest.raises(SelectionError, match="1 probabilities for 3 objects"):
         FactorisedPolicy(WrongLength(), CentroidExecutor()).act(three_objects())
+
+
+def test_fallback_executes_the_next_most_probable_object():
+    obs = three_objects()
+    plain = FactorisedPolicy(FixedSelector([0.2, 0.5, 0.3]), CentroidExecutor(refuse=[1]))
+    assert not plain.act(obs).plan.is_valid
+    policy = FactorisedPolicy(FixedSelector([0.2, 0.5, 0.3]), CentroidExecutor(refuse=[1]), fallback=True)
+    decision = policy.act(obs)
+    assert decision.plan.is_valid and decision.selection.index == 2
+    assert decision.selection.info == {"selected": 1, "fallback": True}
+    nothing = FactorisedPolicy(FixedSelector([0.0, 1.0, 0.0]), CentroidExecutor(refuse=[1]), fallback=True)
+    assert not nothing.act(obs).plan.is_valid  # zero-probability objects are never tried

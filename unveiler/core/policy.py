@@ -31,15 +31,24 @@ class FactorisedPolicy:
     """A selector in front of an executor; both are measured apart.
 
     ``act`` asks the selector for an object and the executor for a push-grasp on it, timing each.
+
+    Args:
+        fallback: when the executor has no valid push-grasp for the selected object, try the
+            other objects in decreasing selection probability (those with probability > 0)
+            and execute the first that has one. The returned selection then carries the
+            executed index, with the selector's own choice in ``info["selected"]`` so that
+            selection error can still be measured on it. Off by default: each component is
+            then measured exactly as it is.
     """
 
-    def __init__(self, selector: Selector, executor: Executor) -> None:
+    def __init__(self, selector: Selector, executor: Executor, fallback: bool = False) -> None:
         if not callable(getattr(selector, "select", None)):
             raise TypeError(f"selector must have a select(obs) method, got {type(selector).__name__}")
         if not callable(getattr(executor, "plan", None)):
             raise TypeError(f"executor must have a plan(obs, index) method, got {type(executor).__name__}")
         self.selector = selector
         self.executor = executor
+        self.fallback = bool(fallback)
 
     def reset(self) -> None:
         """Clear both components' episode state (for those that keep any)."""
@@ -68,8 +77,19 @@ class FactorisedPolicy:
         selection = self._select(obs)
         selected = time.perf_counter()
         plan = self._plan(obs, selection.index)
+        if self.fallback and not plan.is_valid:
+            selection, plan = self._fall_back(obs, selection, plan)
         done = time.perf_counter()
         return Decision(selection=selection, plan=plan, timings=Timings(selector_s=selected - start, executor_s=done - selected))
+
+    def _fall_back(self, obs: Observation, selection: Selection, plan: ExecutionPlan) -> tuple[Selection, ExecutionPlan]:
+        order = [int(i) for i in np.argsort(-selection.probs, kind="stable") if selection.probs[i] > 0 and i != selection.index]
+        for index in order:
+            candidate = self._plan(obs, index)
+            if candidate.is_valid:
+                info = {**selection.info, "selected": selection.index, "fallback": True}
+                return Selection(selection.probs, index, selection.scores, info), candidate
+        return selection, plan
 
     def action_distribution(self, obs: Observation) -> np.ndarray:
         """The marginal pi(a | s) of Eq. 1 over (rotation bin, start pixel).

@@ -38,6 +38,10 @@ DENSITY = 400.0
 """kg/m^3 (a light plastic or cardboard object); masses are clipped to MASS_RANGE."""
 MASS_RANGE = (0.03, 0.4)
 MESH_SUFFIXES = (".obj", ".stl", ".urdf")
+MIN_THICKNESS = 0.025
+"""Thinnest extent in metres an object keeps after rescaling: thinner ones are stretched along
+their thinnest principal axis, so that whichever face they settle on, their top stays above
+the 0.015 m grasp height (flat shards are not graspable by a parallel gripper)."""
 
 
 class ObjectSetError(ValueError):
@@ -72,7 +76,8 @@ class ObjectModel:
 
 def model_from_mesh(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator | None = None, extent: float | None = None) -> ObjectModel:
     """Convex hull of ``mesh``, rescaled so its largest horizontal extent is ``extent`` metres
-    (drawn from TABLETOP_EXTENT with ``rng`` when None; unscaled when both are None)."""
+    (drawn from TABLETOP_EXTENT with ``rng`` when None; unscaled when both are None) and at
+    least MIN_THICKNESS thick when rescaled."""
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) < 4:
         raise ObjectSetError(f"{name}: not a 3-D mesh with at least 4 vertices")
     hull = mesh.convex_hull
@@ -80,10 +85,16 @@ def model_from_mesh(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator |
         raise ObjectSetError(f"{name}: the mesh is flat (its convex hull has no volume)")
     if extent is None and rng is not None:
         extent = float(rng.uniform(*TABLETOP_EXTENT))
-    if extent is not None:
-        hull = hull.copy()
-        hull.apply_scale(extent / float(max(hull.extents[:2])))
     hull = hull.copy()
+    if extent is not None:
+        hull.apply_scale(extent / float(max(hull.extents[:2])))
+        centred = hull.vertices - hull.vertices.mean(axis=0)
+        axes = np.linalg.svd(centred, full_matrices=False)[2]  # principal directions, rows
+        spans = np.ptp(centred @ axes.T, axis=0)
+        if spans[-1] < MIN_THICKNESS:
+            stretch = np.eye(4)
+            stretch[:3, :3] = np.eye(3) + (MIN_THICKNESS / spans[-1] - 1.0) * np.outer(axes[-1], axes[-1])
+            hull.apply_transform(stretch)
     hull.apply_translation(-hull.center_mass)
     volume = float(hull.volume)
     mass = float(np.clip(DENSITY * volume, *MASS_RANGE))

@@ -40,6 +40,9 @@ from unveiler.sim.world import World
 
 OCCLUSION_LEVELS = ("none", "partial", "full")
 CASE_SCHEMA = 1
+MIN_TOP_HEIGHT = 0.025
+"""Objects whose top is lower than this (metres) after settling are removed: with fingertips at
+the 0.015 m grasp height, a parallel gripper cannot hold them."""
 
 
 class SceneError(RuntimeError):
@@ -109,7 +112,8 @@ class SceneCase:
         target: index of the target in ``objects``.
         target_reference: (h, w) float32 top-down heights (metres) of the target alone.
         visible_fraction: the target's measured visible fraction when built.
-        spec: the spec it was built for (as a dict) and ``seed``, ``attempts``: its provenance.
+        spec: the spec it was built for (as a dict) and ``seed``, ``attempts``, ``rejections``
+            (why earlier attempts were rejected): its provenance.
     """
 
     objects: tuple[PlacedObject, ...]
@@ -119,12 +123,14 @@ class SceneCase:
     spec: dict[str, Any] = field(default_factory=dict)
     seed: int | None = None
     attempts: int = 1
+    rejections: dict[str, int] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "schema": CASE_SCHEMA,
             "seed": self.seed,
             "attempts": self.attempts,
+            "rejections": self.rejections,
             "spec": self.spec,
             "target": self.target,
             "visible_fraction": self.visible_fraction,
@@ -141,7 +147,7 @@ class SceneCase:
             target = int(data["target"])
             if not 0 <= target < len(objects):
                 raise SceneError(f"{where}: target {target} is not one of the {len(objects)} objects")
-            return cls(objects, target, np.asarray(data["target_reference"], dtype=np.float32), float(data["visible_fraction"]), data.get("spec", {}), data.get("seed"), int(data.get("attempts", 1)))
+            return cls(objects, target, np.asarray(data["target_reference"], dtype=np.float32), float(data["visible_fraction"]), data.get("spec", {}), data.get("seed"), int(data.get("attempts", 1)), dict(data.get("rejections", {})))
         except (KeyError, TypeError, ValueError) as exc:
             raise SceneError(f"{where}: malformed case ({type(exc).__name__}: {exc})") from None
 
@@ -218,18 +224,21 @@ def generate_scene(spec: SceneSpec, seed: int, workspace: Workspace | None = Non
     top = (cameras or default_cameras())[0]
     object_set = spec.resolve_set()
     world = World()
+    rejections: dict[str, int] = {}
     try:
         for attempt in range(spec.max_attempts):
             case = _attempt(world, spec, object_set, np.random.default_rng([seed, attempt]), workspace, top)
-            if case is not None:
-                return SceneCase(case.objects, case.target, case.target_reference, case.visible_fraction, spec.to_dict(), seed, attempt + 1)
+            if isinstance(case, SceneCase):
+                return SceneCase(case.objects, case.target, case.target_reference, case.visible_fraction, spec.to_dict(), seed, attempt + 1, rejections)
+            rejections[case] = rejections.get(case, 0) + 1
             world.reset()
     finally:
         world.close()
-    raise SceneError(f"no scene met {spec.occlusion!r} occlusion with {spec.n_objects} objects in {spec.max_attempts} attempts (seed {seed})")
+    raise SceneError(f"no scene met {spec.occlusion!r} occlusion with {spec.n_objects} objects in {spec.max_attempts} attempts (seed {seed}; rejected: {rejections})")
 
 
-def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.random.Generator, workspace: Workspace, top: SimCamera) -> SceneCase | None:
+def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.random.Generator, workspace: Workspace, top: SimCamera) -> SceneCase | str:
+    """One try: the scene, or the reason it was rejected."""
     lo, hi = spec.n_objects
     n = int(rng.integers(lo, hi + 1))
     models = object_set.sample(rng, n)
@@ -237,7 +246,7 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
     if spec.occlusion == "full":
         order = np.argsort(radii)
         if radii[order[-1]] < 1.15 * radii[order[0]]:
-            return None  # no model is large enough to cover the target
+            return "no_cover_large_enough"
         target_i, cover_i = int(order[0]), int(order[-1])
     else:
         target_i, cover_i = 0, None
@@ -250,11 +259,10 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
     footprint = alone.labels == target_body
     footprint_px = int(footprint.sum())
     if footprint_px < 4:
-        return None
+        return "target_not_visible_alone"
     r0, c0, r1, c1 = mask_bboxes(footprint)[0]
     reference = np.pad(np.where(footprint, alone.heightmap, 0.0)[r0:r1, c0:c1], 2).astype(np.float32)
     target_xy = world.pose(target_body)[0][:2]
-    target_top = world.aabb(target_body)[1][2]
 
     placed: list[tuple[np.ndarray, float]] = [(target_xy, radii[target_i])]
     others = [i for i in range(n) if i != target_i]
@@ -263,15 +271,8 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
         occluders = [cover_i]
     elif spec.occlusion == "partial":
         occluders = others[: int(rng.integers(1, min(2, len(others)) + 1))]
-    for i in occluders:
-        model = models[i]
-        if i == cover_i:
-            xy = target_xy + rng.normal(0, 0.003, size=2)
-        else:
-            angle = rng.uniform(0, 2 * math.pi)
-            xy = target_xy + (radii[target_i] * rng.uniform(0.4, 1.0) + 0.3 * radii[i]) * np.array([math.cos(angle), math.sin(angle)])
-        world.add_object(model, (*xy, target_top + _rest_height(model) + 0.005), _yaw_quaternion(rng), _palette(i))
-        placed.append((xy, radii[i]))
+    # The packed neighbours go first, so that occluders dropped afterwards rest across the target
+    # and its neighbours (as in a real pile) instead of sliding off a lone target.
     for i in (j for j in others if j not in occluders):
         xy = _free_spot(rng, placed, radii[i], target_xy, spec.spread)
         height = _rest_height(models[i]) if xy is not None else world.top_height() + _rest_height(models[i]) + 0.01
@@ -280,19 +281,34 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
         world.add_object(models[i], (*xy, height), _yaw_quaternion(rng), _palette(i))
         placed.append((xy, radii[i]))
         world.step(24)
+    world.settle(max_steps=480)
+    target_xy = world.pose(target_body)[0][:2]
+    target_top = world.aabb(target_body)[1][2]
+    for i in occluders:
+        model = models[i]
+        if i == cover_i:
+            xy = target_xy + rng.normal(0, 0.003, size=2)
+        else:
+            angle = rng.uniform(0, 2 * math.pi)
+            xy = target_xy + (radii[target_i] * rng.uniform(0.3, 0.9) + 0.3 * radii[i]) * np.array([math.cos(angle), math.sin(angle)])
+        world.add_object(model, (*xy, max(target_top, world.top_height()) + _rest_height(model) + 0.003), _yaw_quaternion(rng), _palette(i))
+        world.step(24)
     world.settle(max_steps=960)
 
+    # Like the authors' generator, drop objects that fell off the table or lie too flat for the
+    # parallel gripper (top below MIN_TOP_HEIGHT), and give up if that takes the target.
     bodies = list(world.objects)
-    for body in [b for b in bodies if world.off_table(b)]:
+    for body in [b for b in bodies if world.off_table(b) or world.aabb(b)[1][2] < MIN_TOP_HEIGHT]:
         if body == target_body:
-            return None
+            return "target_off_table_or_flat"
         world.remove_object(body)
+    world.settle(max_steps=240)
     if len(world.objects) < lo:
-        return None
+        return "too_few_objects_left"
     fused = render_heightmap(world, [top], workspace)
     v = visible_fraction(fused.labels, target_body, footprint_px)
     if not occlusion_holds(spec.occlusion, v):
-        return None
+        return f"visible_fraction_{'high' if v > 0.5 else 'low'}"
     objects = []
     target_index = 0
     for body, info in world.objects.items():

@@ -103,7 +103,7 @@ class World:
             baseInertialFrameOrientation=inertia_quat,
         )
         self.client.changeDynamics(
-            body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=0.8, spinningFriction=0.001, rollingFriction=0.0005
+            body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.001
         )
         self.objects[body] = BodyInfo(body, model)
         return body

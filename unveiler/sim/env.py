@@ -1,0 +1,234 @@
+"""``ClutterEnv``: the retrieval task as a gymnasium environment (DESIGN section 5).
+
+``reset(seed=, options=)`` builds (or loads) a scene and returns the first observation;
+``step(action)`` runs one push-grasp. ``info["observation"]`` is the typed
+:class:`~unveiler.core.types.Observation`, ``info["acceptable"]`` the oracle's acceptable next
+removals as mask indices, ``info["outcome"]`` the step's :class:`~unveiler.core.types.Outcome`.
+
+Outcomes: the target lifted alone is ``TARGET_RETRIEVED``; another object lifted alone is
+``OBSTACLE_REMOVED`` when the oracle counted it among the acceptable removals before the step,
+else ``WRONG_OBJECT_REMOVED`` (a removal that did not bring the target closer); the rest
+follow the primitive (``COLLISION``, ``GRASP_MISSED``, ``MULTI_OBJECT_GRASP``, ``SLIPPED``).
+The episode ends on the target retrieved, the target lost (off the table), or a simulator
+fault (``SIM_FAULT``: NaN poses, objects through the table); it is truncated at ``max_steps``.
+Reward: 1 for the retrieval, 0 otherwise (training code shapes its own).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from unveiler.core.geometry import GripperSpec, Workspace
+from unveiler.core.runner import DEFAULT_MAX_STEPS
+from unveiler.core.types import Observation, Outcome, PushGrasp
+from unveiler.perception import target_crop
+from unveiler.sim.cameras import SimCamera, default_cameras
+from unveiler.sim.gripper import Gripper
+from unveiler.sim.observe import MaskDegradation, observation_from_world, render_heightmap
+from unveiler.sim.oracle import Oracle, OracleLabels
+from unveiler.sim.primitive import execute_push_grasp
+from unveiler.sim.scenes import SceneCase, SceneSpec, generate_scene, instantiate
+from unveiler.sim.world import SimulationFault, World
+
+MAX_OBJECTS = 24
+"""Mask slots of the gymnasium observation (scenes hold at most 20 objects; splits add some)."""
+REFERENCE_SIZE = 64
+_STATUS_OUTCOME = {
+    "collision": Outcome.COLLISION,
+    "missed": Outcome.GRASP_MISSED,
+    "multi": Outcome.MULTI_OBJECT_GRASP,
+    "slipped": Outcome.SLIPPED,
+}
+
+
+class ClutterEnv(gym.Env):
+    """Target retrieval from clutter in PyBullet.
+
+    Args:
+        scene: the :class:`SceneSpec` scenes are built from when reset gets no case.
+        max_steps: truncation limit (the evaluation cap; DESIGN default 15).
+        degradation: optional segmentation errors (the paper's mismatch).
+        cameras: the RGB-D rig (default: top and front, 256 x 256).
+        gui: open the PyBullet GUI.
+        object_set: the :class:`~unveiler.sim.objects.ObjectSet` for names outside the embedded library.
+
+    ``reset(options={"case": SceneCase | path})`` replays a case file; ``options={"scene": SceneSpec}``
+    overrides the spec for that episode.
+    """
+
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(
+        self,
+        scene: SceneSpec | None = None,
+        max_steps: int = DEFAULT_MAX_STEPS,
+        degradation: MaskDegradation | None = None,
+        cameras: tuple[SimCamera, ...] | None = None,
+        gui: bool = False,
+        object_set=None,
+        gripper: GripperSpec | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__()
+        self.scene_spec = scene or SceneSpec()
+        self.max_steps = int(max_steps)
+        self.degradation = degradation
+        self.cameras = cameras or default_cameras()
+        self.object_set = object_set
+        self.gripper_spec = gripper or GripperSpec()
+        self.render_mode = render_mode
+        self.workspace = Workspace()
+        h, w = self.workspace.shape
+        self.world = World(gui=gui)
+        self.gripper = Gripper(self.world)
+        self.oracle = Oracle(self.gripper_spec)
+        self.observation_space = spaces.Dict(
+            {
+                "heightmap": spaces.Box(0.0, float(self.workspace.bounds[2, 1]), (h, w), np.float32),
+                "masks": spaces.MultiBinary((MAX_OBJECTS, h, w)),
+                "n_objects": spaces.Discrete(MAX_OBJECTS + 1),
+                "target_index": spaces.Discrete(MAX_OBJECTS + 1),  # MAX_OBJECTS: not visible
+                "target_reference": spaces.Box(0.0, float(self.workspace.bounds[2, 1]), (REFERENCE_SIZE, REFERENCE_SIZE), np.float32),
+                "target_prior": spaces.Box(0.0, float(max(h, w)), (2,), np.float32),
+            }
+        )
+        b = self.workspace.bounds
+        self.action_space = spaces.Box(
+            low=np.array([b[0, 0], b[1, 0], 0.0, self.gripper_spec.aperture_min], dtype=np.float32),
+            high=np.array([b[0, 1], b[1, 1], 2 * math.pi, self.gripper_spec.aperture_max], dtype=np.float32),
+            dtype=np.float32,
+        )
+        self.case: SceneCase | None = None
+        self._obs: Observation | None = None
+        self._groups: list[tuple[int, ...]] = []
+        self._labels: OracleLabels | None = None
+
+    # -- gymnasium API -------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        case = options.get("case")
+        if isinstance(case, (str, os.PathLike)):
+            case = SceneCase.load(case)
+        if case is None:
+            spec = options.get("scene", self.scene_spec)
+            scene_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
+            case = generate_scene(spec, scene_seed, self.workspace, self.cameras)
+        self.case = case
+        self.world.reset()
+        self.gripper = Gripper(self.world)
+        self.bodies = instantiate(self.world, case, self.object_set)
+        self.target_body = self.bodies[case.target]
+        self.steps = 0
+        self._mask_rng = np.random.default_rng([case.seed or 0, 99])
+        self._observe()
+        return self._gym_obs(), self._info()
+
+    def step(self, action):
+        if self.case is None:
+            raise RuntimeError("call reset() before step()")
+        grasp = action if isinstance(action, PushGrasp) else PushGrasp.from_array(np.asarray(action, dtype=np.float64), self.workspace)
+        acceptable_before = set(self._labels.acceptable) if self._labels else set()
+        self.steps += 1
+        extra: dict[str, Any] = {}
+        try:
+            result = execute_push_grasp(self.world, self.gripper, grasp, self.gripper_spec)
+            self.world.check_state()
+        except (SimulationFault, ArithmeticError) as exc:
+            return self._gym_obs(), 0.0, True, False, self._info(Outcome.SIM_FAULT, {"error": f"{type(exc).__name__}: {exc}"})
+        if result.status == "grasped":
+            if result.grasped == self.target_body:
+                outcome = Outcome.TARGET_RETRIEVED
+            elif result.grasped in acceptable_before:
+                outcome = Outcome.OBSTACLE_REMOVED
+            else:
+                outcome = Outcome.WRONG_OBJECT_REMOVED
+            extra["grasped_body"] = result.grasped
+            extra["grasped_mask"] = next((i for i, g in enumerate(self._groups) if result.grasped in g), None)
+        else:
+            outcome = _STATUS_OUTCOME[result.status]
+        extra["moved"] = {str(b): round(d, 4) for b, d in result.moved.items()}
+        if result.contact_bodies:
+            extra["contact_bodies"] = list(result.contact_bodies)
+        terminated = outcome is Outcome.TARGET_RETRIEVED
+        if not terminated and self.world.off_table(self.target_body):
+            outcome, terminated = Outcome.TARGET_LOST, True
+        if not terminated:
+            self._observe()
+            if self._obs is None:
+                outcome, terminated = Outcome.SIM_FAULT, True
+                extra["error"] = "no object visible"
+        truncated = not terminated and self.steps >= self.max_steps
+        reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
+        return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
+
+    def render(self):
+        """The top camera's colour image (H, W, 3) uint8."""
+        return self.cameras[0].render(self.world)[1]
+
+    def close(self) -> None:
+        self.world.close()
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _observe(self) -> None:
+        fused = render_heightmap(self.world, self.cameras, self.workspace)
+        position = self.world.pose(self.target_body)[0][:2]
+        h, w = self.workspace.shape
+        r, c = np.clip(self.workspace.world_to_pixel(position), 0, [h - 1, w - 1])
+        self._obs, self._groups = observation_from_world(
+            fused, self.target_body, self.case.target_reference, (float(r), float(c)), self.workspace, self.degradation, self._mask_rng
+        )
+        self._labels = self.oracle.label(self.world, self.target_body)
+
+    def oracle_labels(self) -> OracleLabels | None:
+        """The oracle's labels for the current state (privileged: for the oracle selector and evaluation)."""
+        return self._labels
+
+    def acceptable_masks(self) -> list[int]:
+        """The oracle's acceptable removals as mask indices of the current observation, best first."""
+        if self._labels is None or self._obs is None:
+            return []
+        order = []
+        for body in self._labels.acceptable:
+            for i, group in enumerate(self._groups):
+                if body in group and i not in order:
+                    order.append(i)
+        return order
+
+    def _info(self, outcome: Outcome | None = None, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+        info: dict[str, Any] = {"observation": self._obs, "acceptable": self.acceptable_masks(), "step": self.steps}
+        if self._labels is not None:
+            info["removals_needed"] = self._labels.total_removals
+        if outcome is not None:
+            info["outcome"] = outcome
+        info.update(extra or {})
+        return info
+
+    def _gym_obs(self) -> dict[str, np.ndarray]:
+        h, w = self.workspace.shape
+        obs = self._obs
+        masks = np.zeros((MAX_OBJECTS, h, w), dtype=np.int8)
+        if obs is None:
+            return {
+                "heightmap": np.zeros((h, w), np.float32), "masks": masks, "n_objects": 0, "target_index": MAX_OBJECTS,
+                "target_reference": np.zeros((REFERENCE_SIZE, REFERENCE_SIZE), np.float32), "target_prior": np.zeros(2, np.float32),
+            }
+        n = min(obs.n_objects, MAX_OBJECTS)
+        masks[:n] = obs.masks[:n]
+        target = obs.target_index if obs.target_index is not None and obs.target_index < MAX_OBJECTS else MAX_OBJECTS
+        return {
+            "heightmap": np.clip(obs.heightmap, 0.0, self.workspace.bounds[2, 1]).astype(np.float32),
+            "masks": masks,
+            "n_objects": n,
+            "target_index": target,
+            "target_reference": np.clip(target_crop(obs.target_reference, REFERENCE_SIZE), 0.0, self.workspace.bounds[2, 1]),
+            "target_prior": np.asarray(obs.target_prior_px, dtype=np.float32),
+        }
