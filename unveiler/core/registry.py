@@ -20,6 +20,8 @@ F = TypeVar("F", bound=Factory)
 _SELECTORS: dict[str, Factory] = {}
 _EXECUTORS: dict[str, Factory] = {}
 _BUILTIN_PACKAGES = ("unveiler.selectors", "unveiler.executors")
+_LAZY_SELECTORS = {"oracle": "unveiler.sim.oracle_selector:OracleSelector"}
+"""Components that import heavy packages (the simulator): loaded only when asked for by name."""
 
 
 class UnknownComponentError(KeyError):
@@ -60,6 +62,9 @@ def register_executor(name: str) -> Callable[[F], F]:
 
 def _make(table: dict[str, Factory], kind: str, name: str, config: dict[str, Any]) -> Any:
     _load_builtins()
+    if kind == "selector" and name in _LAZY_SELECTORS and name not in table:
+        module, _, attribute = _LAZY_SELECTORS[name].partition(":")
+        table[name] = getattr(importlib.import_module(module), attribute)
     try:
         factory = table[name]
     except (KeyError, TypeError):
@@ -86,7 +91,7 @@ def make_executor(name: str, **config: Any) -> Executor:
 def available_selectors() -> list[str]:
     """Sorted names ``make_selector`` accepts."""
     _load_builtins()
-    return sorted(_SELECTORS)
+    return sorted(set(_SELECTORS) | set(_LAZY_SELECTORS))
 
 
 def available_executors() -> list[str]:

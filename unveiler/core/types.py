@@ -194,6 +194,20 @@ class Observation:
         object.__setattr__(self, "bounds", workspace.bounds)
         object.__setattr__(self, "_workspace", workspace)
 
+    def __eq__(self, other: object) -> bool:
+        """Value equality (arrays compared element-wise): two renders of the same state are equal."""
+        if not isinstance(other, Observation):
+            return NotImplemented
+        arrays = ("heightmap", "masks", "target_reference", "bounds")
+        return (
+            all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
+            and (self.color is None) == (other.color is None)
+            and (self.color is None or np.array_equal(self.color, other.color))
+            and (self.target_prior_px, self.target_index, self.pixel_size) == (other.target_prior_px, other.target_index, other.pixel_size)
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # mutable-looking value type: not hashable
+
     @property
     def n_objects(self) -> int:
         """Number of visible objects N."""

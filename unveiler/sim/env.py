@@ -229,6 +229,6 @@ class ClutterEnv(gym.Env):
             "masks": masks,
             "n_objects": n,
             "target_index": target,
-            "target_reference": np.clip(target_crop(obs.target_reference, REFERENCE_SIZE), 0.0, self.workspace.bounds[2, 1]),
+            "target_reference": np.clip(target_crop(obs.target_reference, REFERENCE_SIZE), 0.0, self.workspace.bounds[2, 1]).astype(np.float32),
             "target_prior": np.asarray(obs.target_prior_px, dtype=np.float32),
         }

@@ -88,13 +88,7 @@ def model_from_mesh(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator |
     hull = hull.copy()
     if extent is not None:
         hull.apply_scale(extent / float(max(hull.extents[:2])))
-        centred = hull.vertices - hull.vertices.mean(axis=0)
-        axes = np.linalg.svd(centred, full_matrices=False)[2]  # principal directions, rows
-        spans = np.ptp(centred @ axes.T, axis=0)
-        if spans[-1] < MIN_THICKNESS:
-            stretch = np.eye(4)
-            stretch[:3, :3] = np.eye(3) + (MIN_THICKNESS / spans[-1] - 1.0) * np.outer(axes[-1], axes[-1])
-            hull.apply_transform(stretch)
+        _thicken(hull)
     hull.apply_translation(-hull.center_mass)
     volume = float(hull.volume)
     mass = float(np.clip(DENSITY * volume, *MASS_RANGE))
@@ -103,6 +97,20 @@ def model_from_mesh(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator |
     if np.linalg.det(axes) < 0:
         axes[:, 0] = -axes[:, 0]
     return ObjectModel(name, np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int32), mass, moments, axes)
+
+
+def _thicken(hull: trimesh.Trimesh) -> None:
+    """Stretch ``hull`` in place along each thin direction (principal and coordinate axes)
+    until its width there is at least MIN_THICKNESS."""
+    for _ in range(2):
+        centred = hull.vertices - hull.vertices.mean(axis=0)
+        directions = np.vstack([np.linalg.svd(centred, full_matrices=False)[2], np.eye(3)])
+        for direction in directions:
+            span = float(np.ptp(hull.vertices @ direction))
+            if span < MIN_THICKNESS:
+                stretch = np.eye(4)
+                stretch[:3, :3] = np.eye(3) + (MIN_THICKNESS / span - 1.0) * np.outer(direction, direction)
+                hull.apply_transform(stretch)
 
 
 def procedural_model(kind: str, index: int) -> ObjectModel:

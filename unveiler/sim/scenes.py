@@ -134,7 +134,7 @@ class SceneCase:
             "spec": self.spec,
             "target": self.target,
             "visible_fraction": self.visible_fraction,
-            "target_reference": np.round(self.target_reference.astype(np.float64), 6).tolist(),
+            "target_reference": self.target_reference.astype(np.float64).tolist(),  # float32 -> exact decimal
             "objects": [{"name": o.name, "position": list(o.position), "orientation": list(o.orientation)} for o in self.objects],
         }
 

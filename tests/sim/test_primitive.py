@@ -1,0 +1,52 @@
+import pytest
+import trimesh
+
+from unveiler.core import GripperSpec, PushGrasp
+from unveiler.sim.gripper import Gripper
+from unveiler.sim.objects import model_from_mesh
+from unveiler.sim.primitive import execute_push_grasp
+from unveiler.sim.world import World
+
+pytestmark = pytest.mark.sim
+SPEC = GripperSpec()
+CUBE = model_from_mesh("cube", trimesh.creation.box((0.03, 0.03, 0.04)))
+TOWER = model_from_mesh("tower", trimesh.creation.box((0.04, 0.04, 0.10)))
+
+
+@pytest.fixture
+def world():
+    w = World()
+    yield w
+    w.close()
+
+
+def test_a_lone_object_is_retrieved(world):
+    cube = world.add_object(CUBE, (0.05, 0.05, 0.021))
+    world.settle()
+    result = execute_push_grasp(world, Gripper(world), PushGrasp((-0.07, 0.05), 0.0, 0.06), SPEC)
+    assert result.status == "grasped" and result.grasped == cube
+    assert cube not in world.objects  # a held object leaves the scene
+
+
+def test_descending_onto_an_object_is_a_collision(world):
+    tower = world.add_object(TOWER, (0.0, 0.0, 0.051))
+    world.settle()
+    result = execute_push_grasp(world, Gripper(world), PushGrasp((0.0, 0.0), 0.0, 0.05), SPEC)
+    assert result.status == "collision" and result.contact_bodies == (tower,)
+    assert tower in world.objects
+
+
+def test_two_objects_between_the_fingers_are_a_multi_object_grasp(world):
+    a = world.add_object(CUBE, (0.0, 0.016, 0.021))
+    b = world.add_object(CUBE, (0.0, -0.016, 0.021))
+    world.settle()
+    result = execute_push_grasp(world, Gripper(world), PushGrasp((-0.10, 0.0), 0.0, 0.09), SPEC)
+    assert result.status == "multi" and set(result.lifted) == {a, b}
+    assert {a, b} <= set(world.objects)
+
+
+def test_an_empty_push_misses(world):
+    world.add_object(CUBE, (0.05, 0.05, 0.021))
+    world.settle()
+    result = execute_push_grasp(world, Gripper(world), PushGrasp((-0.07, -0.10), 0.0, 0.06), SPEC)
+    assert result.status == "missed" and result.moved == {}

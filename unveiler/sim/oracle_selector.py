@@ -1,0 +1,49 @@
+"""The ``oracle`` selector: the environment's ground-truth answer (privileged).
+
+It reads the oracle's ranked acceptable removals from the :class:`ClutterEnv` it is built with,
+so it only works on that environment's current observation. It measures the executor's error
+on its own (eps_exec: the executor's failures given an acceptable object) and is the stronger
+demonstration teacher.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from unveiler.core.types import Observation, Selection
+
+
+class OracleSelector:
+    """Removes the oracle's best-ranked acceptable object.
+
+    ``probs`` spread over the acceptable masks in proportion to exp(-removals still needed),
+    zero elsewhere; ``index`` is the best ranked. When no acceptable object is visible (the
+    oracle's choice lies under a segmentation error) it falls back to the target when visible,
+    else to the largest mask, and says so in ``info["rule"]``.
+    """
+
+    privileged = True
+
+    def __init__(self, env) -> None:
+        if not callable(getattr(env, "acceptable_masks", None)):
+            raise TypeError(f"the oracle selector needs a ClutterEnv (with acceptable_masks()), got {type(env).__name__}")
+        self.env = env
+
+    def select(self, obs: Observation) -> Selection:
+        current = getattr(self.env, "_obs", None)
+        if obs is not current:
+            raise ValueError("the oracle selector only answers for its environment's current observation")
+        ranked = self.env.acceptable_masks()
+        n = obs.n_objects
+        if not ranked:
+            index = obs.target_index if obs.target_index is not None else int(np.argmax(obs.masks.reshape(n, -1).sum(axis=1)))
+            probs = np.zeros(n)
+            probs[index] = 1.0
+            return Selection(probs, index, info={"rule": "fallback_no_acceptable_visible", "privileged": True})
+        labels = self.env.oracle_labels()
+        groups = self.env._groups
+        needed = np.array([min(labels.removals_needed.get(b, 99) for b in groups[i]) for i in ranked], dtype=np.float64)
+        weights = np.exp(-(needed - needed.min()))
+        probs = np.zeros(n)
+        probs[ranked] = weights / weights.sum()
+        return Selection(probs, ranked[0], info={"rule": "oracle", "privileged": True, "acceptable": list(ranked)})
