@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/unveiler demo --seed 0 --objects 10 --image demo-decision.png
+	$(BIN)/unveiler demo --episodes 6 --out runs/demo
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -26,4 +26,4 @@ bench: $(STAMP)
 	$(BIN)/python -m pytest -q benchmarks --benchmark-only --benchmark-columns=min,median,mean,max,rounds
 
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache .benchmarks demo-decision.png
+	rm -rf $(VENV) build *.egg-info .pytest_cache .benchmarks runs

@@ -4,23 +4,24 @@ import sys
 from pathlib import Path
 
 import cv2
+import pytest
 
 from unveiler.cli import main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
 
-def test_demo_prints_a_decision(capsys, tmp_path):
+def test_decide_prints_a_decision(capsys, tmp_path):
     image = tmp_path / "out" / "decision.png"
-    assert main(["demo", "--seed", "1", "--objects", "12", "--image", str(image)]) == 0
+    assert main(["decide", "--seed", "1", "--objects", "12", "--image", str(image)]) == 0
     out = capsys.readouterr().out
     assert "Selector 'heuristic': remove object" in out
     assert re.search(r"push-grasp at \([+-]\d\.\d{3}, [+-]\d\.\d{3}\) m, angle [\d.]+ deg \(bin \d+\), aperture [\d.]+ mm", out)
     assert cv2.imread(str(image)).shape == (600, 600, 3)
 
 
-def test_demo_with_hidden_target_and_options(capsys):
-    assert main(["demo", "--hidden", "--seed", "2", "--selector", "proximity", "--executor", "analytic", "--executor-opt", "variant=sample"]) == 0
+def test_decide_with_hidden_target_and_options(capsys):
+    assert main(["decide", "--hidden", "--seed", "2", "--selector", "proximity", "--executor", "analytic", "--executor-opt", "variant=sample"]) == 0
     out = capsys.readouterr().out
     assert "target hidden" in out and "Selector 'proximity'" in out
 
@@ -32,7 +33,7 @@ def test_components_lists_the_registry(capsys):
 
 
 def test_console_script_runs():
-    result = subprocess.run([sys.executable, "-m", "unveiler.cli", "demo", "--objects", "6"], capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "unveiler.cli", "decide", "--objects", "6"], capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     assert "Executor 'analytic'" in result.stdout
 
@@ -43,3 +44,11 @@ def test_readme_example_runs_as_written():
     result = subprocess.run([sys.executable, "-c", blocks[0]], capture_output=True, text=True, cwd=README.parent)
     assert result.returncode == 0, result.stderr
     assert "remove object" in result.stdout
+
+
+@pytest.mark.sim
+def test_demo_runs_simulated_episodes(capsys, tmp_path):
+    assert main(["demo", "--episodes", "2", "--max-steps", "4", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "episode 0 [2-6-partial" in out and "| heuristic+analytic | 2-6-full |" in out
+    assert (tmp_path / "episode-0.json").exists() and list((tmp_path / "episode-0").glob("step-*.png"))

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
+import time
 from pathlib import Path
 from typing import Sequence
 
@@ -25,7 +27,14 @@ def _parse_config(pairs: Sequence[str], flag: str) -> dict:
     return config
 
 
-def demo(args: argparse.Namespace) -> int:
+def shipped_cases() -> Path:
+    """The folder of evaluation case files that ships with the package."""
+    from importlib import resources
+
+    return Path(str(resources.files("unveiler.assets") / "cases"))
+
+
+def decide(args: argparse.Namespace) -> int:
     """Build a synthetic cluttered scene, ask the policy for a decision and print it."""
     from unveiler import FactorisedPolicy, make_executor, make_selector
     from unveiler.core.seeding import make_rng
@@ -54,15 +63,95 @@ def demo(args: argparse.Namespace) -> int:
         )
     print(f"Timings: selector {decision.timings.selector_s * 1000:.1f} ms, executor {decision.timings.executor_s * 1000:.1f} ms")
     if args.image:
-        import cv2
+        _write_overlay(Path(args.image), obs, decision)
+        print(f"Overlay written to {args.image} (target red, chosen object green, push arrow and fingers)")
+    return 0
 
-        from unveiler.overlay import decision_overlay
 
-        path = Path(args.image)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if not cv2.imwrite(str(path), decision_overlay(obs, decision)):
-            raise SystemExit(f"could not write the image {path}")
-        print(f"Overlay written to {path} (target red, chosen object green, push arrow and fingers)")
+def _write_overlay(path: Path, obs, decision) -> None:
+    import cv2
+
+    from unveiler.overlay import decision_overlay
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), decision_overlay(obs, decision)):
+        raise SystemExit(f"could not write the image {path}")
+
+
+def demo(args: argparse.Namespace) -> int:
+    """Simulated retrievals: a few episodes on shipped unseen-object cases at mixed densities."""
+    from unveiler.eval.conditions import GRID
+    from unveiler.eval.metrics import summarise
+    from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_job
+    from unveiler.eval.tables import markdown_table
+
+    out = Path(args.out)
+    policy = PolicySpec(args.selector, args.executor, fallback=not args.no_fallback)
+    rows, start = [], time.perf_counter()
+    for k in range(args.episodes):
+        condition = GRID[k % len(GRID)]
+        case = case_files(Path(args.cases) / condition.name)[k // len(GRID)]
+        job = Job(policy, case, out / f"episode-{k}.json", args.max_steps, {"condition": condition.name})
+        frames = out / f"episode-{k}"
+
+        def draw(obs, decision, step, frames=frames):
+            _write_overlay(frames / f"step-{step.step:02d}.png", obs, decision)
+
+        record = run_job(job, on_step=draw)
+        outcomes = " ".join(s.outcome.value for s in record.steps)
+        print(f"episode {k} [{condition.name}, {case.name}]: {'retrieved' if record.success else 'not retrieved'} in {record.n_steps} steps: {outcomes}")
+        rows.append((policy.label, condition.name, summarise([record])))
+    print()
+    print(markdown_table(rows))
+    print(f"{args.episodes} episodes in {time.perf_counter() - start:.0f} s; records and step images in {out}/")
+    return 0
+
+
+def make_cases(args: argparse.Namespace) -> int:
+    """Generate the evaluation case files of the grid."""
+    from unveiler.eval.cases import generate_grid_cases
+
+    rates = generate_grid_cases(args.out, args.per_condition, object_set=args.object_set, workers=args.workers)
+    for name, rate in sorted(rates.items()):
+        print(f"{name}: acceptance rate {rate:.2f} (scenes accepted / attempts)")
+    return 0
+
+
+def baselines(args: argparse.Namespace) -> int:
+    """Run policies on the grid's shipped cases and write a table (markdown + JSON)."""
+    from unveiler.eval.conditions import GRID, Condition
+    from unveiler.eval.metrics import summarise
+    from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_jobs
+    from unveiler.eval.tables import markdown_table, write_results
+    from unveiler.core.records import write_text_atomic
+
+    conditions = [Condition.parse(c) for c in args.conditions] if args.conditions else list(GRID)
+    policies = [PolicySpec.parse(p, fallback=not args.no_fallback) for p in args.policies]
+    out = Path(args.out)
+    jobs = []
+    for policy in policies:
+        for condition in conditions:
+            for case in case_files(Path(args.cases) / condition.name)[: args.episodes]:
+                jobs.append(Job(policy, case, out / "episodes" / policy.label / condition.name / f"{case.stem}.json", args.max_steps, {"condition": condition.name}))
+    start = time.perf_counter()
+    records = run_jobs(jobs, workers=args.workers)
+    wall = time.perf_counter() - start
+    rows = []
+    for policy in policies:
+        for condition in conditions:
+            group = [r for r in records if r.info.get("policy") == policy.label and r.info.get("condition") == condition.name]
+            rows.append((policy.label, condition.name, summarise(group)))
+    command = "unveiler baselines " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    table = markdown_table(rows)
+    meta = {"command": command, "max_steps": args.max_steps, "fallback": not args.no_fallback, "wall_s_this_run": round(wall, 1)}
+    write_results(out / "results.json", rows, meta)
+    report = (
+        f"# Simulated baselines\n\nProduced by `{command}` on the shipped unseen-object cases "
+        f"(`{args.cases}`), step cap {args.max_steps}, executor fallback {'on' if not args.no_fallback else 'off'}.\n\n{table}"
+    )
+    write_text_atomic(out / "report.md", report)
+    print(table)
+    print(f"Report: {out / 'report.md'}")
     return 0
 
 
@@ -78,7 +167,8 @@ def components(_: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="unveiler", description="Target retrieval from dense clutter.")
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("demo", help="one decision on a synthetic scene")
+
+    p = sub.add_parser("decide", help="one decision on a synthetic (numpy-rendered) scene")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--objects", type=int, default=10, help="objects in the scene (default 10)")
     p.add_argument("--hidden", action="store_true", help="cover the target so it is not visible")
@@ -87,7 +177,36 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--selector-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--executor-opt", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--image", help="write an overlay PNG of the decision here")
+    p.set_defaults(func=decide)
+
+    p = sub.add_parser("demo", help="simulated retrieval episodes on shipped cases, with a table and step images")
+    p.add_argument("--episodes", type=int, default=6, help="episodes, cycling through the grid's conditions (default 6)")
+    p.add_argument("--selector", default="heuristic")
+    p.add_argument("--executor", default="analytic")
+    p.add_argument("--max-steps", type=int, default=15)
+    p.add_argument("--no-fallback", action="store_true", help="do not fall back to the next object when the executor finds no push-grasp")
+    p.add_argument("--cases", default=str(shipped_cases()))
+    p.add_argument("--out", default="runs/demo")
     p.set_defaults(func=demo)
+
+    p = sub.add_parser("make-cases", help="generate the evaluation case files of the grid")
+    p.add_argument("--out", default=str(shipped_cases()))
+    p.add_argument("--per-condition", type=int, default=30)
+    p.add_argument("--object-set", default="unseen")
+    p.add_argument("--workers", type=int, default=1)
+    p.set_defaults(func=make_cases)
+
+    p = sub.add_parser("baselines", help="run selector+executor pairs on the grid and write a report")
+    p.add_argument("--policies", nargs="+", default=["heuristic+analytic", "oracle+analytic"])
+    p.add_argument("--conditions", nargs="*", help="e.g. 9-12-full (default: the whole grid)")
+    p.add_argument("--episodes", type=int, default=30, help="episodes per condition")
+    p.add_argument("--max-steps", type=int, default=15)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--no-fallback", action="store_true")
+    p.add_argument("--cases", default=str(shipped_cases()))
+    p.add_argument("--out", default="reports/sim-baselines")
+    p.set_defaults(func=baselines)
+
     p = sub.add_parser("components", help="list the registered selectors and executors")
     p.set_defaults(func=components)
     return parser

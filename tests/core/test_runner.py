@@ -54,3 +54,11 @@ def test_reset_and_policy_faults_end_the_episode_with_an_error():
 def test_bad_step_cap_is_refused():
     with pytest.raises(ValueError, match="max_steps"):
         run_episode(FactorisedPolicy(ScriptedSelector([1]), CentroidExecutor()), ScriptedEnv(obs(), []), max_steps=0)
+
+
+def test_on_step_sees_every_step():
+    seen = []
+    env = ScriptedEnv(obs(), [Outcome.GRASP_MISSED, Outcome.TARGET_RETRIEVED])
+    policy = FactorisedPolicy(ScriptedSelector([1, 0]), CentroidExecutor(refuse=[]))
+    record = run_episode(policy, env, on_step=lambda o, d, s: seen.append((o.n_objects, d.selection.index, s.outcome)))
+    assert seen == [(3, 1, Outcome.GRASP_MISSED), (3, 0, Outcome.TARGET_RETRIEVED)] and record.success

@@ -10,11 +10,11 @@ oracle's acceptable next removals for that observation, when the environment has
 from __future__ import annotations
 
 import traceback
-from typing import Any, Mapping, Protocol
+from typing import Any, Callable, Mapping, Protocol
 
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord, to_jsonable
-from unveiler.core.types import Observation, Outcome
+from unveiler.core.types import Decision, Observation, Outcome
 
 DEFAULT_MAX_STEPS = 15
 _RESERVED_INFO_KEYS = ("observation", "outcome", "acceptable")
@@ -69,6 +69,7 @@ def run_episode(
     options: dict[str, Any] | None = None,
     episode_id: str | None = None,
     info: Mapping[str, Any] | None = None,
+    on_step: Callable[[Observation, Decision, StepRecord], None] | None = None,
 ) -> EpisodeRecord:
     """Run ``policy`` in ``env`` until the target is retrieved, the env ends the episode, or
     ``max_steps`` attempts (the final grasp included) have been made.
@@ -78,6 +79,9 @@ def run_episode(
     and ends the episode; an exception in ``env.reset`` or in the policy ends it with
     ``EpisodeRecord.error`` set. No exception other than KeyboardInterrupt/SystemExit leaves
     this function, so one bad episode never stops an evaluation.
+
+    ``on_step(obs, decision, step_record)`` is called after each step (e.g. to draw it); an
+    exception it raises is the caller's and propagates.
     """
     if not isinstance(max_steps, int) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive integer, got {max_steps!r}")
@@ -104,6 +108,8 @@ def run_episode(
         summary = ObservationSummary.of(obs)
         if not decision.plan.is_valid:
             steps.append(StepRecord(t, summary, decision.selection, acceptable, decision.plan, Outcome.NO_VALID_ACTION, decision.timings))
+            if on_step is not None:
+                on_step(obs, decision, steps[-1])
             continue
         try:
             _, reward, terminated, truncated, env_info = env.step(decision.plan.grasp)
@@ -113,6 +119,8 @@ def run_episode(
             steps.append(StepRecord(t, summary, decision.selection, acceptable, decision.plan, Outcome.SIM_FAULT, decision.timings, {"error": fault}))
             return record(fault)
         steps.append(StepRecord(t, summary, decision.selection, acceptable, decision.plan, outcome, decision.timings, _extras(env_info, reward)))
+        if on_step is not None:
+            on_step(obs, decision, steps[-1])
         if outcome is Outcome.TARGET_RETRIEVED or terminated or truncated:
             break
         try:

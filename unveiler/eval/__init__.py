@@ -1,0 +1,1 @@
+"""Evaluation: running policies over shipped scene cases, and summarising the episodes."""

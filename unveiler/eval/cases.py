@@ -1,0 +1,61 @@
+"""Generating the shipped evaluation cases: one folder per grid condition, seeds from the
+evaluation split (disjoint from training seeds by construction)."""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import os
+from pathlib import Path
+from typing import Sequence
+
+from tqdm import tqdm
+
+from unveiler.core.seeding import split_seed
+from unveiler.eval.conditions import GRID, Condition
+
+
+def _generate(condition: Condition, seed: int, path: Path, object_set: str) -> tuple[Path, int]:
+    from unveiler.sim.scenes import SceneSpec, generate_scene
+
+    case = generate_scene(SceneSpec(condition.n_objects, condition.occlusion, object_set), seed)
+    case.save(path)
+    return path, case.attempts
+
+
+def generate_grid_cases(
+    folder: str | os.PathLike[str],
+    per_condition: int,
+    conditions: Sequence[Condition] = GRID,
+    object_set: str = "unseen",
+    workers: int = 1,
+    first_index: int = 0,
+) -> dict[str, float]:
+    """Write ``per_condition`` case files for each condition under ``folder/<condition>/``
+    (existing files are kept, so a run resumes). Returns each condition's acceptance rate
+    (scenes accepted / attempts) over the cases generated in this call."""
+    root = Path(folder)
+    jobs = []
+    for condition in conditions:
+        if condition not in GRID:
+            raise ValueError(f"condition {condition.name} is not in the evaluation grid {[c.name for c in GRID]}")
+        for i in range(first_index, first_index + per_condition):
+            # Each condition owns 10,000 evaluation seeds, fixed by its place in GRID.
+            seed = split_seed("eval", 10_000 * GRID.index(condition) + i)
+            path = root / condition.name / f"case-{seed}.json"
+            if not path.exists():
+                jobs.append((condition, seed, path, object_set))
+    attempts: dict[str, list[int]] = {}
+    with tqdm(total=len(jobs), desc="cases", unit="case") as bar:
+        if workers <= 1:
+            results = (_generate(*job) for job in jobs)
+            for job, (_, tries) in zip(jobs, results):
+                attempts.setdefault(job[0].name, []).append(tries)
+                bar.update()
+        else:
+            with futures.ProcessPoolExecutor(max_workers=workers) as pool:
+                pending = {pool.submit(_generate, *job): job for job in jobs}
+                for future in futures.as_completed(pending):
+                    _, tries = future.result()
+                    attempts.setdefault(pending[future][0].name, []).append(tries)
+                    bar.update()
+    return {name: len(tries) / sum(tries) for name, tries in attempts.items()}

@@ -1,0 +1,43 @@
+"""Markdown and JSON tables of episode summaries."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict
+from pathlib import Path
+from typing import Mapping, Sequence
+
+from unveiler.core.records import to_jsonable, write_text_atomic
+from unveiler.eval.metrics import Summary
+
+OUTCOME_SHORT = {
+    "target_retrieved": "ret", "obstacle_removed": "obs", "wrong_object_removed": "wrong", "grasp_missed": "miss",
+    "multi_object_grasp": "multi", "slipped": "slip", "collision": "coll", "target_lost": "lost",
+    "no_valid_action": "noact", "sim_fault": "fault",
+}
+
+
+def _fmt(value: float, digits: int = 1) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def markdown_table(rows: Sequence[tuple[str, str, Summary]]) -> str:
+    """One row per (policy, condition) with completion, its 95% CI, steps and outcome counts."""
+    lines = [
+        "| policy | condition | episodes | completion % | 95% CI | steps (all) | steps (success) | decision ms | outcomes |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for policy, condition, s in rows:
+        outcomes = ", ".join(f"{OUTCOME_SHORT.get(k, k)} {v}" for k, v in s.outcomes.items())
+        lines.append(
+            f"| {policy} | {condition} | {s.episodes} | {_fmt(100 * s.completion)} | {_fmt(100 * s.completion_ci[0])}-{_fmt(100 * s.completion_ci[1])} "
+            f"| {_fmt(s.mean_steps, 2)} | {_fmt(s.mean_steps_success, 2)} | {_fmt(s.mean_decision_ms)} | {outcomes} |"
+        )
+    legend = ", ".join(f"{v} = {k}" for k, v in OUTCOME_SHORT.items())
+    return "\n".join(lines) + f"\n\nOutcome counts are over steps: {legend}.\n"
+
+
+def write_results(path: str | Path, rows: Sequence[tuple[str, str, Summary]], meta: Mapping) -> Path:
+    data = {"schema": 1, **meta, "rows": [{"policy": p, "condition": c, **asdict(s)} for p, c, s in rows]}
+    return write_text_atomic(path, json.dumps(to_jsonable(data), indent=1))
