@@ -145,9 +145,10 @@ def baselines(args: argparse.Namespace) -> int:
     table = markdown_table(rows)
     meta = {"command": command, "max_steps": args.max_steps, "fallback": not args.no_fallback, "wall_s_this_run": round(wall, 1)}
     write_results(out / "results.json", rows, meta)
+    cases = "the shipped unseen-object cases (unveiler/assets/cases)" if Path(args.cases) == shipped_cases() else f"the cases in {args.cases}"
     report = (
-        f"# Simulated baselines\n\nProduced by `{command}` on the shipped unseen-object cases "
-        f"(`{args.cases}`), step cap {args.max_steps}, executor fallback {'on' if not args.no_fallback else 'off'}.\n\n{table}"
+        f"# Simulated baselines\n\nProduced by `{command}` on {cases}, step cap {args.max_steps}, "
+        f"executor fallback {'on' if not args.no_fallback else 'off'}.\n\n{table}"
     )
     write_text_atomic(out / "report.md", report)
     print(table)

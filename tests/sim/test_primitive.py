@@ -50,3 +50,16 @@ def test_an_empty_push_misses(world):
     world.settle()
     result = execute_push_grasp(world, Gripper(world), PushGrasp((-0.07, -0.10), 0.0, 0.06), SPEC)
     assert result.status == "missed" and result.moved == {}
+
+
+def test_gripper_urdf_matches_the_shared_spec():
+    import xml.etree.ElementTree as ET
+    from importlib import resources
+
+    root = ET.parse(str(resources.files("unveiler.assets") / "gripper.urdf")).getroot()
+    palm = [float(v) for v in root.find("link[@name='palm']/collision/geometry/box").get("size").split()]
+    finger = [float(v) for v in root.find("link[@name='left_finger']/collision/geometry/box").get("size").split()]
+    limit = float(root.find("joint[@name='left_finger_joint']/limit").get("upper"))
+    assert (palm[0], palm[1]) == (SPEC.palm_depth, SPEC.palm_width)
+    assert finger == [SPEC.finger_width, SPEC.finger_thickness, SPEC.finger_length]
+    assert 2 * limit >= SPEC.aperture_max

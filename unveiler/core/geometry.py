@@ -147,6 +147,9 @@ class GripperSpec:
         grasp_height: fingertip height above the table during the push (fixed, the paper's
             constraint i); any surface higher than this in a finger's path is a contact.
         push_distance: length of the push along the push direction before closing.
+        finger_length: fingertip depth below the palm's underside.
+        palm_width, palm_depth: the palm's extent across the closing axis and along the push;
+            a surface higher than grasp_height + finger_length under it is a contact.
     """
 
     aperture_min: float = 0.02
@@ -155,9 +158,12 @@ class GripperSpec:
     finger_width: float = 0.02
     grasp_height: float = 0.015
     push_distance: float = 0.12
+    finger_length: float = 0.06
+    palm_width: float = 0.14
+    palm_depth: float = 0.03
 
     def __post_init__(self) -> None:
-        for name in ("aperture_min", "aperture_max", "finger_thickness", "finger_width", "grasp_height", "push_distance"):
+        for name in ("aperture_min", "aperture_max", "finger_thickness", "finger_width", "grasp_height", "push_distance", "finger_length", "palm_width", "palm_depth"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"GripperSpec.{name} must be a positive number of metres, got {value!r}")

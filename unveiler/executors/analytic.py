@@ -28,8 +28,9 @@ Two variants behind one name (``make_executor("analytic", variant=...)``):
     - the aperture a = object width across the push + 2 * ``side_margin``, within the limits
       (the object must fit between the fingers), and the whole object lies between the finger
       rows;
-    - both finger footprints are free (below the grasp height) where they descend, else the
-      primitive aborts with a collision;
+    - both finger footprints are free (below the grasp height) where they descend, and so is
+      the palm's footprint (below grasp height + finger length), else the primitive aborts
+      with a collision;
     - both finger footprints stay inside the workspace at the start and the end of the push;
     - at the end of the push the object lies between the finger pads and nothing else does
       (else a multi-object grasp).
@@ -161,7 +162,9 @@ class AnalyticExecutor:
         pad_cols = (-(finger_px // 2), finger_px - 1 - finger_px // 2)
         end_cols = (pad_cols[0] + push_px, pad_cols[1] + push_px)
         swept_cols = (pad_cols[0], end_cols[1])
-        margin = push_px + finger_px + math.ceil((g.aperture_max / 2 + g.finger_thickness) / s) + 2
+        palm_rows = max(1, round(g.palm_width / (2 * s)))
+        palm_cols = max(0, round(g.palm_depth / (2 * s)))
+        margin = push_px + finger_px + max(palm_rows, math.ceil((g.aperture_max / 2 + g.finger_thickness) / s)) + 2
 
         logits = np.full((N_ROTATIONS, padding.size, padding.size), -np.inf, dtype=np.float32)
         apertures = np.full(N_ROTATIONS, np.nan)
@@ -171,6 +174,7 @@ class AnalyticExecutor:
             rot_object = rotate_to_bin(object_mask, k)
             rot_inside = rotate_to_bin(inside, k)
             occupied = rot_heights > g.grasp_height
+            under_palm = rot_heights > g.grasp_height + g.finger_length
             graspable = occupied & rot_object
             others = occupied & ~rot_object
             rows = np.flatnonzero(graspable.any(axis=1))
@@ -193,6 +197,8 @@ class AnalyticExecutor:
             finger_area = (outer - inner) * finger_px
             occupied_sums, inside_sums = _BoxSums(occupied, margin), _BoxSums(rot_inside, margin)
             descent_hits = sum(occupied_sums.box(fr, pad_cols) for fr in finger_rows)
+            if under_palm.any():
+                descent_hits = descent_hits + _BoxSums(under_palm, margin).box((-palm_rows, palm_rows), (-palm_cols, palm_cols))
             start_inside = sum(inside_sums.box(fr, pad_cols) for fr in finger_rows)
             end_inside = sum(inside_sums.box(fr, end_cols) for fr in finger_rows)
             plough = sum(occupied_sums.box(fr, swept_cols) for fr in finger_rows)

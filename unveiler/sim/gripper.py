@@ -13,10 +13,11 @@ from importlib import resources
 import numpy as np
 import pybullet
 
+from unveiler.core.geometry import GripperSpec
 from unveiler.sim.world import TIME_STEP, World
 
-FINGER_LENGTH = 0.06
-"""Fingertip depth below the palm origin, metres (URDF)."""
+FINGER_LENGTH = GripperSpec().finger_length
+"""Fingertip depth below the palm origin, metres (the URDF's, checked by a test against GripperSpec)."""
 JOINT_LIMIT = 0.055
 """Largest inner-face distance from the centre line per finger, metres (URDF): aperture <= 0.11 m."""
 HOME = (0.0, 0.0, 1.0)

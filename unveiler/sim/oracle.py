@@ -69,12 +69,12 @@ def _convex(model: ObjectModel) -> fcl.Convex:
 class Oracle:
     """Ground-truth labels for a :class:`World` (reads poses and contacts; changes nothing)."""
 
-    def __init__(self, gripper: GripperSpec | None = None, finger_length: float = 0.06) -> None:
+    def __init__(self, gripper: GripperSpec | None = None) -> None:
         self.gripper = gripper or GripperSpec()
-        self.finger_length = finger_length
+        self.finger_length = self.gripper.finger_length
         self._geometry: dict[str, fcl.Convex] = {}
         g = self.gripper
-        self._finger = fcl.Box(g.finger_width, g.finger_thickness, finger_length)
+        self._finger = fcl.Box(g.finger_width, g.finger_thickness, self.finger_length)
 
     def _objects(self, world: World) -> dict[int, fcl.CollisionObject]:
         objects = {}

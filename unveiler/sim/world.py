@@ -68,12 +68,14 @@ class World:
 
     def close(self) -> None:
         """Disconnect the client (the world is unusable afterwards)."""
-        if getattr(self, "client", None) is not None:
-            try:
-                self.client.disconnect()
-            except pybullet.error:
-                pass
-            self.client = None  # type: ignore[assignment]
+        client = getattr(self, "client", None)
+        if client is None:
+            return
+        self.client = None  # type: ignore[assignment]
+        try:
+            client.disconnect()
+        except Exception:  # noqa: BLE001 - already disconnected, or the interpreter is shutting down
+            pass
 
     def __del__(self) -> None:  # a dropped world must not leak its physics server
         self.close()
@@ -156,9 +158,11 @@ class World:
             position, _ = self.pose(body)
             if not np.all(np.isfinite(position)):
                 raise SimulationFault(f"body {body} has a non-finite position {position.tolist()}")
-            lo, hi = self.aabb(body)
-            on_table = abs(position[0]) < TABLE_SIZE / 2 and abs(position[1]) < TABLE_SIZE / 2
-            if on_table and hi[2] < -0.005:
+            # Below the slab and well inside its edges: it tunnelled through (one that fell off
+            # an edge can bounce under the table's rim, so the edges are left out).
+            _, hi = self.aabb(body)
+            inside = abs(position[0]) < TABLE_SIZE / 2 - 0.06 and abs(position[1]) < TABLE_SIZE / 2 - 0.06
+            if inside and hi[2] < -0.005:
                 raise SimulationFault(f"body {body} fell through the table (top at z = {hi[2]:.3f} m)")
 
     def off_table(self, body: int) -> bool:
