@@ -143,12 +143,19 @@ def baselines(args: argparse.Namespace) -> int:
             rows.append((policy.label, condition.name, summarise(group)))
     command = "unveiler baselines " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     table = markdown_table(rows)
-    meta = {"command": command, "max_steps": args.max_steps, "fallback": not args.no_fallback, "wall_s_this_run": round(wall, 1)}
+    from unveiler.eval.cases import case_statistics
+
+    stats = {c.name: case_statistics(Path(args.cases) / c.name, args.episodes) for c in conditions}
+    scene_lines = ["| condition | cases | acceptance rate | mean objects | mean visible fraction |", "|---|---|---|---|---|"]
+    scene_lines += [f"| {name} | {st['cases']} | {st['acceptance_rate']:.2f} | {st['mean_objects']:.1f} | {st['mean_visible_fraction']:.2f} |" for name, st in stats.items()]
+    meta = {"scenes": stats, "command": command, "max_steps": args.max_steps, "fallback": not args.no_fallback, "wall_s_this_run": round(wall, 1)}
     write_results(out / "results.json", rows, meta)
     cases = "the shipped unseen-object cases (unveiler/assets/cases)" if Path(args.cases) == shipped_cases() else f"the cases in {args.cases}"
     report = (
         f"# Simulated baselines\n\nProduced by `{command}` on {cases}, step cap {args.max_steps}, "
-        f"executor fallback {'on' if not args.no_fallback else 'off'}.\n\n{table}"
+        f"executor fallback {'on' if not args.no_fallback else 'off'}.\n\n{table}\n"
+        "## Scenes\n\nAcceptance rate = scenes accepted / attempts (an attempt is rejected when the "
+        "measured visible fraction misses the level or objects fall off), from the case files.\n\n" + "\n".join(scene_lines) + "\n"
     )
     write_text_atomic(out / "report.md", report)
     print(table)

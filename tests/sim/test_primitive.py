@@ -63,3 +63,18 @@ def test_gripper_urdf_matches_the_shared_spec():
     assert (palm[0], palm[1]) == (SPEC.palm_depth, SPEC.palm_width)
     assert finger == [SPEC.finger_width, SPEC.finger_thickness, SPEC.finger_length]
     assert 2 * limit >= SPEC.aperture_max
+
+
+def test_saved_state_restores_exactly(world):
+    a = world.add_object(CUBE, (0.0, 0.0, 0.021))
+    b = world.add_object(CUBE, (0.02, 0.0, 0.08))  # falls onto a
+    world.step(10)
+    state = world.save_state()
+    world.step(200)
+    after = {k: v.copy() for k, v in world.positions().items()}
+    world.restore_state(state)
+    world.step(200)
+    assert all((world.positions()[k] == after[k]).all() for k in (a, b))
+    world.remove_object(b)
+    with pytest.raises(Exception, match="objects changed"):
+        world.restore_state(state)

@@ -59,3 +59,18 @@ def generate_grid_cases(
                     attempts.setdefault(pending[future][0].name, []).append(tries)
                     bar.update()
     return {name: len(tries) / sum(tries) for name, tries in attempts.items()}
+
+
+def case_statistics(folder: str | os.PathLike[str], n: int | None = None) -> dict[str, float]:
+    """Figures of the first ``n`` case files of a folder: acceptance rate (cases / attempts
+    recorded in the files), mean object count and mean visible fraction of the target."""
+    from unveiler.eval.rollouts import case_files
+    from unveiler.sim.scenes import SceneCase
+
+    cases = [SceneCase.load(p) for p in case_files(folder)[:n]]
+    return {
+        "cases": len(cases),
+        "acceptance_rate": len(cases) / sum(c.attempts for c in cases),
+        "mean_objects": sum(len(c.objects) for c in cases) / len(cases),
+        "mean_visible_fraction": sum(c.visible_fraction for c in cases) / len(cases),
+    }

@@ -28,15 +28,18 @@ Two variants behind one name (``make_executor("analytic", variant=...)``):
     - the aperture a = object width across the push + 2 * ``side_margin``, within the limits
       (the object must fit between the fingers), and the whole object lies between the finger
       rows;
-    - both finger footprints are free (below the grasp height) where they descend, and so is
-      the palm's footprint (below grasp height + finger length), else the primitive aborts
-      with a collision;
+    - both finger footprints, grown by ``descent_margin`` outward and along the push, are free where they
+      descend (below the grasp height less ``descent_margin``: a heightmap cell holds the
+      highest point sampled in it, and sloped object sides reach past it), and so is the
+      palm's footprint (below grasp height + finger length), else the primitive aborts with a
+      collision;
     - both finger footprints stay inside the workspace at the start and the end of the push;
-    - at the end of the push the object lies between the finger pads and nothing else does
-      (else a multi-object grasp).
-  Its score is ``capture * (1 - plough)``: capture is the fraction of the pad area the object
-  fills at closing (relative to the most it could fill), plough the fraction of the fingers'
-  swept path occupied by anything (the clutter the fingers would shove). The map holds
+    - at the end of the push the object lies between the finger pads and at most
+      ``intruder_tolerance_px`` cells of anything else do (else a multi-object grasp).
+  Its score is ``capture * (1 - plough) * (1 - intrusion)``: capture is the fraction of the pad
+  area the object fills at closing (relative to the most it could fill), plough the fraction
+  of the fingers' swept path occupied by anything (the clutter the fingers would shove),
+  intrusion the fraction of the pad area other objects fill. The map holds
   ``score / temperature`` as logits, -inf where infeasible.
 """
 
@@ -78,6 +81,17 @@ class _BoxSums:
         return ii[r1 : r1 + p, c1 : c1 + p] - ii[r0 : r0 + p, c1 : c1 + p] - ii[r1 : r1 + p, c0 : c0 + p] + ii[r0 : r0 + p, c0 : c0 + p]
 
 
+def _first_blocking(captures: np.ndarray, descent_free: np.ndarray, alone: np.ndarray, inside: np.ndarray) -> str:
+    """Why a bin has no feasible start: the first condition that no capturing start meets."""
+    if not captures.any():
+        return "cannot_capture"
+    if not (captures & descent_free).any():
+        return "descent_blocked"
+    if not (captures & descent_free & alone).any():
+        return "other_object_between_fingers"
+    return "fingers_off_table"
+
+
 @register_executor("analytic")
 class AnalyticExecutor:
     """Push-grasps from geometry alone (variants and rules in the module docstring).
@@ -87,6 +101,12 @@ class AnalyticExecutor:
         gripper: the gripper's dimensions, grasp height and push distance.
         side_margin: free space in metres wanted on each side of the object inside the fingers.
         temperature: divides the clearance scores (in [0, 1]) to give the maps' logits.
+        descent_margin: clearance in metres wanted around and below the fingers where they
+            descend (measured in simulation: without it, 10 of 30 9-12-object episodes of the
+            oracle selector repeated a descent onto an object's sloped edge).
+        intruder_tolerance_px: heightmap cells of other objects allowed between the finger
+            pads at closing (rasterisation puts a touching neighbour's edge there; more than
+            a couple of cells is a second object in the grasp). They lower the score.
         seed: the ``"sample"`` variant's seed.
     """
 
@@ -96,6 +116,8 @@ class AnalyticExecutor:
         gripper: GripperSpec | None = None,
         side_margin: float = 0.005,
         temperature: float = 0.05,
+        descent_margin: float = 0.005,
+        intruder_tolerance_px: int = 2,
         seed: int = 0,
     ) -> None:
         if variant not in VARIANTS:
@@ -108,6 +130,12 @@ class AnalyticExecutor:
         self.gripper = gripper or GripperSpec()
         self.side_margin = float(side_margin)
         self.temperature = float(temperature)
+        if not descent_margin >= 0:
+            raise ValueError(f"descent_margin must be >= 0 metres, got {descent_margin}")
+        self.descent_margin = float(descent_margin)
+        if intruder_tolerance_px < 0:
+            raise ValueError(f"intruder_tolerance_px must be >= 0, got {intruder_tolerance_px}")
+        self.intruder_tolerance_px = int(intruder_tolerance_px)
         self.seed = int(seed)
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
@@ -164,7 +192,7 @@ class AnalyticExecutor:
         swept_cols = (pad_cols[0], end_cols[1])
         palm_rows = max(1, round(g.palm_width / (2 * s)))
         palm_cols = max(0, round(g.palm_depth / (2 * s)))
-        margin = push_px + finger_px + max(palm_rows, math.ceil((g.aperture_max / 2 + g.finger_thickness) / s)) + 2
+        margin = push_px + finger_px + max(palm_rows, math.ceil((g.aperture_max / 2 + g.finger_thickness + self.descent_margin) / s)) + 2
 
         logits = np.full((N_ROTATIONS, padding.size, padding.size), -np.inf, dtype=np.float32)
         apertures = np.full(N_ROTATIONS, np.nan)
@@ -174,6 +202,7 @@ class AnalyticExecutor:
             rot_object = rotate_to_bin(object_mask, k)
             rot_inside = rotate_to_bin(inside, k)
             occupied = rot_heights > g.grasp_height
+            near_fingers = rot_heights > g.grasp_height - self.descent_margin
             under_palm = rot_heights > g.grasp_height + g.finger_length
             graspable = occupied & rot_object
             others = occupied & ~rot_object
@@ -196,7 +225,13 @@ class AnalyticExecutor:
             finger_rows = ((-outer, -(inner + 1)), (inner + 1, outer))
             finger_area = (outer - inner) * finger_px
             occupied_sums, inside_sums = _BoxSums(occupied, margin), _BoxSums(rot_inside, margin)
-            descent_hits = sum(occupied_sums.box(fr, pad_cols) for fr in finger_rows)
+            grow = round(self.descent_margin / s)
+            near_sums = _BoxSums(near_fingers, margin)
+            # Grown outward and along the push only: toward the object, side_margin already
+            # keeps the fingers clear of it.
+            descent_rows = ((-outer - grow, -(inner + 1)), (inner + 1, outer + grow))
+            descent_cols = (pad_cols[0] - grow, pad_cols[1] + grow)
+            descent_hits = sum(near_sums.box(fr, descent_cols) for fr in descent_rows)
             if under_palm.any():
                 descent_hits = descent_hits + _BoxSums(under_palm, margin).box((-palm_rows, palm_rows), (-palm_cols, palm_cols))
             start_inside = sum(inside_sums.box(fr, pad_cols) for fr in finger_rows)
@@ -211,14 +246,15 @@ class AnalyticExecutor:
                 & (start_inside == 2 * finger_area)
                 & (end_inside == 2 * finger_area)
                 & (capture > 0)
-                & (intruders == 0)
+                & (intruders <= self.intruder_tolerance_px)
             )
             if not feasible.any():
-                reasons["no_feasible_start"] = reasons.get("no_feasible_start", 0) + 1
+                reason = _first_blocking(row_ok[:, None] & (capture > 0), descent_hits == 0, intruders <= self.intruder_tolerance_px, (start_inside == 2 * finger_area) & (end_inside == 2 * finger_area))
+                reasons[reason] = reasons.get(reason, 0) + 1
                 continue
             best_capture = min(int(graspable.sum()), (2 * inner + 1) * finger_px)
             swept_area = 2 * (outer - inner) * (swept_cols[1] - swept_cols[0] + 1)
-            score = (capture / best_capture) * (1.0 - plough / swept_area)
+            score = (capture / best_capture) * (1.0 - plough / swept_area) * (1.0 - intruders / (2 * inner + 1) / finger_px)
             logits[k] = np.where(feasible, np.maximum(score, 1e-6) / self.temperature, -np.inf)
             apertures[k] = aperture
 

@@ -8,8 +8,9 @@ Definitions, for an object i in the current world:
 - **grasp fit** at angle k (the 16 bins): two finger boxes (finger width x thickness x length,
   fingertips at the grasp height) placed on either side of i's extent across the closing
   axis, with the aperture that extent plus 5 mm a side, within the gripper's limits. The fit
-  is collision-checked with python-fcl against the convex hulls of the other objects; the
-  objects hit form the blocking set C_k(i). A k whose aperture would exceed the limit is
+  is collision-checked with python-fcl against the convex hulls of the other objects, and so
+  is the gap between the fingers (a neighbour there would be lifted too: a multi-object
+  grasp); the objects hit form the blocking set C_k(i). A k whose aperture would exceed the limit is
   not a fit.
 - **graspable**: free, and some k has an empty C_k(i).
 - **blockers** B(i) of an object that is not graspable: the objects resting on it, plus the
@@ -124,11 +125,16 @@ class Oracle:
             middle = centre + across * (offsets.max() + offsets.min()) / 2
             rotation = np.array([[math.cos(theta), -math.sin(theta), 0], [math.sin(theta), math.cos(theta), 0], [0, 0, 1]])
             hit: set[int] = set()
-            for side in (-1, 1):
-                xy = middle + side * across * (aperture / 2 + g.finger_thickness / 2)
-                finger = fcl.CollisionObject(self._finger, fcl.Transform(rotation, np.array([xy[0], xy[1], z])))
+            boxes = [
+                fcl.CollisionObject(self._finger, fcl.Transform(rotation, np.array([*(middle + side * across * (aperture / 2 + g.finger_thickness / 2)), z])))
+                for side in (-1, 1)
+            ]
+            # The gap between the fingers too: a neighbour there would be grasped with the object.
+            gap = fcl.Box(g.finger_width, aperture, self.finger_length)
+            boxes.append(fcl.CollisionObject(gap, fcl.Transform(rotation, np.array([middle[0], middle[1], z]))))
+            for box in boxes:
                 for other, geometry in objects.items():
-                    if other != body and other not in hit and fcl.collide(finger, geometry, fcl.CollisionRequest(), fcl.CollisionResult()):
+                    if other != body and other not in hit and fcl.collide(box, geometry, fcl.CollisionRequest(), fcl.CollisionResult()):
                         hit.add(other)
             sets.append(frozenset(hit))
         return sets

@@ -135,6 +135,23 @@ class World:
         """Highest point of any object (metres), 0 with none."""
         return max((self.aabb(b)[1][2] for b in self.objects), default=0.0)
 
+    # -- state ---------------------------------------------------------------------------------
+
+    def save_state(self) -> tuple[int, frozenset[int]]:
+        """Save the full physics state in memory (poses, velocities, contacts): exact, but only
+        restorable while the same bodies exist (a PyBullet rule). For a state that survives
+        removals or another process, export the scene as a case file instead."""
+        return self.client.saveState(), frozenset(self.objects)
+
+    def restore_state(self, state: tuple[int, frozenset[int]]) -> None:
+        """Restore a :meth:`save_state` state; raises SimulationFault if bodies changed since."""
+        state_id, bodies = state
+        if bodies != frozenset(self.objects):
+            raise SimulationFault(
+                f"cannot restore: the objects changed since the state was saved (removed {sorted(bodies - set(self.objects))}, added {sorted(set(self.objects) - bodies)})"
+            )
+        self.client.restoreState(stateId=state_id)
+
     # -- stepping ------------------------------------------------------------------------------
 
     def step(self, n: int = 1) -> None:
