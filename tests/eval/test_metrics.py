@@ -40,7 +40,7 @@ def test_summary_of_hand_built_episodes():
     assert s.outcomes == {"grasp_missed": 4, "obstacle_removed": 1, "target_retrieved": 2}
     assert math.isclose(s.mean_decision_ms, 30.0)
     table = markdown_table([("heuristic+analytic", "2-6-partial", s)])
-    assert "| heuristic+analytic | 2-6-partial | 4 | 50.0 |" in table and "miss 4" in table
+    assert "| heuristic+analytic | 2-6-partial | 4 | 50.0 |" in table and "| 1 | miss 4" in table
 
 
 def test_empty_summary_is_nan_not_an_error():

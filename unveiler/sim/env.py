@@ -192,6 +192,15 @@ class ClutterEnv(gym.Env):
         """The oracle's labels for the current state (privileged: for the oracle selector and evaluation)."""
         return self._labels
 
+    @property
+    def current_observation(self) -> Observation | None:
+        """The typed observation of the current state (None before reset)."""
+        return self._obs
+
+    def mask_bodies(self) -> list[tuple[int, ...]]:
+        """For each mask of the current observation, the simulator bodies it covers (privileged)."""
+        return list(self._groups)
+
     def acceptable_masks(self) -> list[int]:
         """The oracle's acceptable removals as mask indices of the current observation, best first."""
         if self._labels is None or self._obs is None:

@@ -191,7 +191,7 @@ class ObjectSet:
         return iter(self.names)
 
     def model(self, i: int) -> ObjectModel:
-        """The i-th model (cached per process)."""
+        """The i-th model (cached per process by what it is built from)."""
         return _cached(self.loaders[i])
 
     def sample(self, rng: np.random.Generator, n: int) -> list[ObjectModel]:
@@ -255,9 +255,26 @@ class ObjectSet:
             self.model(i)
 
 
-@functools.lru_cache(maxsize=4096)
+_MODEL_CACHE: dict[tuple, ObjectModel] = {}
+
+
 def _cached(loader: Callable[[], ObjectModel]) -> ObjectModel:
-    return loader()
+    """Build a model once per process. Loaders are partials of module functions, keyed by
+    function and arguments, so every ObjectSet naming the same object shares one model."""
+    key = (loader.func, loader.args) if isinstance(loader, functools.partial) else (loader, ())
+    if key not in _MODEL_CACHE:
+        _MODEL_CACHE[key] = loader()
+    return _MODEL_CACHE[key]
+
+
+def library_model(name: str) -> ObjectModel:
+    """An embedded-library object by name (``random_urdfs/017``, ``box/12``), cached."""
+    kind, _, index = name.partition("/")
+    if kind == "random_urdfs" and index.isdigit() and int(index) < RANDOM_URDF_COUNT:
+        return _cached(functools.partial(_random_urdf_model, int(index)))
+    if kind in PROCEDURAL_KINDS and index.isdigit():
+        return _cached(functools.partial(procedural_model, kind, int(index)))
+    raise ObjectSetError(f"unknown object {name!r}: not in the embedded library")
 
 
 def _random_urdf_model(index: int) -> ObjectModel:
@@ -272,6 +289,6 @@ def _folder_model(path: Path, name: str, extent: tuple[float, float]) -> ObjectM
     return model_from_mesh(name, load_mesh_file(path), extent=float(rng.uniform(*extent)))
 
 
-def hull_footprint_radius(model: ObjectModel) -> float:
+def footprint_radius(model: ObjectModel) -> float:
     """Largest horizontal distance of the hull from its centre of mass, metres."""
     return float(math.sqrt((model.vertices[:, :2] ** 2).sum(axis=1).max()))

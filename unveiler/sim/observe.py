@@ -14,7 +14,7 @@ import numpy as np
 
 from unveiler.core.geometry import Workspace
 from unveiler.core.types import Observation
-from unveiler.perception import FusedHeightmap, dilate_mask, fuse_views, mask_centroids, masks_from_labels
+from unveiler.perception import FusedHeightmap, dilate_mask, fuse_views, masks_from_labels
 from unveiler.sim.cameras import SimCamera
 from unveiler.sim.world import World
 
@@ -130,7 +130,3 @@ def observation_from_world(
     )
     return obs, groups
 
-
-def centroid_px(mask: np.ndarray) -> tuple[float, float]:
-    r, c = mask_centroids(mask)[0]
-    return float(r), float(c)

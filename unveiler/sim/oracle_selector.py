@@ -25,13 +25,13 @@ class OracleSelector:
     privileged = True
 
     def __init__(self, env) -> None:
-        if not callable(getattr(env, "acceptable_masks", None)):
+        if not all(hasattr(env, a) for a in ("acceptable_masks", "mask_bodies", "current_observation")):
             raise TypeError(f"the oracle selector needs a ClutterEnv (with acceptable_masks()), got {type(env).__name__}")
         self.env = env
 
     def select(self, obs: Observation) -> Selection:
-        current = getattr(self.env, "_obs", None)
-        if obs is not current:
+        current = self.env.current_observation
+        if obs is not current and obs != current:
             raise ValueError("the oracle selector only answers for its environment's current observation")
         ranked = self.env.acceptable_masks()
         n = obs.n_objects
@@ -41,7 +41,7 @@ class OracleSelector:
             probs[index] = 1.0
             return Selection(probs, index, info={"rule": "fallback_no_acceptable_visible", "privileged": True})
         labels = self.env.oracle_labels()
-        groups = self.env._groups
+        groups = self.env.mask_bodies()
         needed = np.array([min(labels.removals_needed.get(b, 99) for b in groups[i]) for i in ranked], dtype=np.float64)
         weights = np.exp(-(needed - needed.min()))
         probs = np.zeros(n)

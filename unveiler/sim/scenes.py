@@ -34,7 +34,7 @@ from unveiler.core.geometry import Workspace
 from unveiler.core.records import write_text_atomic
 from unveiler.perception import mask_bboxes
 from unveiler.sim.cameras import SimCamera, default_cameras
-from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError, procedural_model, _random_urdf_model
+from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError, footprint_radius, library_model
 from unveiler.sim.observe import render_heightmap
 from unveiler.sim.world import World
 
@@ -169,12 +169,10 @@ def model_by_name(name: str, object_set: ObjectSet | None = None) -> ObjectModel
     ``box/12``) or a name in ``object_set``."""
     if object_set is not None and name in object_set.names:
         return object_set.model(object_set.names.index(name))
-    kind, _, index = name.partition("/")
-    if kind == "random_urdfs" and index.isdigit():
-        return _random_urdf_model(int(index))
-    if kind in ("box", "cylinder", "hull") and index.isdigit():
-        return procedural_model(kind, int(index))
-    raise ObjectSetError(f"unknown object {name!r}: not in the embedded library" + (f" nor in set {object_set.name!r}" if object_set else ""))
+    try:
+        return library_model(name)
+    except ObjectSetError:
+        raise ObjectSetError(f"unknown object {name!r}: not in the embedded library" + (f" nor in set {object_set.name!r}" if object_set else "")) from None
 
 
 def instantiate(world: World, case: SceneCase, object_set: ObjectSet | None = None) -> list[int]:
@@ -189,10 +187,6 @@ def instantiate(world: World, case: SceneCase, object_set: ObjectSet | None = No
 def _palette(i: int) -> tuple[float, float, float, float]:
     hue = (0.13 + 0.37 * i) % 1.0
     return (0.3 + 0.5 * hue, 0.45 + 0.3 * (1 - hue), 0.55 + 0.35 * ((hue * 2) % 1), 1.0)
-
-
-def _footprint_radius(model: ObjectModel) -> float:
-    return float(np.sqrt((model.vertices[:, :2] ** 2).sum(axis=1)).max())
 
 
 def _rest_height(model: ObjectModel) -> float:
@@ -242,7 +236,7 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
     lo, hi = spec.n_objects
     n = int(rng.integers(lo, hi + 1))
     models = object_set.sample(rng, n)
-    radii = [_footprint_radius(m) for m in models]
+    radii = [footprint_radius(m) for m in models]
     if spec.occlusion == "full":
         order = np.argsort(radii)
         if radii[order[-1]] < 1.15 * radii[order[0]]:
