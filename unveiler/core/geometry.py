@@ -64,7 +64,10 @@ class Workspace:
     pixel_size: float = DEFAULT_PIXEL_SIZE
 
     def __post_init__(self) -> None:
-        bounds = np.array(self.bounds, dtype=np.float64)
+        raw = np.asarray(self.bounds)
+        if raw.dtype.kind not in "iuf":
+            raise ValueError(f"bounds must be real numbers of metres, got dtype {raw.dtype}")
+        bounds = raw.astype(np.float64)
         if bounds.shape != (3, 2):
             raise ValueError(f"bounds must have shape (3, 2) [[xmin, xmax], [ymin, ymax], [zmin, zmax]], got {bounds.shape}")
         if not np.all(np.isfinite(bounds)):
