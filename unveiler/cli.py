@@ -163,6 +163,24 @@ def baselines(args: argparse.Namespace) -> int:
     return 0
 
 
+def collect(args: argparse.Namespace) -> int:
+    """Collect teacher demonstrations (resumable)."""
+    from unveiler.training.demonstrations import DemoConfig, collect as run_collection
+
+    config = DemoConfig(
+        teacher=args.teacher, split=args.split, episodes=args.episodes, first_episode=args.first_episode,
+        max_steps=args.max_steps, executor={"variant": args.executor_variant},
+    )
+    manifest = run_collection(config, args.out, workers=args.workers)
+    rate = manifest["throughput"]["labelled_decisions_per_hour"]
+    print(
+        f"{manifest['episodes']} episodes, {manifest['steps']} steps, {manifest['kept']} demonstrations kept "
+        f"({manifest['errors']} episode errors); this run: {rate if rate is not None else '-'} labelled decisions per hour "
+        f"on {args.workers} worker(s). Manifest: {Path(args.out) / 'manifest.json'}"
+    )
+    return 0
+
+
 def components(_: argparse.Namespace) -> int:
     """List the registered selectors and executors."""
     from unveiler import available_executors, available_selectors
@@ -214,6 +232,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default=str(shipped_cases()))
     p.add_argument("--out", default="reports/sim-baselines")
     p.set_defaults(func=baselines)
+
+    p = sub.add_parser("collect", help="collect teacher demonstrations for imitation learning (resumable)")
+    p.add_argument("--teacher", choices=["heuristic", "oracle"], default="heuristic")
+    p.add_argument("--split", choices=["train", "val"], default="train")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--first-episode", type=int, default=0)
+    p.add_argument("--max-steps", type=int, default=15)
+    p.add_argument("--executor-variant", choices=["sample", "clearance"], default="sample", help="sample = the paper's Algorithm 2")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=collect)
 
     p = sub.add_parser("components", help="list the registered selectors and executors")
     p.set_defaults(func=components)

@@ -1,0 +1,40 @@
+import json
+
+import numpy as np
+import pytest
+
+from unveiler.training.demonstrations import DemoConfig, collect, load_demonstrations, shard_meta
+
+pytestmark = pytest.mark.sim
+
+
+def test_collect_keeps_successful_attempts_and_resumes(tmp_path):
+    config = DemoConfig(teacher="oracle", episodes=3, n_objects=(2, 5), occlusions=("partial",), max_steps=5, executor={"variant": "clearance"})
+    manifest = collect(config, tmp_path, workers=1, progress=False)
+    assert manifest["episodes"] == 3 and manifest["kept"] > 0 and manifest["errors"] == 0
+    assert manifest["seeds"] == config.seeds() and all(s < 1_000_000_000 for s in manifest["seeds"])  # training seeds
+    demos = load_demonstrations(tmp_path)
+    assert len(demos) == manifest["kept"]
+    for d in demos:
+        n = d.masks.shape[0]
+        assert d.masks.dtype == np.bool_ and d.heightmap.shape == (100, 100)
+        assert 0 <= d.label < n and np.isclose(d.teacher_probs.sum(), 1.0, atol=1e-5)
+        assert d.label in d.acceptable  # the oracle teaches from its own acceptable set
+        assert d.outcome in ("target_retrieved", "obstacle_removed", "wrong_object_removed")
+        assert 0 <= d.grasp_bin < 16 and 0.02 <= d.grasp_aperture <= 0.10
+    # A missing shard is collected again on resume; the others are left alone.
+    shards = sorted(tmp_path.glob("episode-*.npz"))
+    stamp = shards[1].stat().st_mtime_ns
+    shards[0].unlink()
+    again = collect(config, tmp_path, workers=1, progress=False)
+    assert again["kept"] == manifest["kept"] and shards[1].stat().st_mtime_ns == stamp
+    assert again["throughput"]["episodes_this_run"] == 1
+    assert shard_meta(shards[0])["seed"] == config.seeds()[0]
+    assert json.loads((tmp_path / "manifest.json").read_text())["config"]["teacher"] == "oracle"
+
+
+def test_evaluation_seeds_and_unknown_teachers_are_refused():
+    with pytest.raises(ValueError, match="evaluation seeds are never used"):
+        DemoConfig(split="eval")
+    with pytest.raises(ValueError, match="teacher"):
+        DemoConfig(teacher="clip")

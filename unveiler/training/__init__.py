@@ -1,0 +1,1 @@
+"""Training: demonstrations, datasets, imitation learning of the selector and the decoder."""

@@ -1,0 +1,278 @@
+"""Demonstrations for imitation learning (``unveiler collect``; the paper's Section IV-C).
+
+A teacher selector and the grasp-pose heuristic (the analytic executor's ``"sample"`` variant,
+the paper's Algorithm 2) run in simulation over scenes with N uniform in [2, 12] objects and
+every occlusion level. Only successful manipulation attempts are kept (the paper's filter):
+steps whose push-grasp lifted exactly one object and that object was the one selected.
+
+Each kept step stores the selector's inputs (heightmap, masks, target reference, prior), the
+teacher's label and probabilities, the oracle's acceptable set, and for the decoder the
+executed push-grasp (pixel, rotation bin, aperture) and its outcome. One shard per episode
+(``episode-<seed>.npz``, written to a temporary file and renamed), so an interrupted
+collection resumes at the first missing episode; ``manifest.json`` holds the configuration,
+the seeds, the counts and the measured throughput.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import json
+import os
+import tempfile
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from unveiler.core.policy import FactorisedPolicy
+from unveiler.core.records import to_jsonable, write_text_atomic
+from unveiler.core.registry import make_executor, make_selector
+from unveiler.core.runner import run_episode
+from unveiler.core.seeding import split_seed
+from unveiler.core.types import Decision, Observation, Outcome
+
+SUCCESSFUL = (Outcome.TARGET_RETRIEVED, Outcome.OBSTACLE_REMOVED, Outcome.WRONG_OBJECT_REMOVED)
+TEACHERS = ("heuristic", "oracle")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What to collect.
+
+    Attributes:
+        teacher: ``"heuristic"`` (the paper's) or ``"oracle"`` (privileged, stronger).
+        split: seed split, ``"train"`` or ``"val"`` (disjoint seed ranges, disjoint scenes).
+        episodes: episodes to run; episode i uses seed ``split_seed(split, first_episode + i)``.
+        n_objects: the object-count range (N uniform within it).
+        occlusions: levels drawn uniformly per episode.
+        object_set: ``"seen"`` for training (the unseen set is for evaluation).
+        max_steps: step cap per episode.
+        executor: the grasp-pose heuristic's configuration.
+    """
+
+    teacher: str = "heuristic"
+    split: str = "train"
+    episodes: int = 200
+    first_episode: int = 0
+    n_objects: tuple[int, int] = (2, 12)
+    occlusions: tuple[str, ...] = ("none", "partial", "full")
+    object_set: str = "seen"
+    max_steps: int = 15
+    executor: dict[str, Any] = field(default_factory=lambda: {"variant": "sample"})
+
+    def __post_init__(self) -> None:
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"DemoConfig.teacher must be one of {TEACHERS}, got {self.teacher!r}")
+        if self.split not in ("train", "val"):
+            raise ValueError(f"DemoConfig.split must be 'train' or 'val' (evaluation seeds are never used), got {self.split!r}")
+        if self.episodes < 1 or self.first_episode < 0:
+            raise ValueError("DemoConfig.episodes must be >= 1 and first_episode >= 0")
+
+    def seeds(self) -> list[int]:
+        return [split_seed(self.split, self.first_episode + i) for i in range(self.episodes)]
+
+
+def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | None, outcome: Outcome, step: int) -> dict[str, np.ndarray]:
+    grasp = decision.plan.grasp
+    return {
+        "heightmap": obs.heightmap.astype(np.float32),
+        "masks": obs.masks,
+        "target_reference": obs.target_reference.astype(np.float32),
+        "target_prior_px": np.asarray(obs.target_prior_px, dtype=np.float32),
+        "target_index": np.int32(-1 if obs.target_index is None else obs.target_index),
+        "label": np.int32(decision.selection.index),
+        "teacher_probs": decision.selection.probs.astype(np.float32),
+        "acceptable": np.asarray(acceptable if acceptable is not None else [], dtype=np.int32),
+        "grasp_pixel": np.asarray(grasp.pixel, dtype=np.int32),
+        "grasp_bin": np.int32(grasp.rotation_bin),
+        "grasp_aperture": np.float64(grasp.aperture),
+        "outcome": np.array(outcome.value),
+        "step": np.int32(step),
+    }
+
+
+def _save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, Any]) -> None:
+    """All kept steps of one episode in one .npz: fixed-size arrays stacked, variable-size ones
+    (masks, reference crops, probabilities, acceptable sets) concatenated with offsets."""
+    arrays: dict[str, np.ndarray] = {"meta": np.array(json.dumps(to_jsonable(meta)))}
+    if steps:
+        for key in ("heightmap", "target_prior_px", "target_index", "label", "grasp_pixel", "grasp_bin", "grasp_aperture", "outcome", "step"):
+            arrays[key] = np.stack([s[key] for s in steps])
+        for key in ("masks", "teacher_probs", "acceptable"):
+            arrays[key] = np.concatenate([s[key] for s in steps])
+            arrays[f"{key}_offsets"] = np.cumsum([0] + [len(s[key]) for s in steps])
+        arrays["reference_shapes"] = np.array([s["target_reference"].shape for s in steps], dtype=np.int32)
+        arrays["target_reference"] = np.concatenate([s["target_reference"].ravel() for s in steps])
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        with open(tmp, "wb") as handle:
+            np.savez_compressed(handle, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+_WORKER_ENV = None  # one simulator per worker process, created on first use
+
+
+def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, Any]:
+    """Run one teacher episode and write its shard; returns the episode's counts."""
+    global _WORKER_ENV
+    from unveiler.sim import ClutterEnv, SceneSpec
+
+    if _WORKER_ENV is None:
+        _WORKER_ENV = ClutterEnv()
+    env = _WORKER_ENV
+    rng = np.random.default_rng([seed, 17])
+    occlusion = str(rng.choice(config.occlusions))
+    lo = max(config.n_objects[0], 2 if occlusion != "none" else 1)
+    spec = SceneSpec((lo, config.n_objects[1]), occlusion, config.object_set)
+    selector_config = {"env": env} if config.teacher == "oracle" else {}
+    policy = FactorisedPolicy(make_selector(config.teacher, **selector_config), make_executor("analytic", seed=seed, **config.executor), fallback=True)
+    kept: list[dict[str, np.ndarray]] = []
+
+    def keep(obs: Observation, decision: Decision, step) -> None:
+        grasped = step.info.get("grasped_mask")
+        if step.outcome in SUCCESSFUL and grasped == decision.selection.index:
+            kept.append(_pack_step(obs, decision, step.acceptable, step.outcome, step.step))
+
+    start = time.perf_counter()
+    record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec}, on_step=keep)
+    meta = {
+        "seed": seed, "occlusion": occlusion, "n_objects": list(spec.n_objects), "teacher": config.teacher,
+        "steps": record.n_steps, "kept": len(kept), "success": record.success, "error": record.error,
+        "seconds": time.perf_counter() - start,
+    }
+    _save_shard(folder / f"episode-{seed}.npz", kept, meta)
+    return meta
+
+
+def shard_meta(path: Path) -> dict[str, Any] | None:
+    """The metadata of a finished shard, or None when it is missing or unreadable."""
+    try:
+        with np.load(path) as data:
+            return json.loads(str(data["meta"]))
+    except (OSError, ValueError, KeyError):
+        return None
+
+
+def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1, progress: bool = True) -> dict[str, Any]:
+    """Collect (or resume collecting) demonstrations into ``folder``; returns the manifest."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    manifest_path = folder / "manifest.json"
+    if manifest_path.exists():
+        previous = json.loads(manifest_path.read_text())
+        if previous.get("config", {}).get("teacher") not in (None, config.teacher):
+            raise ValueError(f"{folder} holds {previous['config']['teacher']!r} demonstrations; use another folder for {config.teacher!r}")
+    seeds = config.seeds()
+    metas: dict[int, dict[str, Any]] = {}
+    for seed in seeds:
+        meta = shard_meta(folder / f"episode-{seed}.npz")
+        if meta is not None:
+            metas[seed] = meta
+    todo = [s for s in seeds if s not in metas]
+    start = time.perf_counter()
+    with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"{config.teacher} demos", unit="ep", disable=not progress) as bar:
+        if workers <= 1:
+            for seed in todo:
+                metas[seed] = collect_episode(config, seed, folder)
+                bar.update()
+        else:
+            with futures.ProcessPoolExecutor(max_workers=workers) as pool:
+                pending = {pool.submit(collect_episode, config, seed, folder): seed for seed in todo}
+                for future in futures.as_completed(pending):
+                    seed = pending[future]
+                    try:
+                        metas[seed] = future.result()
+                    except Exception as exc:  # noqa: BLE001 - one bad episode must not stop the collection
+                        metas[seed] = {"seed": seed, "kept": 0, "steps": 0, "error": f"{type(exc).__name__}: {exc}"}
+                    bar.update()
+    wall = time.perf_counter() - start
+    new_kept = sum(metas[s]["kept"] for s in todo)
+    episodes = [metas[s] for s in seeds]
+    by_level: dict[str, dict[str, int]] = {}
+    for m in episodes:
+        level = by_level.setdefault(m.get("occlusion", "?"), {"episodes": 0, "kept": 0})
+        level["episodes"] += 1
+        level["kept"] += m["kept"]
+    manifest = {
+        "schema": 1,
+        "config": asdict(config),
+        "seeds": seeds,
+        "episodes": len(episodes),
+        "steps": sum(m["steps"] for m in episodes),
+        "kept": sum(m["kept"] for m in episodes),
+        "errors": sum(m.get("error") is not None for m in episodes),
+        "by_occlusion": by_level,
+        "throughput": {
+            "workers": workers,
+            "episodes_this_run": len(todo),
+            "wall_s_this_run": round(wall, 1),
+            "labelled_decisions_per_hour": round(3600 * new_kept / wall, 1) if todo and wall > 0 else None,
+        },
+    }
+    write_text_atomic(manifest_path, json.dumps(to_jsonable(manifest), indent=1))
+    return manifest
+
+
+@dataclass(frozen=True)
+class Demonstration:
+    """One kept step, as the learners read it (arrays as stored; see the module docstring)."""
+
+    heightmap: np.ndarray
+    masks: np.ndarray
+    target_reference: np.ndarray
+    target_prior_px: np.ndarray
+    target_index: int | None
+    label: int
+    teacher_probs: np.ndarray
+    acceptable: np.ndarray
+    grasp_pixel: np.ndarray
+    grasp_bin: int
+    grasp_aperture: float
+    outcome: str
+    seed: int
+    step: int
+
+
+def iter_shard(path: str | os.PathLike[str]) -> Iterator[Demonstration]:
+    """The demonstrations of one shard, in step order."""
+    with np.load(path) as data:
+        meta = json.loads(str(data["meta"]))
+        if "label" not in data:
+            return
+        offsets = {k: data[f"{k}_offsets"] for k in ("masks", "teacher_probs", "acceptable")}
+        ref_ends = np.cumsum([0] + [int(h * w) for h, w in data["reference_shapes"]])
+        for i in range(len(data["label"])):
+            h, w = data["reference_shapes"][i]
+            target = int(data["target_index"][i])
+            yield Demonstration(
+                heightmap=data["heightmap"][i],
+                masks=data["masks"][offsets["masks"][i] : offsets["masks"][i + 1]],
+                target_reference=data["target_reference"][ref_ends[i] : ref_ends[i + 1]].reshape(h, w),
+                target_prior_px=data["target_prior_px"][i],
+                target_index=None if target < 0 else target,
+                label=int(data["label"][i]),
+                teacher_probs=data["teacher_probs"][offsets["teacher_probs"][i] : offsets["teacher_probs"][i + 1]],
+                acceptable=data["acceptable"][offsets["acceptable"][i] : offsets["acceptable"][i + 1]],
+                grasp_pixel=data["grasp_pixel"][i],
+                grasp_bin=int(data["grasp_bin"][i]),
+                grasp_aperture=float(data["grasp_aperture"][i]),
+                outcome=str(data["outcome"][i]),
+                seed=int(meta["seed"]),
+                step=int(data["step"][i]),
+            )
+
+
+def load_demonstrations(folder: str | os.PathLike[str]) -> list[Demonstration]:
+    """Every demonstration of a collection folder, in seed and step order."""
+    paths = sorted(Path(folder).glob("episode-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
+    if not paths:
+        raise FileNotFoundError(f"no episode-*.npz shards in {folder}")
+    return [d for p in paths for d in iter_shard(p)]
