@@ -181,6 +181,27 @@ def collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def train_component(args: argparse.Namespace) -> int:
+    """Imitation learning of the SRE or the decoder (resumable in the same --out folder)."""
+    from unveiler.training.imitation import TrainConfig, train
+
+    config = TrainConfig(component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
+    command = "unveiler train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    curves = train(config, args.data, args.out, command=command)
+    print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / f'{args.component}-{args.config}.safetensors'}")
+    return 0
+
+
+def ship_weights(args: argparse.Namespace) -> int:
+    """Copy trained weights into the package with a SHA-256 manifest."""
+    from unveiler.nn.shipping import ship
+
+    manifest = ship([Path(p) for p in args.weights], args.dest)
+    for name, entry in manifest["files"].items():
+        print(f"{name}: {entry['bytes'] / 1e6:.2f} MB, sha256 {entry['sha256'][:16]}...")
+    return 0
+
+
 def components(_: argparse.Namespace) -> int:
     """List the registered selectors and executors."""
     from unveiler import available_executors, available_selectors
@@ -243,6 +264,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", required=True)
     p.set_defaults(func=collect)
+
+    p = sub.add_parser("train", help="imitation learning of the SRE or the action decoder (resumable)")
+    p.add_argument("component", choices=["sre", "decoder"])
+    p.add_argument("--data", nargs="+", required=True, help="demonstration folders from `unveiler collect`")
+    p.add_argument("--config", default="compact", choices=["compact", "paper"])
+    p.add_argument("--epochs", type=int, default=8)
+    p.add_argument("--batch-size", type=int, default=16)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=train_component)
+
+    p = sub.add_parser("ship-weights", help="copy trained weights into the package with a SHA-256 manifest")
+    p.add_argument("weights", nargs="+")
+    p.add_argument("--dest", default=None, help="default: unveiler/assets/weights")
+    p.set_defaults(func=ship_weights)
 
     p = sub.add_parser("components", help="list the registered selectors and executors")
     p.set_defaults(func=components)

@@ -6,15 +6,15 @@ from unveiler.core.registry import UnknownComponentError, register_selector
 
 
 def test_builtins_are_registered():
-    assert {"heuristic", "random", "proximity"} <= set(available_selectors())
-    assert "analytic" in available_executors()
+    assert {"heuristic", "random", "proximity", "oracle", "sre"} <= set(available_selectors())
+    assert {"analytic", "fcn"} <= set(available_executors())
 
 
 def test_unknown_names_list_the_known_ones():
     with pytest.raises(UnknownComponentError) as err:
         make_selector("sre-large")
     assert "unknown selector 'sre-large'" in str(err.value) and "heuristic" in str(err.value)
-    with pytest.raises(UnknownComponentError, match="known executors: analytic"):
+    with pytest.raises(UnknownComponentError, match="known executors: analytic, fcn"):
         make_executor("fcnn")
 
 

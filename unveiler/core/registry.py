@@ -20,8 +20,11 @@ F = TypeVar("F", bound=Factory)
 _SELECTORS: dict[str, Factory] = {}
 _EXECUTORS: dict[str, Factory] = {}
 _BUILTIN_PACKAGES = ("unveiler.selectors", "unveiler.executors")
-_LAZY_SELECTORS = {"oracle": "unveiler.sim.oracle_selector:OracleSelector"}
-"""Components that import heavy packages (the simulator): loaded only when asked for by name."""
+_LAZY = {
+    "selector": {"oracle": "unveiler.sim.oracle_selector:OracleSelector", "sre": "unveiler.selectors.sre:SRESelector"},
+    "executor": {"fcn": "unveiler.executors.fcn:FCNExecutor"},
+}
+"""Components that import heavy packages (the simulator, torch): loaded only when asked for by name."""
 
 
 class UnknownComponentError(KeyError):
@@ -62,13 +65,13 @@ def register_executor(name: str) -> Callable[[F], F]:
 
 def _make(table: dict[str, Factory], kind: str, name: str, config: dict[str, Any]) -> Any:
     _load_builtins()
-    if kind == "selector" and name in _LAZY_SELECTORS and name not in table:
-        module, _, attribute = _LAZY_SELECTORS[name].partition(":")
+    if name in _LAZY[kind] and name not in table:
+        module, _, attribute = _LAZY[kind][name].partition(":")
         table[name] = getattr(importlib.import_module(module), attribute)
     try:
         factory = table[name]
     except (KeyError, TypeError):
-        known = ", ".join(sorted(table)) or "(none)"
+        known = ", ".join(sorted(set(table) | set(_LAZY[kind]))) or "(none)"
         raise UnknownComponentError(f"unknown {kind} {name!r}; known {kind}s: {known}") from None
     try:
         inspect.signature(factory).bind(**config)
@@ -91,10 +94,10 @@ def make_executor(name: str, **config: Any) -> Executor:
 def available_selectors() -> list[str]:
     """Sorted names ``make_selector`` accepts."""
     _load_builtins()
-    return sorted(set(_SELECTORS) | set(_LAZY_SELECTORS))
+    return sorted(set(_SELECTORS) | set(_LAZY["selector"]))
 
 
 def available_executors() -> list[str]:
     """Sorted names ``make_executor`` accepts."""
     _load_builtins()
-    return sorted(_EXECUTORS)
+    return sorted(set(_EXECUTORS) | set(_LAZY["executor"]))

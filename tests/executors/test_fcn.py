@@ -1,0 +1,46 @@
+import math
+
+import numpy as np
+import pytest
+
+from unveiler import make_executor
+from unveiler.executors.fcn import FCNNetwork, fcn_config
+from unveiler.perception import pad_for_rotation, rotate_to_bin
+from unveiler.synthetic import observe, random_scene
+from unveiler.training.imitation import _rotated_pixel
+
+TINY = fcn_config("compact", channels=(4, 8, 8), dropout=0.0)
+
+
+def test_plans_cover_16_rotations_and_are_deterministic(tmp_path):
+    obs = observe(*random_scene(np.random.default_rng(1), 6))
+    executor = make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors")
+    plan = executor.plan(obs, 2)
+    assert plan.score_maps.shape == (16, 100, 100) and plan.is_valid
+    k, r, c = np.unravel_index(int(np.argmax(plan.score_maps)), plan.score_maps.shape)
+    assert (plan.grasp.rotation_bin, plan.grasp.pixel) == (k, (r, c))
+    assert 0.02 <= plan.grasp.aperture <= 0.10
+    again = executor.plan(obs, 2)
+    assert np.array_equal(again.score_maps, plan.score_maps)  # no dropout at inference
+    with pytest.raises(ValueError, match="object index"):
+        executor.plan(obs, 6)
+
+
+def test_rotated_training_targets_match_the_rotation_of_the_maps():
+    heights = np.zeros((100, 100), dtype=np.float32)
+    heights[30, 70] = 1.0
+    padded, padding = pad_for_rotation(heights)
+    for k in range(16):
+        rotated = rotate_to_bin(padded, k)
+        row, col = _rotated_pixel(np.array([30, 70]), k, padding.top, padding.left, padding.size)
+        rr, cc = np.unravel_index(np.argmax(rotated), rotated.shape)
+        assert abs(rr - row) <= 1 and abs(cc - col) <= 1, k
+
+
+def test_parameter_counts():
+    import torch
+
+    with torch.device("meta"):
+        paper = sum(p.numel() for p in FCNNetwork(fcn_config("paper")).parameters())
+        compact = sum(p.numel() for p in FCNNetwork(fcn_config("compact")).parameters())
+    assert 10e6 < paper < 14e6 and compact < 0.5e6

@@ -1,0 +1,107 @@
+import numpy as np
+import pytest
+import torch
+
+from unveiler import make_selector
+from unveiler.nn.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from unveiler.nn.resnet import ResNet18, load_torchvision_weights
+from unveiler.nn.shipping import ship, verified
+from unveiler.selectors.sre import SRENetwork, SRESelector, sre_config, sre_inputs
+from unveiler.synthetic import observe, random_scene
+
+TINY = sre_config("compact", input_size=64, resnet_width=4, latent_dim=16, mlp_hidden=16, model_dim=16, heads=2, blocks=1, ff_dim=16, dropout=0.0)
+
+
+def scene(n=6, seed=0):
+    return observe(*random_scene(np.random.default_rng(seed), n))
+
+
+def test_parameter_counts_of_the_two_configurations():
+    with torch.device("meta"):
+        paper = sum(p.numel() for p in SRENetwork(sre_config("paper")).parameters())
+        compact = sum(p.numel() for p in SRENetwork(sre_config("compact")).parameters())
+    assert 75e6 < paper < 85e6  # the paper's "about 80 M"
+    assert compact < 3e6
+
+
+def test_logits_are_equivariant_to_object_order():
+    torch.manual_seed(0)
+    network = SRENetwork(TINY).eval()
+    scene_in, target, objects = sre_inputs(scene(), TINY)
+    valid = torch.ones(1, objects.shape[1], dtype=torch.bool)
+    perm = torch.tensor([3, 0, 5, 1, 4, 2])
+    with torch.no_grad():
+        logits, value = network(scene_in, target, objects, valid)
+        permuted, value_p = network(scene_in, target, objects[:, perm], valid)
+    assert torch.allclose(permuted[0], logits[0, perm], atol=1e-5)
+    assert torch.allclose(value, value_p, atol=1e-5)
+
+
+def test_padded_objects_are_masked_and_change_nothing():
+    torch.manual_seed(0)
+    network = SRENetwork(TINY).eval()
+    scene_in, target, objects = sre_inputs(scene(), TINY)
+    n = objects.shape[1]
+    padded = torch.cat([objects, torch.randn(1, 3, *objects.shape[2:])], dim=1)
+    valid = torch.tensor([[True] * n + [False] * 3])
+    with torch.no_grad():
+        plain, _ = network(scene_in, target, objects, torch.ones(1, n, dtype=torch.bool))
+        masked, _ = network(scene_in, target, padded, valid)
+    assert torch.isinf(masked[0, n:]).all() and (masked[0, n:] < 0).all()
+    assert torch.allclose(masked[0, :n], plain[0], atol=1e-5)
+
+
+def test_resnet_has_torchvision_names_and_loads_their_state_dict(tmp_path):
+    model = ResNet18(width=64)
+    names = set(model.state_dict())
+    for expected in ("conv1.weight", "bn1.running_mean", "layer1.0.conv1.weight", "layer2.0.downsample.0.weight", "layer2.0.downsample.1.num_batches_tracked", "layer4.1.bn2.bias", "fc.weight"):
+        assert expected in names
+    assert len(names) == 122  # torchvision's resnet18 state dict holds 122 entries
+    torch.save(model.state_dict(), tmp_path / "resnet18.pth")
+    fresh = ResNet18(width=64, num_classes=0)
+    assert load_torchvision_weights(fresh, tmp_path / "resnet18.pth") == ["fc.weight", "fc.bias"]
+    assert torch.equal(fresh.conv1.weight, model.conv1.weight)
+    with pytest.raises(ValueError, match="width 16"):
+        load_torchvision_weights(ResNet18(width=16), tmp_path / "resnet18.pth")
+
+
+def test_checkpoints_check_kind_configuration_and_damage(tmp_path):
+    network = SRENetwork(TINY)
+    path = save_checkpoint(tmp_path / "sre.safetensors", network, "sre", TINY.to_dict(), seed=3)
+    other = SRENetwork(TINY)
+    assert load_checkpoint(path, other, "sre", TINY.to_dict())["seed"] == 3
+    assert all(torch.equal(a, b) for a, b in zip(network.state_dict().values(), other.state_dict().values()))
+    with pytest.raises(CheckpointError, match="'sre' checkpoint, not 'fcn'"):
+        load_checkpoint(path, other, "fcn", TINY.to_dict())
+    with pytest.raises(CheckpointError, match="model_dim=16 \\(model 32\\)"):
+        load_checkpoint(path, other, "sre", {**TINY.to_dict(), "model_dim": 32})
+    damaged = tmp_path / "damaged.safetensors"
+    damaged.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(CheckpointError, match="damaged"):
+        load_checkpoint(damaged, other, "sre", TINY.to_dict())
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "missing.safetensors", other, "sre", TINY.to_dict())
+
+
+def test_shipped_weights_are_hash_checked(tmp_path):
+    path = save_checkpoint(tmp_path / "src" / "sre-tiny.safetensors", SRENetwork(TINY), "sre", TINY.to_dict())
+    manifest = ship([path], tmp_path / "weights")
+    shipped = tmp_path / "weights" / "sre-tiny.safetensors"
+    assert manifest["files"]["sre-tiny.safetensors"]["metadata"]["kind"] == "sre"
+    assert verified(shipped) == shipped
+    data = bytearray(shipped.read_bytes())
+    data[-1] ^= 0xFF
+    shipped.write_bytes(bytes(data))
+    with pytest.raises(CheckpointError, match="SHA-256"):
+        verified(shipped)
+
+
+def test_selector_answers_and_refuses_missing_weights(tmp_path):
+    selector = make_selector("sre", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors")
+    obs = scene(8)
+    selection = selector.select(obs)
+    assert selection.probs.shape == (obs.n_objects,) and np.isclose(selection.probs.sum(), 1.0)
+    assert selection.index == int(np.argmax(selection.probs))
+    assert selector.select(obs).probs.tolist() == selection.probs.tolist()  # eval mode: deterministic
+    with pytest.raises(CheckpointError, match="no SRE weights"):
+        SRESelector(weights=tmp_path / "none.safetensors", config=TINY)

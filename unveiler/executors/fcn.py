@@ -1,0 +1,204 @@
+"""The Action Decoder (the paper's Section IV-B): a two-stream fully convolutional network.
+
+Inputs, both padded to a square (144 for the default heightmap) and turned to each rotation
+bin's frame (:mod:`unveiler.perception.rotation`, push along +col): the scene heightmap and the
+selected object's heights alone. Each stream is a small residual conv encoder (stride 4); the
+two feature maps are concatenated, fused and upsampled back to the input size, giving per
+pixel two outputs: the push-grasp logit and the aperture. All 16 rotations run as one batch of
+16; the maps are turned back to the heightmap frame and cropped, giving the (16, H, W) score
+maps of :class:`~unveiler.core.types.ExecutionPlan`.
+
+Aperture: a second output map, squashed into the gripper's limits, rather than a separate
+head. The right opening depends on the object's width across the push, which changes with the
+rotation and the start point: a per-pixel map predicts it where the grasp is chosen, at no
+extra cost (one output channel). Training: cross-entropy of the grasp logits over the pixels
+of the demonstrated rotation at the demonstrated start pixel (as the authors train), and an L1
+loss on the aperture there. Inference runs in ``eval()`` mode: no dropout, frozen batch
+statistics.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
+from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
+from unveiler.nn.checkpoints import CheckpointError, load_checkpoint
+from unveiler.nn.shipping import verified
+from unveiler.perception import normalise_heightmap
+from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
+
+KIND = "fcn"
+
+
+@dataclass(frozen=True)
+class FCNConfig:
+    """Sizes of the decoder. ``paper``: 64/128/256 channels, three residual blocks per stage at
+    full resolution (11.3 M parameters, the authors' 12.5 M scale, for a GPU). ``compact``:
+    12/24/48 channels, one block per stage, a stride-4 stem (0.18 M parameters). Measured on 2
+    threads, 16 rotations of 144 x 144 (benchmarks/test_learned_speed.py): 16/32/64 with a
+    stride-2 stem took 79 ms, with a stride-4 stem 31 ms, 12/24/48 with stride 4 16.6 ms, which
+    with the compact SRE's 12 ms keeps a decision inside the 50 ms budget.
+
+    Attributes:
+        channels: per-stage widths of each stream (stage 2 and 3 halve the resolution).
+        blocks: residual blocks per stage.
+        stem_stride: stride of the first convolution (2 halves the resolution the stage-1
+            blocks run at; the output is upsampled back to the input size).
+        dropout: training dropout before the fusion head.
+        max_height: metres mapped to 1.
+    """
+
+    name: str = "compact"
+    channels: tuple[int, int, int] = (12, 24, 48)
+    blocks: int = 1
+    stem_stride: int = 4
+    dropout: float = 0.1
+    max_height: float = 0.30
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["channels"] = list(self.channels)
+        return data
+
+
+CONFIGS = {"compact": FCNConfig(), "paper": FCNConfig(name="paper", channels=(64, 128, 256), blocks=3, stem_stride=1)}
+
+
+def fcn_config(name: str = "compact", **overrides: Any) -> FCNConfig:
+    if name not in CONFIGS:
+        raise ValueError(f"unknown decoder configuration {name!r}; known: {sorted(CONFIGS)}")
+    return replace(CONFIGS[name], **overrides)
+
+
+class _Residual(nn.Module):
+    def __init__(self, channels: int) -> None:
+        super().__init__()
+        self.body = nn.Sequential(
+            nn.Conv2d(channels, channels, 3, padding=1, bias=False), nn.BatchNorm2d(channels), nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=1, bias=False), nn.BatchNorm2d(channels),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.relu(x + self.body(x))
+
+
+class _Stream(nn.Module):
+    """Stem (stride ``stem_stride``), then three stages; returns the stage-1 features (for the
+    skip connection) and the stage-3 features (stride 4 below stage 1)."""
+
+    def __init__(self, config: FCNConfig) -> None:
+        super().__init__()
+        c1, c2, c3 = config.channels
+        self.stage1 = nn.Sequential(
+            nn.Conv2d(1, c1, 3, stride=config.stem_stride, padding=1, bias=False), nn.BatchNorm2d(c1), nn.ReLU(inplace=True),
+            *[_Residual(c1) for _ in range(config.blocks)],
+        )
+        self.deeper = nn.Sequential(
+            nn.Conv2d(c1, c2, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c2), nn.ReLU(inplace=True),
+            *[_Residual(c2) for _ in range(config.blocks)],
+            nn.Conv2d(c2, c3, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c3), nn.ReLU(inplace=True),
+            *[_Residual(c3) for _ in range(config.blocks)],
+        )
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        shallow = self.stage1(x)
+        return shallow, self.deeper(shallow)
+
+
+class FCNNetwork(nn.Module):
+    """(B, 1, P, P) scene and object heights (normalised, in one rotation's frame) ->
+    (B, P, P) grasp logits and (B, P, P) aperture fraction in [0, 1].
+
+    The fused deep features are upsampled to the stage-1 resolution and joined with both
+    streams' stage-1 features (a skip connection keeps the map precise), then upsampled to P."""
+
+    def __init__(self, config: FCNConfig) -> None:
+        super().__init__()
+        self.config = config
+        c1, _, c3 = config.channels
+        self.scene_stream = _Stream(config)
+        self.object_stream = _Stream(config)
+        self.fuse = nn.Sequential(
+            nn.Conv2d(2 * c3, c3, 3, padding=1, bias=False), nn.BatchNorm2d(c3), nn.ReLU(inplace=True),
+            nn.Dropout2d(config.dropout), nn.Conv2d(c3, c1, 1), nn.ReLU(inplace=True),
+        )
+        self.refine = nn.Sequential(nn.Conv2d(3 * c1, c1, 3, padding=1), nn.ReLU(inplace=True))
+        self.out = nn.Conv2d(c1, 2, 1)
+
+    def forward(self, scene: torch.Tensor, obj: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        size = scene.shape[-2:]
+        scene_shallow, scene_deep = self.scene_stream(scene)
+        object_shallow, object_deep = self.object_stream(obj)
+        fused = self.fuse(torch.cat([scene_deep, object_deep], dim=1))
+        fused = F.interpolate(fused, size=scene_shallow.shape[-2:], mode="bilinear", align_corners=False)
+        refined = self.refine(torch.cat([fused, scene_shallow, object_shallow], dim=1))
+        out = F.interpolate(self.out(refined), size=size, mode="bilinear", align_corners=False)
+        return out[:, 0], torch.sigmoid(out[:, 1])
+
+
+def rotated_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, torch.Tensor, Any]:
+    """Scene and object inputs (len(bins), 1, P, P) in each bin's frame, and the padding."""
+    scene, padding = pad_for_rotation(normalise_heightmap(obs.heightmap, config.max_height))
+    obj, _ = pad_for_rotation(np.where(obs.masks[index], scene[padding.top : padding.top + obs.shape[0], padding.left : padding.left + obs.shape[1]], 0.0).astype(np.float32))
+    scenes = np.stack([rotate_to_bin(scene, k, "linear") for k in bins])[:, None]
+    objects = np.stack([rotate_to_bin(obj, k, "linear") for k in bins])[:, None]
+    return torch.from_numpy(scenes), torch.from_numpy(objects), padding
+
+
+def default_weights() -> Path:
+    return Path(str(resources.files("unveiler.assets") / "weights" / "fcn-compact.safetensors"))
+
+
+class FCNExecutor:
+    """The Action Decoder as an Executor: all 16 rotations in one batched pass.
+
+    Args:
+        weights: a checkpoint path; None loads the shipped compact weights.
+        config: ``"compact"``, ``"paper"`` or an :class:`FCNConfig`.
+        gripper: aperture limits the aperture map is squashed into.
+        threads: torch intra-op threads (None leaves torch's setting).
+        allow_random: build an untrained network when there are no weights.
+    """
+
+    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | FCNConfig = "compact", gripper: GripperSpec | None = None, threads: int | None = None, allow_random: bool = False, seed: int = 0) -> None:
+        self.config = config if isinstance(config, FCNConfig) else fcn_config(config)
+        self.gripper = gripper or GripperSpec()
+        if threads is not None:
+            torch.set_num_threads(int(threads))
+        torch.manual_seed(seed)
+        self.network = FCNNetwork(self.config)
+        path = Path(weights) if weights is not None else default_weights()
+        if path.is_file():
+            self.metadata = load_checkpoint(verified(path), self.network, KIND, self.config.to_dict())
+        elif allow_random:
+            self.metadata = {"weights": "random initialisation"}
+        else:
+            raise CheckpointError(f"no decoder weights at {path} (train them with `unveiler train decoder`, or pass allow_random=True)")
+        self.network.eval()
+
+    def plan(self, obs: Observation, index: int) -> ExecutionPlan:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < obs.n_objects:
+            raise ValueError(f"object index must be an integer in [0, {obs.n_objects}), got {index!r}")
+        scenes, objects, padding = rotated_inputs(obs, int(index), self.config)
+        with torch.inference_mode():
+            logits, aperture = self.network(scenes, objects)
+        logits = logits.numpy()
+        # Starts outside the workspace are not actions: mark them before turning the maps back.
+        maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
+        apertures = padding.crop(unrotate_score_maps(aperture.numpy(), fill=0.0))
+        k, r, c = np.unravel_index(int(np.argmax(maps)), maps.shape)
+        g = self.gripper
+        width = float(g.aperture_min + apertures[k, r, c] * (g.aperture_max - g.aperture_min))
+        x, y = obs.workspace.pixel_to_world((r, c))
+        grasp = PushGrasp((x, y), bin_angle(int(k)), width, pixel=(int(r), int(c)), rotation_bin=int(k))
+        return ExecutionPlan(grasp, score_maps=maps, info={"executor": "fcn", "config": self.config.name})

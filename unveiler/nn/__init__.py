@@ -1,0 +1,1 @@
+"""Network building blocks shared by the learned components (torch)."""

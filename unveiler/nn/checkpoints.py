@@ -1,0 +1,75 @@
+"""Checkpoints in safetensors: weights plus the configuration that built them.
+
+A checkpoint is one ``.safetensors`` file whose metadata holds ``kind`` (which component),
+``config`` (its configuration as JSON) and optional provenance. Loading checks the kind and the
+configuration against the model and names what does not match; a damaged file says so.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file, safe_open
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, damaged, of another component, or for another configuration."""
+
+
+def save_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any], **provenance: Any) -> Path:
+    """Write weights and metadata atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    metadata = {"kind": kind, "config": json.dumps(config, sort_keys=True), **{k: json.dumps(v) for k, v in provenance.items()}}
+    tensors = {name: t.detach().contiguous().cpu() for name, t in model.state_dict().items()}
+    save_file(tensors, str(tmp), metadata=metadata)
+    os.replace(tmp, path)
+    return path
+
+
+def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The checkpoint's metadata with ``config`` and provenance decoded."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        with safe_open(str(path), framework="pt") as handle:
+            raw = handle.metadata() or {}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise CheckpointError(f"{path} is damaged or not a safetensors checkpoint ({exc})") from None
+    return {k: (v if k == "kind" else json.loads(v)) for k, v in raw.items()}
+
+
+def load_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any]) -> dict[str, Any]:
+    """Load weights into ``model`` after checking kind and configuration; returns the metadata."""
+    path = Path(path)
+    metadata = read_metadata(path)
+    if metadata.get("kind") != kind:
+        raise CheckpointError(f"{path} holds a {metadata.get('kind')!r} checkpoint, not {kind!r}")
+    saved = metadata.get("config", {})
+    if saved != config:
+        differences = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
+        raise CheckpointError(f"{path} was trained with another configuration: {', '.join(f'{k}={saved.get(k)!r} (model {config.get(k)!r})' for k in differences)}")
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError) as exc:
+        raise CheckpointError(f"{path} is damaged ({exc})") from None
+    missing, unexpected = model.load_state_dict(tensors, strict=False)
+    if missing or unexpected:
+        raise CheckpointError(f"{path} does not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
+    return metadata
+
+
+def sha256(path: str | os.PathLike[str]) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

@@ -1,0 +1,262 @@
+"""Imitation learning of the SRE and the action decoder from demonstrations
+(``unveiler train sre|decoder``).
+
+Reads top to bottom: load demonstrations, split them by scene (episode seed) into training and
+validation, build the network from its named configuration, then per epoch train, validate,
+record the curves and write a checkpoint. The run folder holds:
+
+- ``state.pt``: model, optimiser, epoch and curves, rewritten atomically after every epoch and
+  read with ``torch.load(weights_only=True)``; a run started again in the same folder resumes;
+- ``<component>-<config>.safetensors``: the weights of the best validation epoch with their
+  configuration (what the selector / executor loads);
+- ``curves.json`` and ``curves.png``: training loss and validation metrics per epoch;
+- ``train_config.json``: this run's configuration and the data it read.
+
+SRE loss: cross-entropy of the teacher's label over the valid objects (``multi_obstacle``:
+binary cross-entropy against the oracle's acceptable set). Decoder loss: cross-entropy over the
+pixels of the demonstrated rotation at the demonstrated start, plus an L1 aperture loss there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from unveiler.core.geometry import GripperSpec, bin_angle
+from unveiler.core.records import write_text_atomic
+from unveiler.core.types import Observation
+from unveiler.executors.fcn import KIND as FCN_KIND
+from unveiler.executors.fcn import FCNNetwork, fcn_config, rotated_inputs
+from unveiler.nn.checkpoints import save_checkpoint
+from unveiler.selectors.sre import KIND as SRE_KIND
+from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs
+from unveiler.training.demonstrations import Demonstration, load_demonstrations
+
+COMPONENTS = ("sre", "decoder")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How to train.
+
+    Attributes:
+        component: ``"sre"`` or ``"decoder"``.
+        model: the component's named configuration (``"compact"`` or ``"paper"``).
+        epochs, batch_size, lr, weight_decay: optimisation (Adam).
+        val_fraction: fraction of episodes (scenes) held out for validation.
+        seed: seeds the split, the initialisation and the batch order.
+        threads: torch intra-op threads.
+    """
+
+    component: str = "sre"
+    model: str = "compact"
+    epochs: int = 8
+    batch_size: int = 16
+    lr: float = 3e-4
+    weight_decay: float = 1e-4
+    val_fraction: float = 0.15
+    seed: int = 0
+    threads: int = 2
+
+    def __post_init__(self) -> None:
+        if self.component not in COMPONENTS:
+            raise ValueError(f"TrainConfig.component must be one of {COMPONENTS}, got {self.component!r}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"TrainConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
+
+
+def split_by_scene(demos: Sequence[Demonstration], val_fraction: float, seed: int) -> tuple[list[Demonstration], list[Demonstration]]:
+    """Training and validation demonstrations with no episode (scene) in both."""
+    seeds = sorted({d.seed for d in demos})
+    rng = np.random.default_rng(seed)
+    held = set(rng.choice(seeds, size=max(1, round(val_fraction * len(seeds))), replace=False).tolist())
+    return [d for d in demos if d.seed not in held], [d for d in demos if d.seed in held]
+
+
+def as_observation(d: Demonstration) -> Observation:
+    return Observation(d.heightmap, d.masks, d.target_reference, tuple(map(float, d.target_prior_px)), d.target_index)
+
+
+# -- SRE ---------------------------------------------------------------------------------------
+
+
+def sre_batch(demos: Sequence[Demonstration], config) -> tuple[torch.Tensor, ...]:
+    """Padded batch: scene, target (B, 3, S, S), objects (B, N, 3, S, S), valid (B, N),
+    labels (B,), acceptable (B, N) float."""
+    inputs = [sre_inputs(as_observation(d), config) for d in demos]
+    n = max(x[2].shape[1] for x in inputs)
+    b, size = len(demos), config.input_size
+    objects = torch.zeros(b, n, 3, size, size)
+    valid = torch.zeros(b, n, dtype=torch.bool)
+    acceptable = torch.zeros(b, n)
+    for i, ((_, _, obj), d) in enumerate(zip(inputs, demos)):
+        objects[i, : obj.shape[1]] = obj[0]
+        valid[i, : obj.shape[1]] = True
+        acceptable[i, d.acceptable] = 1.0
+    scene = torch.cat([x[0] for x in inputs])
+    target = torch.cat([x[1] for x in inputs])
+    labels = torch.tensor([d.label for d in demos])
+    return scene, target, objects, valid, labels, acceptable
+
+
+def sre_loss(network: SRENetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
+    scene, target, objects, valid, labels, acceptable = batch
+    logits, _ = network(scene, target, objects, valid)
+    if network.config.multi_obstacle:
+        loss = F.binary_cross_entropy_with_logits(logits.masked_fill(~valid, 0.0), acceptable, reduction="none")[valid].mean()
+    else:
+        loss = F.cross_entropy(logits, labels)
+    choice = logits.argmax(dim=1)
+    agrees = acceptable[torch.arange(len(choice)), choice]
+    has_labels = acceptable.sum(dim=1) > 0
+    return loss, {
+        "top1_teacher": float((choice == labels).float().mean()),
+        "top1_oracle": float(agrees[has_labels].mean()) if has_labels.any() else float("nan"),
+    }
+
+
+# -- decoder -----------------------------------------------------------------------------------
+
+
+def _rotated_pixel(pixel: np.ndarray, rotation_bin: int, top: int, left: int, size: int) -> tuple[int, int]:
+    """Where a heightmap pixel lands in the padded map turned to ``rotation_bin``'s frame
+    (the same transform :func:`unveiler.perception.rotate_to_bin` applies)."""
+    centre = ((size - 1) / 2.0, (size - 1) / 2.0)
+    matrix = cv2.getRotationMatrix2D(centre, -math.degrees(bin_angle(rotation_bin)), 1.0)
+    col, row = matrix @ np.array([pixel[1] + left, pixel[0] + top, 1.0])
+    return int(np.clip(round(row), 0, size - 1)), int(np.clip(round(col), 0, size - 1))
+
+
+def decoder_batch(demos: Sequence[Demonstration], config, gripper: GripperSpec) -> tuple[torch.Tensor, ...]:
+    scenes, objects, targets, apertures = [], [], [], []
+    for d in demos:
+        scene, obj, padding = rotated_inputs(as_observation(d), d.label, config, bins=[d.grasp_bin])
+        scenes.append(scene)
+        objects.append(obj)
+        targets.append(_rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size))
+        apertures.append((d.grasp_aperture - gripper.aperture_min) / (gripper.aperture_max - gripper.aperture_min))
+    return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1)
+
+
+def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
+    scene, obj, targets, apertures = batch
+    logits, aperture = network(scene, obj)
+    b, p, _ = logits.shape
+    flat_index = targets[:, 0] * p + targets[:, 1]
+    ce = F.cross_entropy(logits.reshape(b, -1), flat_index)
+    predicted = aperture.reshape(b, -1)[torch.arange(b), flat_index]
+    l1 = (predicted - apertures).abs().mean()
+    best = logits.reshape(b, -1).argmax(dim=1)
+    distance = torch.sqrt(((best // p - targets[:, 0]) ** 2 + (best % p - targets[:, 1]) ** 2).float())
+    return ce + l1, {"pixel_error": float(distance.mean()), "aperture_l1": float(l1.detach())}
+
+
+# -- the loop ----------------------------------------------------------------------------------
+
+
+def _plot(curves: dict[str, list[float]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [k for k in curves if k != "epoch"]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3))
+    for ax, key in zip(np.atleast_1d(axes), keys):
+        ax.plot(curves["epoch"], curves[key], marker="o")
+        ax.set_title(key)
+        ax.set_xlabel("epoch")
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], progress: bool = True, command: str = "") -> dict[str, Any]:
+    """Train (or resume training) one component; returns the final curves."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.threads)
+    demos = [d for folder in data for d in load_demonstrations(folder)]
+    train_set, val_set = split_by_scene(demos, config.val_fraction, config.seed)
+    if not train_set or not val_set:
+        raise ValueError(f"need demonstrations from several episodes to split by scene; got {len(demos)} from {len({d.seed for d in demos})}")
+    gripper = GripperSpec()
+    if config.component == "sre":
+        model_config = sre_config(config.model)
+        torch.manual_seed(config.seed)
+        network: torch.nn.Module = SRENetwork(model_config)
+        make_batch = lambda ds: sre_batch(ds, model_config)  # noqa: E731
+        loss_fn, kind = sre_loss, SRE_KIND
+    else:
+        model_config = fcn_config(config.model)
+        torch.manual_seed(config.seed)
+        network = FCNNetwork(model_config)
+        make_batch = lambda ds: decoder_batch(ds, model_config, gripper)  # noqa: E731
+        loss_fn, kind = decoder_loss, FCN_KIND
+    optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    state_path = out / "state.pt"
+    curves: dict[str, list[float]] = {"epoch": [], "train_loss": [], "val_loss": []}
+    start_epoch, best = 0, math.inf
+    if state_path.exists():
+        state = torch.load(state_path, map_location="cpu", weights_only=True)
+        if state.get("config") != asdict(config):
+            raise ValueError(f"{state_path} belongs to another training configuration; use another folder or delete it")
+        network.load_state_dict(state["model"])
+        optimiser.load_state_dict(state["optimiser"])
+        start_epoch, curves, best = int(state["epoch"]), state["curves"], float(state["best"])
+    write_text_atomic(out / "train_config.json", json.dumps({**asdict(config), "model_config": model_config.to_dict(), "data": [str(d) for d in data], "command": command, "train_demonstrations": len(train_set), "val_demonstrations": len(val_set)}, indent=1))
+    weights_path = out / f"{config.component}-{config.model}.safetensors"
+    for epoch in range(start_epoch, config.epochs):
+        rng = np.random.default_rng([config.seed, epoch])
+        order = rng.permutation(len(train_set))
+        network.train()
+        losses = []
+        batches = range(0, len(order), config.batch_size)
+        for start in tqdm(batches, desc=f"{config.component} epoch {epoch + 1}/{config.epochs}", disable=not progress, unit="batch"):
+            batch = make_batch([train_set[i] for i in order[start : start + config.batch_size]])
+            loss, _ = loss_fn(network, batch)
+            optimiser.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(network.parameters(), 5.0)
+            optimiser.step()
+            losses.append(float(loss))
+        network.eval()
+        val_losses, metrics = [], {}
+        with torch.no_grad():
+            for start in range(0, len(val_set), config.batch_size):
+                chunk = val_set[start : start + config.batch_size]
+                loss, m = loss_fn(network, make_batch(chunk))
+                val_losses.append((float(loss), len(chunk)))
+                for key, value in m.items():
+                    metrics.setdefault(key, []).append((value, len(chunk)))
+        val_loss = sum(l * n for l, n in val_losses) / len(val_set)
+        curves["epoch"].append(epoch + 1)
+        curves["train_loss"].append(float(np.mean(losses)))
+        curves["val_loss"].append(val_loss)
+        for key, values in metrics.items():
+            finite = [(v, n) for v, n in values if not math.isnan(v)]
+            curves.setdefault(f"val_{key}", []).append(sum(v * n for v, n in finite) / max(1, sum(n for _, n in finite)) if finite else float("nan"))
+        if val_loss < best:
+            best = val_loss
+            save_checkpoint(weights_path, network, kind, model_config.to_dict(), epoch=epoch + 1, val_loss=val_loss, data=[str(d) for d in data], train_command=command, seed=config.seed)
+        tmp = out / ".state.pt.tmp"
+        torch.save({"config": asdict(config), "model": network.state_dict(), "optimiser": optimiser.state_dict(), "epoch": epoch + 1, "curves": curves, "best": best}, tmp)
+        os.replace(tmp, state_path)
+        write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
+        _plot(curves, out / "curves.png")
+        if progress:
+            print(f"epoch {epoch + 1}: train {curves['train_loss'][-1]:.4f}, val {val_loss:.4f}, " + ", ".join(f"{k} {v[-1]:.3f}" for k, v in curves.items() if k.startswith("val_") and k != "val_loss"))
+    return curves
