@@ -183,12 +183,12 @@ def collect(args: argparse.Namespace) -> int:
 
 def train_component(args: argparse.Namespace) -> int:
     """Imitation learning of the SRE or the decoder (resumable in the same --out folder)."""
-    from unveiler.training.imitation import TrainConfig, train
+    from unveiler.training.imitation import TrainConfig, train, weights_name
 
     config = TrainConfig(component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
     command = "unveiler train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     curves = train(config, args.data, args.out, command=command)
-    print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / f'{args.component}-{args.config}.safetensors'}")
+    print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / weights_name(config)}")
     return 0
 
 
@@ -199,6 +199,26 @@ def ship_weights(args: argparse.Namespace) -> int:
     manifest = ship([Path(p) for p in args.weights], args.dest)
     for name, entry in manifest["files"].items():
         print(f"{name}: {entry['bytes'] / 1e6:.2f} MB, sha256 {entry['sha256'][:16]}...")
+    return 0
+
+
+def selection_report(args: argparse.Namespace) -> int:
+    """Held-out selection accuracy of selectors, per density and occlusion."""
+    from unveiler import make_selector
+    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.selection import held_out, markdown, selection_accuracy
+
+    demos, levels = held_out(args.data, seed=args.seed)
+    selectors = {}
+    for name in args.selectors:
+        selectors[name] = make_selector("sre", weights=args.sre_weights) if name == "sre" and args.sre_weights else make_selector(name)
+    results = selection_accuracy(selectors, demos, levels)
+    command = "unveiler selection-report " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    table = markdown(results)
+    out = Path(args.out)
+    write_text_atomic(out / "selection.md", f"# Held-out selection accuracy (%)\n\nProduced by `{command}`: {len(demos)} held-out demonstrations (validation scenes of the imitation split), top-1 agreement with the teacher's label and with the oracle's acceptable set, by visible objects / occlusion level.\n\n{table}")
+    write_text_atomic(out / "selection.json", json.dumps({"command": command, "results": results}, indent=1))
+    print(table)
     return 0
 
 
@@ -281,6 +301,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("weights", nargs="+")
     p.add_argument("--dest", default=None, help="default: unveiler/assets/weights")
     p.set_defaults(func=ship_weights)
+
+    p = sub.add_parser("selection-report", help="held-out selection accuracy against the teacher and the oracle")
+    p.add_argument("--data", nargs="+", required=True)
+    p.add_argument("--selectors", nargs="+", default=["sre", "heuristic", "proximity"])
+    p.add_argument("--sre-weights", default=None, help="default: the shipped weights")
+    p.add_argument("--seed", type=int, default=0, help="the imitation split's seed")
+    p.add_argument("--out", default="reports/learned")
+    p.set_defaults(func=selection_report)
 
     p = sub.add_parser("components", help="list the registered selectors and executors")
     p.set_defaults(func=components)

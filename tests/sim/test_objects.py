@@ -17,7 +17,7 @@ def test_default_library_splits_are_disjoint_and_complete():
     seen, unseen, everything = ObjectSet.default("seen"), ObjectSet.default("unseen"), ObjectSet.default("all")
     assert not set(seen.names) & set(unseen.names)
     assert set(seen.names) | set(unseen.names) == set(everything.names)
-    assert len(unseen) == 260 and len(seen) == 1040
+    assert len(unseen) == 260 and len(seen) == 1039  # random_urdfs/168 (a seen index) has no readable mesh
     assert all(split_of(int(n.rsplit("/", 1)[1])) == "unseen" for n in unseen.names)
     with pytest.raises(ValueError, match="split"):
         ObjectSet.default("test")

@@ -6,7 +6,7 @@ touches), centred on its centre of mass, with mass and principal inertia from tr
 
 The default library needs no download:
 
-- ``random_urdfs``: the 1000 blob meshes of ``pybullet_data`` (ids 000..999), rescaled so that
+- ``random_urdfs``: the blob meshes of ``pybullet_data`` (ids 000..999 but the unreadable 168), rescaled so that
   their largest horizontal extent is a tabletop size (4-8 cm, drawn per object from its id);
 - procedural shapes made with trimesh: boxes, cylinders and irregular convex hulls, 100 of each,
   every one determined by its kind and index.
@@ -32,6 +32,8 @@ import trimesh
 PROCEDURAL_PER_KIND = 100
 PROCEDURAL_KINDS = ("box", "cylinder", "hull")
 RANDOM_URDF_COUNT = 1000
+BROKEN_RANDOM_URDFS = frozenset({168})
+"""random_urdfs whose .obj holds no mesh trimesh can read (found by loading all 1000); left out."""
 TABLETOP_EXTENT = (0.04, 0.08)
 """Range in metres of an object's largest horizontal extent after rescaling."""
 DENSITY = 400.0
@@ -207,7 +209,7 @@ class ObjectSet:
         names: list[str] = []
         loaders: list[Callable[[], ObjectModel]] = []
         for index in range(RANDOM_URDF_COUNT):
-            if split in ("all", split_of(index)):
+            if index not in BROKEN_RANDOM_URDFS and split in ("all", split_of(index)):
                 names.append(f"random_urdfs/{index:03d}")
                 loaders.append(functools.partial(_random_urdf_model, index))
         for kind in PROCEDURAL_KINDS:

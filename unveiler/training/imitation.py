@@ -7,7 +7,7 @@ record the curves and write a checkpoint. The run folder holds:
 
 - ``state.pt``: model, optimiser, epoch and curves, rewritten atomically after every epoch and
   read with ``torch.load(weights_only=True)``; a run started again in the same folder resumes;
-- ``<component>-<config>.safetensors``: the weights of the best validation epoch with their
+- ``sre-<config>.safetensors`` / ``fcn-<config>.safetensors``: the best validation epoch's weights with their
   configuration (what the selector / executor loads);
 - ``curves.json`` and ``curves.png``: training loss and validation metrics per epoch;
 - ``train_config.json``: this run's configuration and the data it read.
@@ -165,6 +165,11 @@ def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, fl
 # -- the loop ----------------------------------------------------------------------------------
 
 
+def weights_name(config: TrainConfig) -> str:
+    """File name of a run's best weights: what the selector / executor loads by default."""
+    return f"{SRE_KIND if config.component == 'sre' else FCN_KIND}-{config.model}.safetensors"
+
+
 def _plot(curves: dict[str, list[float]], path: Path) -> None:
     import matplotlib
 
@@ -212,13 +217,14 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
     start_epoch, best = 0, math.inf
     if state_path.exists():
         state = torch.load(state_path, map_location="cpu", weights_only=True)
-        if state.get("config") != asdict(config):
-            raise ValueError(f"{state_path} belongs to another training configuration; use another folder or delete it")
+        saved = {k: v for k, v in state.get("config", {}).items() if k != "epochs"}
+        if saved != {k: v for k, v in asdict(config).items() if k != "epochs"}:
+            raise ValueError(f"{state_path} belongs to another training configuration; use another folder or delete it (only --epochs may change on resume)")
         network.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         start_epoch, curves, best = int(state["epoch"]), state["curves"], float(state["best"])
     write_text_atomic(out / "train_config.json", json.dumps({**asdict(config), "model_config": model_config.to_dict(), "data": [str(d) for d in data], "command": command, "train_demonstrations": len(train_set), "val_demonstrations": len(val_set)}, indent=1))
-    weights_path = out / f"{config.component}-{config.model}.safetensors"
+    weights_path = out / weights_name(config)
     for epoch in range(start_epoch, config.epochs):
         rng = np.random.default_rng([config.seed, epoch])
         order = rng.permutation(len(train_set))

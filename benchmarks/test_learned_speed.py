@@ -1,0 +1,49 @@
+"""Learned-component benchmarks (`make bench`): one compact SRE + FCN decision with 12 objects
+on 2 threads (budget 50 ms median), and the configuration choices the docstrings cite."""
+
+import numpy as np
+import pytest
+import torch
+
+from unveiler import FactorisedPolicy
+from unveiler.executors.fcn import FCNExecutor, default_weights as fcn_weights, fcn_config
+from unveiler.selectors.sre import SRESelector, default_weights as sre_weights, sre_config
+from unveiler.synthetic import observe, random_scene
+
+
+@pytest.fixture(scope="module")
+def scene12():
+    torch.set_num_threads(2)
+    return observe(*random_scene(np.random.default_rng(2026), 12))
+
+
+def _sre(config):
+    shipped = sre_weights()
+    return SRESelector(weights=shipped if config.name == "compact" and shipped.exists() and config == sre_config("compact") else shipped.with_name("absent"), config=config, allow_random=True)
+
+
+def _fcn(config):
+    shipped = fcn_weights()
+    return FCNExecutor(weights=shipped if config == fcn_config("compact") and shipped.exists() else shipped.with_name("absent"), config=config, allow_random=True)
+
+
+def test_decision_sre_fcn_compact_12_objects(benchmark, scene12):
+    policy = FactorisedPolicy(_sre(sre_config("compact")), _fcn(fcn_config("compact")))
+    decision = benchmark(policy.act, scene12)
+    assert decision.plan.is_valid
+
+
+@pytest.mark.parametrize("size,width", [(144, 16), (96, 16), (96, 8)])
+def test_sre_input_size_and_width(benchmark, scene12, size, width):
+    benchmark(_sre(sre_config("compact", input_size=size, resnet_width=width)).select, scene12)
+
+
+@pytest.mark.parametrize("channels,stride", [((16, 32, 64), 2), ((16, 32, 64), 4), ((12, 24, 48), 4)])
+def test_fcn_channels_and_stem(benchmark, scene12, channels, stride):
+    benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride)).plan, scene12, 0)
+
+
+def test_decision_paper_configuration(benchmark, scene12):
+    """The paper's sizes on this CPU, for the efficiency comparison (not a budget)."""
+    policy = FactorisedPolicy(_sre(sre_config("paper")), _fcn(fcn_config("paper")))
+    benchmark.pedantic(policy.act, args=(scene12,), rounds=3, iterations=1)

@@ -1,0 +1,63 @@
+"""Imitation training on demonstrations built from synthetic scenes (no simulator)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from unveiler.executors.fcn import FCNExecutor, fcn_config
+from unveiler.selectors.sre import SRESelector, sre_config
+from unveiler.synthetic import observe, random_scene
+from unveiler.training import imitation
+from unveiler.training.demonstrations import _pack_step, _save_shard
+from unveiler import FactorisedPolicy, make_executor, make_selector
+from unveiler.core.types import Outcome
+
+TINY_SRE = sre_config("compact", input_size=64, resnet_width=4, latent_dim=16, mlp_hidden=16, model_dim=16, heads=2, blocks=1, ff_dim=16)
+TINY_FCN = fcn_config("compact", channels=(4, 8, 8))
+
+
+@pytest.fixture
+def demo_folder(tmp_path, monkeypatch):
+    """Twelve synthetic episodes of two heuristic + analytic decisions each, as shards."""
+    monkeypatch.setitem(imitation.__dict__, "sre_config", lambda name: TINY_SRE)
+    monkeypatch.setitem(imitation.__dict__, "fcn_config", lambda name: TINY_FCN)
+    policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"), fallback=True)
+    folder = tmp_path / "demos"
+    folder.mkdir()
+    for seed in range(12):
+        steps = []
+        for k in range(2):
+            obs = observe(*random_scene(np.random.default_rng([seed, k]), 5))
+            decision = policy.act(obs)
+            steps.append(_pack_step(obs, decision, [decision.selection.index], Outcome.OBSTACLE_REMOVED, k))
+        _save_shard(folder / f"episode-{seed}.npz", steps, {"seed": seed, "kept": 2, "steps": 2})
+    return folder
+
+
+@pytest.mark.parametrize("component", ["sre", "decoder"])
+def test_training_writes_weights_curves_and_resumes(demo_folder, tmp_path, component):
+    out = tmp_path / component
+    config = imitation.TrainConfig(component=component, epochs=2, batch_size=4, threads=1)
+    curves = imitation.train(config, [demo_folder], out, progress=False)
+    assert curves["epoch"] == [1, 2] and all(np.isfinite(curves["train_loss"]))
+    assert (out / "curves.png").exists() and json.loads((out / "curves.json").read_text())["epoch"] == [1, 2]
+    weights = out / imitation.weights_name(config)
+    if component == "sre":
+        assert SRESelector(weights=weights, config=TINY_SRE).metadata["kind"] == "sre"
+    else:
+        assert FCNExecutor(weights=weights, config=TINY_FCN).metadata["kind"] == "fcn"
+    # A longer run in the same folder resumes after epoch 2 instead of starting again.
+    more = imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=4, threads=1), [demo_folder], out, progress=False)
+    assert more["epoch"] == [1, 2, 3] and more["train_loss"][:2] == curves["train_loss"]
+    assert torch.load(out / "state.pt", weights_only=True)["epoch"] == 3
+    with pytest.raises(ValueError, match="another training configuration"):
+        imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=8, threads=1), [demo_folder], out, progress=False)
+
+
+def test_split_is_by_scene(demo_folder):
+    from unveiler.training.demonstrations import load_demonstrations
+
+    train, val = imitation.split_by_scene(load_demonstrations(demo_folder), 0.25, seed=0)
+    assert {d.seed for d in train}.isdisjoint({d.seed for d in val}) and len(val) == 6
