@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 from unveiler.core.protocols import Selector
-from unveiler.training.demonstrations import Demonstration, load_demonstrations
+from unveiler.training.demonstrations import Demonstration, load_demonstrations, shard_meta
 from unveiler.training.imitation import as_observation, split_by_scene
 
 DENSITY_BINS = ((1, 5), (6, 8), (9, 20))
@@ -35,8 +35,6 @@ def held_out(data: Sequence[str | Path], val_fraction: float = 0.15, seed: int =
     levels: dict[int, str] = {}
     for folder in data:
         for path in Path(folder).glob("episode-*.npz"):
-            from unveiler.training.demonstrations import shard_meta
-
             meta = shard_meta(path)
             if meta is not None:
                 levels[int(meta["seed"])] = meta.get("occlusion", "?")

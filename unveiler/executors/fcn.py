@@ -148,8 +148,9 @@ class FCNNetwork(nn.Module):
 
 def rotated_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, torch.Tensor, Any]:
     """Scene and object inputs (len(bins), 1, P, P) in each bin's frame, and the padding."""
-    scene, padding = pad_for_rotation(normalise_heightmap(obs.heightmap, config.max_height))
-    obj, _ = pad_for_rotation(np.where(obs.masks[index], scene[padding.top : padding.top + obs.shape[0], padding.left : padding.left + obs.shape[1]], 0.0).astype(np.float32))
+    heights = normalise_heightmap(obs.heightmap, config.max_height)
+    scene, padding = pad_for_rotation(heights)
+    obj, _ = pad_for_rotation(np.where(obs.masks[index], heights, 0.0).astype(np.float32))
     scenes = np.stack([rotate_to_bin(scene, k, "linear") for k in bins])[:, None]
     objects = np.stack([rotate_to_bin(obj, k, "linear") for k in bins])[:, None]
     return torch.from_numpy(scenes), torch.from_numpy(objects), padding

@@ -44,7 +44,6 @@ from unveiler.nn.checkpoints import CheckpointError, load_checkpoint
 from unveiler.nn.shipping import verified
 from unveiler.nn.resnet import ResNet18
 from unveiler.perception import object_crops, target_crop, to_network_input
-from unveiler.perception.rotation import pad_for_rotation
 
 KIND = "sre"
 
@@ -165,9 +164,7 @@ class SRENetwork(nn.Module):
 def sre_inputs(obs: Observation, config: SREConfig) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Network inputs of one observation: scene (1, 3, S, S), target (1, 3, S, S), objects (1, N, 3, S, S)."""
     size = config.input_size
-    scene, _ = pad_for_rotation(obs.heightmap, size=max(size, *obs.shape))
-    if scene.shape[0] != size:
-        scene = object_crops(obs.heightmap, np.ones((1, *obs.shape), dtype=bool), size=size)[0]
+    scene = object_crops(obs.heightmap, np.ones((1, *obs.shape), dtype=bool), size=size)[0]  # the whole map as one "object"
     heights = obs.heightmap if not config.binary_masks else np.full(obs.shape, config.max_height, dtype=np.float32)
     objects = object_crops(heights, obs.masks, size=size)
     target = target_crop(obs.target_reference, size=size)
