@@ -61,3 +61,15 @@ def test_split_is_by_scene(demo_folder):
 
     train, val = imitation.split_by_scene(load_demonstrations(demo_folder), 0.25, seed=0)
     assert {d.seed for d in train}.isdisjoint({d.seed for d in val}) and len(val) == 6
+
+
+def test_symmetric_views_keep_the_heuristics_choice(demo_folder):
+    from unveiler.training.demonstrations import load_demonstrations
+
+    heuristic = make_selector("heuristic")
+    for d in load_demonstrations(demo_folder)[:4]:
+        choice = heuristic.select(imitation.as_observation(d)).index
+        for k in range(4):
+            for mirror in (False, True):
+                view = imitation.symmetric_view(d, k, mirror)
+                assert heuristic.select(imitation.as_observation(view)).index == choice

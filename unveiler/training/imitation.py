@@ -23,7 +23,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -55,8 +55,11 @@ class TrainConfig:
         model: the component's named configuration (``"compact"`` or ``"paper"``).
         epochs, batch_size, lr, weight_decay: optimisation (Adam).
         val_fraction: fraction of episodes (scenes) held out for validation.
-        seed: seeds the split, the initialisation and the batch order.
+        seed: seeds the split, the initialisation, the batch order and the augmentation.
         threads: torch intra-op threads.
+        augment: (SRE) train on a random one of the square workspace's 8 symmetries (rotations
+            by 90 degrees and mirror images) of each scene: boundary and target distances, and
+            so the teacher's choice, do not change under them.
     """
 
     component: str = "sre"
@@ -68,6 +71,7 @@ class TrainConfig:
     val_fraction: float = 0.15
     seed: int = 0
     threads: int = 2
+    augment: bool = True
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
@@ -91,9 +95,29 @@ def as_observation(d: Demonstration) -> Observation:
 # -- SRE ---------------------------------------------------------------------------------------
 
 
-def sre_batch(demos: Sequence[Demonstration], config) -> tuple[torch.Tensor, ...]:
+def symmetric_view(d: Demonstration, k: int, mirror: bool) -> Demonstration:
+    """``d`` with the scene turned by k * 90 degrees (and mirrored): heightmap, masks and the
+    target reference move together; labels are per object, so they stay."""
+
+    def turn(a: np.ndarray) -> np.ndarray:
+        a = np.rot90(a, k, axes=(-2, -1))
+        return np.ascontiguousarray(a[..., ::-1] if mirror else a)
+
+    h, w = d.heightmap.shape
+    r, c = d.target_prior_px
+    for _ in range(k % 4):  # rot90 moves (r, c) to (w - 1 - c, r)
+        r, c = (w - 1 - c), r
+        h, w = w, h
+    if mirror:
+        c = w - 1 - c
+    return replace(d, heightmap=turn(d.heightmap), masks=turn(d.masks), target_reference=turn(d.target_reference), target_prior_px=np.array([r, c], dtype=np.float32))
+
+
+def sre_batch(demos: Sequence[Demonstration], config, rng: np.random.Generator | None = None) -> tuple[torch.Tensor, ...]:
     """Padded batch: scene, target (B, 3, S, S), objects (B, N, 3, S, S), valid (B, N),
-    labels (B,), acceptable (B, N) float."""
+    labels (B,), acceptable (B, N) float. With ``rng``, each scene is a random symmetric view."""
+    if rng is not None:
+        demos = [symmetric_view(d, int(rng.integers(4)), bool(rng.integers(2))) for d in demos]
     inputs = [sre_inputs(as_observation(d), config) for d in demos]
     n = max(x[2].shape[1] for x in inputs)
     b, size = len(demos), config.input_size
@@ -203,13 +227,13 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         model_config = sre_config(config.model)
         torch.manual_seed(config.seed)
         network: torch.nn.Module = SRENetwork(model_config)
-        make_batch = lambda ds: sre_batch(ds, model_config)  # noqa: E731
+        make_batch = lambda ds, rng=None: sre_batch(ds, model_config, rng)  # noqa: E731
         loss_fn, kind = sre_loss, SRE_KIND
     else:
         model_config = fcn_config(config.model)
         torch.manual_seed(config.seed)
         network = FCNNetwork(model_config)
-        make_batch = lambda ds: decoder_batch(ds, model_config, gripper)  # noqa: E731
+        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper)  # noqa: E731
         loss_fn, kind = decoder_loss, FCN_KIND
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
@@ -232,7 +256,7 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         losses = []
         batches = range(0, len(order), config.batch_size)
         for start in tqdm(batches, desc=f"{config.component} epoch {epoch + 1}/{config.epochs}", disable=not progress, unit="batch"):
-            batch = make_batch([train_set[i] for i in order[start : start + config.batch_size]])
+            batch = make_batch([train_set[i] for i in order[start : start + config.batch_size]], rng if config.augment else None)
             loss, _ = loss_fn(network, batch)
             optimiser.zero_grad()
             loss.backward()
