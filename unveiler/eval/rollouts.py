@@ -65,21 +65,11 @@ class Job:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-_WORKER_ENV = None  # one simulator per worker process, created on first use (see module docstring)
-
-
-def _worker_env():
-    global _WORKER_ENV
-    if _WORKER_ENV is None:
-        from unveiler.sim import ClutterEnv
-
-        _WORKER_ENV = ClutterEnv()
-    return _WORKER_ENV
-
-
 def run_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
     """Run one job in this process and save its record."""
-    env = _worker_env()
+    from unveiler.sim.env import process_env
+
+    env = process_env()
     env.max_steps = job.max_steps
     policy = job.policy.build(env)
     meta = {"policy": job.policy.label, "fallback": job.policy.fallback, "case": job.case.name, **job.info}

@@ -241,3 +241,15 @@ class ClutterEnv(gym.Env):
             "target_reference": np.clip(target_crop(obs.target_reference, REFERENCE_SIZE), 0.0, self.workspace.bounds[2, 1]).astype(np.float32),
             "target_prior": np.asarray(obs.target_prior_px, dtype=np.float32),
         }
+
+
+_PROCESS_ENV: ClutterEnv | None = None
+
+
+def process_env() -> ClutterEnv:
+    """One ClutterEnv per process, created on first use: worker processes of a pool reuse it
+    across their jobs (building a world per episode would cost more than many episodes)."""
+    global _PROCESS_ENV
+    if _PROCESS_ENV is None:
+        _PROCESS_ENV = ClutterEnv()
+    return _PROCESS_ENV

@@ -117,17 +117,12 @@ def _save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, 
         raise
 
 
-_WORKER_ENV = None  # one simulator per worker process, created on first use
-
-
 def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, Any]:
     """Run one teacher episode and write its shard; returns the episode's counts."""
-    global _WORKER_ENV
-    from unveiler.sim import ClutterEnv, SceneSpec
+    from unveiler.sim import SceneSpec
+    from unveiler.sim.env import process_env
 
-    if _WORKER_ENV is None:
-        _WORKER_ENV = ClutterEnv()
-    env = _WORKER_ENV
+    env = process_env()
     rng = np.random.default_rng([seed, 17])
     occlusion = str(rng.choice(config.occlusions))
     lo = max(config.n_objects[0], 2 if occlusion != "none" else 1)
