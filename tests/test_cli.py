@@ -48,7 +48,7 @@ def test_readme_example_runs_as_written():
 
 @pytest.mark.sim
 def test_demo_runs_simulated_episodes(capsys, tmp_path):
-    assert main(["demo", "--episodes", "2", "--max-steps", "4", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--episodes", "2", "--max-steps", "4", "--selector", "heuristic", "--executor", "analytic", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "episode 0 [2-6-partial" in out and "| heuristic+analytic | 2-6-full |" in out
     assert (tmp_path / "episode-0.json").exists() and list((tmp_path / "episode-0").glob("step-*.png"))

@@ -86,6 +86,14 @@ def _failed(job: Job, error: str) -> EpisodeRecord:
     return record
 
 
+def _one_thread_per_worker() -> None:
+    """Worker processes already use every core between them: one torch thread each, so that
+    learned components do not oversubscribe the CPU."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
 def _run_isolated(job: Job) -> EpisodeRecord:
     """Run one job alone in a fresh worker, so a job that kills its process is identified."""
     with futures.ProcessPoolExecutor(max_workers=1) as pool:
@@ -120,7 +128,7 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True) -> li
                 records[i] = _failed(jobs[i], f"{type(exc).__name__}: {exc}")
             bar.update()
     else:
-        with futures.ProcessPoolExecutor(max_workers=workers) as pool:
+        with futures.ProcessPoolExecutor(max_workers=workers, initializer=_one_thread_per_worker) as pool:
             pending = {pool.submit(run_job, jobs[i]): i for i in todo}
             for future in futures.as_completed(pending):
                 i = pending[future]
