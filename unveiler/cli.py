@@ -86,10 +86,10 @@ def _shipped_learned_weights() -> bool:
 
 def demo(args: argparse.Namespace) -> int:
     """Simulated retrievals: a few episodes on shipped unseen-object cases at mixed densities."""
-    if args.selector is None or args.executor is None:
-        learned = _shipped_learned_weights()
-        args.selector = args.selector or ("sre" if learned else "heuristic")
-        args.executor = args.executor or ("fcn" if learned else "analytic")
+    # The shipped SRE beats the heuristic (reports/learned-vs-heuristic); the shipped decoder
+    # does not yet beat the analytic planner, so the default pairs the SRE with the latter.
+    args.selector = args.selector or ("sre" if _shipped_learned_weights() else "heuristic")
+    args.executor = args.executor or "analytic"
     from unveiler.eval.conditions import GRID
     from unveiler.eval.metrics import summarise
     from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_job
@@ -259,7 +259,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="simulated retrieval episodes on shipped cases, with a table and step images")
     p.add_argument("--episodes", type=int, default=6, help="episodes, cycling through the grid's conditions (default 6)")
     p.add_argument("--selector", default=None, help="default: sre with the shipped weights (heuristic without them)")
-    p.add_argument("--executor", default=None, help="default: fcn with the shipped weights (analytic without them)")
+    p.add_argument("--executor", default=None, help="default: analytic (fcn is the shipped learned decoder)")
     p.add_argument("--max-steps", type=int, default=15)
     p.add_argument("--no-fallback", action="store_true", help="do not fall back to the next object when the executor finds no push-grasp")
     p.add_argument("--cases", default=str(shipped_cases()))
