@@ -103,5 +103,5 @@ def test_selector_answers_and_refuses_missing_weights(tmp_path):
     assert selection.probs.shape == (obs.n_objects,) and np.isclose(selection.probs.sum(), 1.0)
     assert selection.index == int(np.argmax(selection.probs))
     assert selector.select(obs).probs.tolist() == selection.probs.tolist()  # eval mode: deterministic
-    with pytest.raises(CheckpointError, match="no SRE weights"):
+    with pytest.raises(CheckpointError, match="no sre weights at .*unveiler train sre"):
         SRESelector(weights=tmp_path / "none.safetensors", config=TINY)

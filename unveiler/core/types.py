@@ -208,6 +208,12 @@ class Observation:
 
     __hash__ = None  # type: ignore[assignment]  # mutable-looking value type: not hashable
 
+    def check_index(self, index: Any) -> int:
+        """``index`` as an int if it names a visible object, else ValueError (for executors)."""
+        if isinstance(index, (bool, np.bool_)) or not isinstance(index, (int, np.integer)) or not 0 <= index < self.n_objects:
+            raise ValueError(f"object index must be an integer in [0, {self.n_objects}), got {index!r}")
+        return int(index)
+
     @property
     def n_objects(self) -> int:
         """Number of visible objects N."""

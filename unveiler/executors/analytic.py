@@ -139,11 +139,10 @@ class AnalyticExecutor:
         self.seed = int(seed)
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < obs.n_objects:
-            raise ValueError(f"object index must be an integer in [0, {obs.n_objects}), got {index!r}")
+        index = obs.check_index(index)
         if self.variant == "sample":
-            return self._plan_sampled(obs, int(index))
-        return self._plan_clearance(obs, int(index))
+            return self._plan_sampled(obs, index)
+        return self._plan_clearance(obs, index)
 
     # -- Algorithm 2 ---------------------------------------------------------------------------
 

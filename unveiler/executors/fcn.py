@@ -32,8 +32,7 @@ from torch import nn
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.nn.checkpoints import CheckpointError, load_checkpoint
-from unveiler.nn.shipping import verified
+from unveiler.nn.checkpoints import load_for_inference
 from unveiler.perception import normalise_heightmap
 from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
 
@@ -178,19 +177,11 @@ class FCNExecutor:
             torch.set_num_threads(int(threads))
         torch.manual_seed(seed)
         self.network = FCNNetwork(self.config)
-        path = Path(weights) if weights is not None else default_weights()
-        if path.is_file():
-            self.metadata = load_checkpoint(verified(path), self.network, KIND, self.config.to_dict())
-        elif allow_random:
-            self.metadata = {"weights": "random initialisation"}
-        else:
-            raise CheckpointError(f"no decoder weights at {path} (train them with `unveiler train decoder`, or pass allow_random=True)")
-        self.network.eval()
+        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder")
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < obs.n_objects:
-            raise ValueError(f"object index must be an integer in [0, {obs.n_objects}), got {index!r}")
-        scenes, objects, padding = rotated_inputs(obs, int(index), self.config)
+        index = obs.check_index(index)
+        scenes, objects, padding = rotated_inputs(obs, index, self.config)
         with torch.inference_mode():
             logits, aperture = self.network(scenes, objects)
         logits = logits.numpy()

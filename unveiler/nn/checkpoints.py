@@ -73,3 +73,21 @@ def sha256(path: str | os.PathLike[str]) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def load_for_inference(network: torch.nn.Module, weights: str | os.PathLike[str] | None, default: Path, kind: str, config: dict[str, Any], allow_random: bool, train_command: str) -> dict[str, Any]:
+    """Load ``weights`` (``default`` when None; hash-checked when listed in a shipped manifest)
+    into ``network`` and put it in eval mode (no dropout, frozen batch statistics). Without a
+    file, ``allow_random`` keeps the random initialisation; otherwise CheckpointError says how
+    to make the weights."""
+    from unveiler.nn.shipping import verified
+
+    path = Path(weights) if weights is not None else default
+    if path.is_file():
+        metadata = load_checkpoint(verified(path), network, kind, config)
+    elif allow_random:
+        metadata = {"weights": "random initialisation"}
+    else:
+        raise CheckpointError(f"no {kind} weights at {path} (train them with `{train_command}`, or pass allow_random=True)")
+    network.eval()
+    return metadata

@@ -40,8 +40,7 @@ import torch
 from torch import nn
 
 from unveiler.core.types import Observation, Selection
-from unveiler.nn.checkpoints import CheckpointError, load_checkpoint
-from unveiler.nn.shipping import verified
+from unveiler.nn.checkpoints import load_for_inference
 from unveiler.nn.resnet import ResNet18
 from unveiler.perception import object_crops, target_crop, to_network_input
 
@@ -194,14 +193,7 @@ class SRESelector:
             torch.set_num_threads(int(threads))
         torch.manual_seed(seed)
         self.network = SRENetwork(self.config)
-        path = Path(weights) if weights is not None else default_weights()
-        if path.is_file():
-            self.metadata = load_checkpoint(verified(path), self.network, KIND, self.config.to_dict())
-        elif allow_random:
-            self.metadata = {"weights": "random initialisation"}
-        else:
-            raise CheckpointError(f"no SRE weights at {path} (train them with `unveiler train sre`, or pass allow_random=True)")
-        self.network.eval()
+        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre")
 
     def select(self, obs: Observation) -> Selection:
         scene, target, objects = sre_inputs(obs, self.config)

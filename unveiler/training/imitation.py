@@ -262,7 +262,7 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
             loss.backward()
             torch.nn.utils.clip_grad_norm_(network.parameters(), 5.0)
             optimiser.step()
-            losses.append(float(loss))
+            losses.append(float(loss.detach()))
         network.eval()
         val_losses, metrics = [], {}
         with torch.no_grad():
