@@ -195,7 +195,10 @@ def train_component(args: argparse.Namespace) -> int:
     """Imitation learning of the SRE or the decoder (resumable in the same --out folder)."""
     from unveiler.training.imitation import TrainConfig, train, weights_name
 
-    config = TrainConfig(component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, seed=args.seed, threads=args.threads)
+    config = TrainConfig(
+        component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
+        seed=args.seed, threads=args.threads, feasibility=args.feasibility,
+    )
     command = "unveiler train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
     curves = train(config, args.data, args.out, command=command)
     print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / weights_name(config)}")
@@ -304,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=3e-4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--feasibility", action="store_true", help="decoder: also learn where the analytic planner finds feasible starts")
     p.add_argument("--out", required=True)
     p.set_defaults(func=train_component)
 

@@ -39,7 +39,7 @@ def demo_folder(tmp_path, monkeypatch):
 @pytest.mark.parametrize("component", ["sre", "decoder"])
 def test_training_writes_weights_curves_and_resumes(demo_folder, tmp_path, component):
     out = tmp_path / component
-    config = imitation.TrainConfig(component=component, epochs=2, batch_size=4, threads=1)
+    config = imitation.TrainConfig(component=component, epochs=2, batch_size=4, threads=1, feasibility=component == "decoder")
     curves = imitation.train(config, [demo_folder], out, progress=False)
     assert curves["epoch"] == [1, 2] and all(np.isfinite(curves["train_loss"]))
     assert (out / "curves.png").exists() and json.loads((out / "curves.json").read_text())["epoch"] == [1, 2]
@@ -49,11 +49,11 @@ def test_training_writes_weights_curves_and_resumes(demo_folder, tmp_path, compo
     else:
         assert FCNExecutor(weights=weights, config=TINY_FCN).metadata["kind"] == "fcn"
     # A longer run in the same folder resumes after epoch 2 instead of starting again.
-    more = imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=4, threads=1), [demo_folder], out, progress=False)
+    more = imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=4, threads=1, feasibility=component == "decoder"), [demo_folder], out, progress=False)
     assert more["epoch"] == [1, 2, 3] and more["train_loss"][:2] == curves["train_loss"]
     assert torch.load(out / "state.pt", weights_only=True)["epoch"] == 3
     with pytest.raises(ValueError, match="another training configuration"):
-        imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=8, threads=1), [demo_folder], out, progress=False)
+        imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=8, threads=1, feasibility=component == "decoder"), [demo_folder], out, progress=False)
 
 
 def test_split_is_by_scene(demo_folder):

@@ -14,7 +14,8 @@ record the curves and write a checkpoint. The run folder holds:
 
 SRE loss: cross-entropy of the teacher's label over the valid objects (``multi_obstacle``:
 binary cross-entropy against the oracle's acceptable set). Decoder loss: cross-entropy over the
-pixels of the demonstrated rotation at the demonstrated start, plus an L1 aperture loss there.
+pixels of the demonstrated rotation at the demonstrated start, an L1 aperture loss there, and
+(``feasibility``) -log of the probability mass the map puts on feasible starts.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from unveiler.core.records import write_text_atomic
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
 from unveiler.executors.fcn import FCNNetwork, fcn_config, rotated_inputs
+from unveiler.perception import pad_for_rotation, rotate_to_bin
 from unveiler.nn.checkpoints import save_checkpoint
 from unveiler.selectors.sre import KIND as SRE_KIND
 from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs
@@ -60,6 +62,10 @@ class TrainConfig:
         augment: (SRE) train on a random one of the square workspace's 8 symmetries (rotations
             by 90 degrees and mirror images) of each scene: boundary and target distances, and
             so the teacher's choice, do not change under them.
+        feasibility: (decoder) add a loss that moves probability onto start pixels where the
+            analytic planner finds the push-grasp feasible (a training-time signal only). Off by
+            default: 8 epochs with it on the shipped data left SRE + FCN at 12/20 episodes on
+            6-9 partial and 9-12 full cases (the shipped weights, without it: 68 % and 52 % of 50).
     """
 
     component: str = "sre"
@@ -72,6 +78,7 @@ class TrainConfig:
     seed: int = 0
     threads: int = 2
     augment: bool = True
+    feasibility: bool = False
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
@@ -162,23 +169,45 @@ def _rotated_pixel(pixel: np.ndarray, rotation_bin: int, top: int, left: int, si
     return int(np.clip(round(row), 0, size - 1)), int(np.clip(round(col), 0, size - 1))
 
 
-def decoder_batch(demos: Sequence[Demonstration], config, gripper: GripperSpec) -> tuple[torch.Tensor, ...]:
-    scenes, objects, targets, apertures = [], [], [], []
+def feasible_starts(obs: Observation, index: int, rotation_bin: int, planner) -> np.ndarray:
+    """(P, P) bool in ``rotation_bin``'s frame: start pixels where the analytic planner finds a
+    feasible push-grasp of object ``index`` (fingers descend free, stay on the table, ...)."""
+    maps = planner.plan(obs, index).score_maps
+    padded, _ = pad_for_rotation(np.isfinite(maps[rotation_bin]) if maps is not None else np.zeros(obs.shape, dtype=bool))
+    return rotate_to_bin(padded, rotation_bin)
+
+
+def decoder_batch(demos: Sequence[Demonstration], config, gripper: GripperSpec, planner=None) -> tuple[torch.Tensor, ...]:
+    """Scene and object inputs (B, 1, P, P) at the demonstrated rotation, target pixels (B, 2),
+    aperture fractions (B,) and, with ``planner``, feasible-start masks (B, P, P)."""
+    scenes, objects, targets, apertures, feasible = [], [], [], [], []
     for d in demos:
-        scene, obj, padding = rotated_inputs(as_observation(d), d.label, config, bins=[d.grasp_bin])
+        obs = as_observation(d)
+        scene, obj, padding = rotated_inputs(obs, d.label, config, bins=[d.grasp_bin])
         scenes.append(scene)
         objects.append(obj)
         targets.append(_rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size))
         apertures.append((d.grasp_aperture - gripper.aperture_min) / (gripper.aperture_max - gripper.aperture_min))
-    return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1)
+        if planner is not None:
+            feasible.append(torch.from_numpy(feasible_starts(obs, d.label, d.grasp_bin, planner)))
+    masks = torch.stack(feasible) if feasible else torch.zeros(0)
+    return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks
 
 
 def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
-    scene, obj, targets, apertures = batch
+    """CE at the demonstrated start + L1 aperture + (with masks) -log of the probability mass
+    on feasible starts: the geometry teaches the map where fingers cannot go."""
+    scene, obj, targets, apertures, feasible = batch
     logits, aperture = network(scene, obj)
     b, p, _ = logits.shape
     flat_index = targets[:, 0] * p + targets[:, 1]
     ce = F.cross_entropy(logits.reshape(b, -1), flat_index)
+    if feasible.numel():
+        flat = logits.reshape(b, -1)
+        mask = feasible.reshape(b, -1)
+        has = mask.any(dim=1)
+        on_feasible = torch.logsumexp(flat.masked_fill(~mask, float("-inf")), dim=1) - torch.logsumexp(flat, dim=1)
+        ce = ce - on_feasible[has].mean() if has.any() else ce
     predicted = aperture.reshape(b, -1)[torch.arange(b), flat_index]
     l1 = (predicted - apertures).abs().mean()
     best = logits.reshape(b, -1).argmax(dim=1)
@@ -233,7 +262,10 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         model_config = fcn_config(config.model)
         torch.manual_seed(config.seed)
         network = FCNNetwork(model_config)
-        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper)  # noqa: E731
+        from unveiler.executors.analytic import AnalyticExecutor
+
+        planner = AnalyticExecutor(gripper=gripper) if config.feasibility else None
+        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner)  # noqa: E731
         loss_fn, kind = decoder_loss, FCN_KIND
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
