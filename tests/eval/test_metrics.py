@@ -1,6 +1,5 @@
 import math
 
-import numpy as np
 import pytest
 
 from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord

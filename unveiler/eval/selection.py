@@ -8,7 +8,6 @@ scene's occlusion level and the visible object count N, grouped as in the paper'
 
 from __future__ import annotations
 
-import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Mapping, Sequence
