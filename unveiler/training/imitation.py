@@ -272,9 +272,11 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
     start_epoch, best = 0, math.inf
     if state_path.exists():
         state = torch.load(state_path, map_location="cpu", weights_only=True)
-        saved = {k: v for k, v in state.get("config", {}).items() if k != "epochs"}
-        if saved != {k: v for k, v in asdict(config).items() if k != "epochs"}:
-            raise ValueError(f"{state_path} belongs to another training configuration; use another folder or delete it (only --epochs may change on resume)")
+        # Fields added since the state was written take their defaults; epochs and threads may change.
+        free = ("epochs", "threads")
+        saved = {k: v for k, v in {**asdict(TrainConfig(component=config.component)), **state.get("config", {})}.items() if k not in free}
+        if saved != {k: v for k, v in asdict(config).items() if k not in free}:
+            raise ValueError(f"{state_path} belongs to another training configuration; use another folder or delete it (only --epochs and --threads may change on resume)")
         network.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         start_epoch, curves, best = int(state["epoch"]), state["curves"], float(state["best"])
