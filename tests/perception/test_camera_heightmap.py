@@ -146,3 +146,11 @@ def test_normalisation():
     assert np.isclose(x[0, 0, 0, 0], -0.485 / 0.229)
     with pytest.raises(PerceptionError):
         normalise_heightmap(hm, max_height=0)
+
+
+def test_intrinsics_from_field_of_view():
+    k = CameraIntrinsics.from_fov(640, 480, 60.0)
+    assert np.isclose(k.fy, 240 / np.tan(np.radians(30))) and k.fx == k.fy
+    assert (k.cx, k.cy) == (319.5, 239.5)
+    with pytest.raises(PerceptionError, match="fov_y_deg"):
+        CameraIntrinsics.from_fov(640, 480, 180.0)

@@ -324,15 +324,3 @@ def _free_spot(rng: np.random.Generator, placed: list[tuple[np.ndarray, float]],
             return xy
     return None
 
-
-def generate_cases(spec: SceneSpec, seeds: Sequence[int], folder: str | os.PathLike[str]) -> list[Path]:
-    """Generate one case file per seed into ``folder`` (skipping files that exist, so an
-    interrupted run resumes)."""
-    folder = Path(folder)
-    paths = []
-    for seed in seeds:
-        path = folder / f"case-{seed}.json"
-        if not path.exists():
-            generate_scene(spec, seed).save(path)
-        paths.append(path)
-    return paths

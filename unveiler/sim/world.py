@@ -119,10 +119,6 @@ class World:
         position, orientation = self.client.getBasePositionAndOrientation(body)
         return np.asarray(position), np.asarray(orientation)
 
-    def set_pose(self, body: int, position, orientation) -> None:
-        self.client.resetBasePositionAndOrientation(body, list(map(float, position)), list(map(float, orientation)))
-        self.client.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0])
-
     def positions(self) -> dict[int, np.ndarray]:
         """Centre-of-mass position (3,) of every object body."""
         return {b: self.pose(b)[0] for b in self.objects}
