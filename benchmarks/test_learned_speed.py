@@ -22,13 +22,16 @@ def _sre(config):
     return SRESelector(weights=shipped if config.name == "compact" and shipped.exists() and config == sre_config("compact") else shipped.with_name("absent"), config=config, allow_random=True)
 
 
-def _fcn(config):
+def _fcn(config, collision_check=True):
     shipped = fcn_weights()
-    return FCNExecutor(weights=shipped if config == fcn_config("compact") and shipped.exists() else shipped.with_name("absent"), config=config, allow_random=True)
+    weights = shipped if config == fcn_config("compact") and shipped.exists() else shipped.with_name("absent")
+    # avoid_repeats off: every round must plan the same scene from scratch.
+    return FCNExecutor(weights=weights, config=config, allow_random=True, collision_check=collision_check, avoid_repeats=False)
 
 
-def test_decision_sre_fcn_compact_12_objects(benchmark, scene12):
-    policy = FactorisedPolicy(_sre(sre_config("compact")), _fcn(fcn_config("compact")))
+@pytest.mark.parametrize("collision_check", [True, False], ids=["collision-check", "network-alone"])
+def test_decision_sre_fcn_compact_12_objects(benchmark, scene12, collision_check):
+    policy = FactorisedPolicy(_sre(sre_config("compact")), _fcn(fcn_config("compact"), collision_check))
     decision = benchmark(policy.act, scene12)
     assert decision.plan.is_valid
 

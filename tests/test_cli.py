@@ -1,3 +1,4 @@
+import json
 import re
 import subprocess
 import sys
@@ -52,3 +53,11 @@ def test_demo_runs_simulated_episodes(capsys, tmp_path):
     out = capsys.readouterr().out
     assert "episode 0 [2-6-partial" in out and "| heuristic+analytic | 2-6-full |" in out
     assert (tmp_path / "episode-0.json").exists() and list((tmp_path / "episode-0").glob("step-*.png"))
+
+
+@pytest.mark.sim
+def test_demo_defaults_to_the_shipped_learned_models(capsys, tmp_path):
+    assert main(["demo", "--episodes", "1", "--max-steps", "2", "--out", str(tmp_path)]) == 0
+    assert "| sre+fcn | 2-6-partial |" in capsys.readouterr().out
+    record = json.loads((tmp_path / "episode-0.json").read_text())
+    assert record["steps"][0]["plan"]["info"]["executor"] == "fcn" and record["steps"][0]["plan"]["info"]["collision_check"]

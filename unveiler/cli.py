@@ -86,17 +86,18 @@ def _shipped_learned_weights() -> bool:
 
 def demo(args: argparse.Namespace) -> int:
     """Simulated retrievals: a few episodes on shipped unseen-object cases at mixed densities."""
-    # The shipped SRE beats the heuristic (reports/learned-vs-heuristic); the shipped decoder
-    # does not yet beat the analytic planner, so the default pairs the SRE with the latter.
-    args.selector = args.selector or ("sre" if _shipped_learned_weights() else "heuristic")
-    args.executor = args.executor or "analytic"
+    # The shipped learned pair by default (reports/learned-vs-heuristic compares it with
+    # heuristic + analytic); without shipped weights, the heuristic pair.
+    learned = _shipped_learned_weights()
+    args.selector = args.selector or ("sre" if learned else "heuristic")
+    args.executor = args.executor or ("fcn" if learned else "analytic")
     from unveiler.eval.conditions import GRID
     from unveiler.eval.metrics import summarise
     from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_job
     from unveiler.eval.tables import markdown_table
 
     out = Path(args.out)
-    policy = PolicySpec(args.selector, args.executor, fallback=not args.no_fallback)
+    policy = PolicySpec.parse(f"{args.selector}+{args.executor}", fallback=not args.no_fallback)
     rows, start = [], time.perf_counter()
     for k in range(args.episodes):
         condition = GRID[k % len(GRID)]
@@ -127,49 +128,48 @@ def make_cases(args: argparse.Namespace) -> int:
     return 0
 
 
-def baselines(args: argparse.Namespace) -> int:
-    """Run policies on the grid's shipped cases and write a table (markdown + JSON)."""
+def _eval_policies(args: argparse.Namespace) -> list:
+    """The policies an ``eval`` names: one pair, a list, or the grid of selectors x executors."""
+    from unveiler.eval.rollouts import PolicySpec
+
+    fallback = not args.no_fallback
+    modes = [bool(args.selector or args.executor), bool(args.policies), bool(args.grid)]
+    if sum(modes) != 1:
+        raise SystemExit("name the policies one way: --selector S --executor E, or --policies S+E ..., or --grid --selectors ... --executors ...")
+    if args.grid:
+        if not args.selectors or not args.executors:
+            raise SystemExit("--grid needs --selectors and --executors")
+        return [PolicySpec.parse(f"{s}+{e}", fallback=fallback) for s in args.selectors for e in args.executors]
+    if args.policies:
+        return [PolicySpec.parse(p, fallback=fallback) for p in args.policies]
+    if not (args.selector and args.executor):
+        raise SystemExit("--selector and --executor go together")
+    return [PolicySpec.parse(f"{args.selector}+{args.executor}", fallback=fallback)]
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    """Evaluate policies on the grid's shipped cases; write report.md, results.json, figures."""
     from unveiler.eval.conditions import GRID, Condition
-    from unveiler.eval.metrics import summarise
-    from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_jobs
-    from unveiler.eval.tables import markdown_table, write_results
-    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.protocol import EvalPlan, evaluate as run_evaluation
+    from unveiler.eval.report import main_table, write_report
 
-    conditions = [Condition.parse(c) for c in args.conditions] if args.conditions else list(GRID)
-    policies = [PolicySpec.parse(p, fallback=not args.no_fallback) for p in args.policies]
-    out = Path(args.out)
-    jobs = []
-    for policy in policies:
-        for condition in conditions:
-            for case in case_files(Path(args.cases) / condition.name)[: args.episodes]:
-                jobs.append(Job(policy, case, out / "episodes" / policy.label / condition.name / f"{case.stem}.json", args.max_steps, {"condition": condition.name}))
-    start = time.perf_counter()
-    records = run_jobs(jobs, workers=args.workers)
-    wall = time.perf_counter() - start
-    rows = []
-    for policy in policies:
-        for condition in conditions:
-            group = [r for r in records if r.info.get("policy") == policy.label and r.info.get("condition") == condition.name]
-            rows.append((policy.label, condition.name, summarise(group)))
-    command = "unveiler baselines " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    table = markdown_table(rows)
-    from unveiler.eval.cases import case_statistics
-
-    stats = {c.name: case_statistics(Path(args.cases) / c.name, args.episodes) for c in conditions}
-    scene_lines = ["| condition | cases | acceptance rate | mean objects | mean visible fraction |", "|---|---|---|---|---|"]
-    scene_lines += [f"| {name} | {st['cases']} | {st['acceptance_rate']:.2f} | {st['mean_objects']:.1f} | {st['mean_visible_fraction']:.2f} |" for name, st in stats.items()]
-    meta = {"scenes": stats, "command": command, "max_steps": args.max_steps, "fallback": not args.no_fallback, "wall_s_this_run": round(wall, 1)}
-    write_results(out / "results.json", rows, meta)
+    try:
+        policies = _eval_policies(args)
+        conditions = tuple(Condition.parse(c) for c in args.conditions) if args.conditions else GRID
+        plan = EvalPlan(
+            tuple(policies), conditions, args.episodes, args.max_steps, Path(args.cases),
+            decomposition=not args.no_decomposition, delta_rates=tuple(args.delta_rates), fallback=not args.no_fallback,
+        )
+        jobs = plan.jobs(Path(args.out))
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(str(exc)) from None
+    print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(conditions)} conditions x {args.episodes}), max steps {args.max_steps}")
+    result = run_evaluation(plan, args.out, workers=args.workers, backend=args.backend)
+    command = args.command_line
     cases = "the shipped unseen-object cases (unveiler/assets/cases)" if Path(args.cases) == shipped_cases() else f"the cases in {args.cases}"
-    report = (
-        f"# Simulated baselines\n\nProduced by `{command}` on {cases}, step cap {args.max_steps}, "
-        f"executor fallback {'on' if not args.no_fallback else 'off'}.\n\n{table}\n"
-        "## Scenes\n\nAcceptance rate = scenes accepted / attempts (an attempt is rejected when the "
-        "measured visible fraction misses the level or objects fall off), from the case files.\n\n" + "\n".join(scene_lines) + "\n"
-    )
-    write_text_atomic(out / "report.md", report)
-    print(table)
-    print(f"Report: {out / 'report.md'}")
+    report = write_report(result, args.out, command, cases, overlays=not args.no_overlays)
+    print(main_table(result))
+    print(f"Report: {report} ({result.wall_s:.0f} s)")
     return 0
 
 
@@ -199,7 +199,7 @@ def train_component(args: argparse.Namespace) -> int:
         component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
         seed=args.seed, threads=args.threads, feasibility=args.feasibility,
     )
-    command = "unveiler train " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    command = args.command_line
     curves = train(config, args.data, args.out, command=command)
     print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / weights_name(config)}")
     return 0
@@ -226,7 +226,7 @@ def selection_report(args: argparse.Namespace) -> int:
     for name in args.selectors:
         selectors[name] = make_selector("sre", weights=args.sre_weights) if name == "sre" and args.sre_weights else make_selector(name)
     results = selection_accuracy(selectors, demos, levels)
-    command = "unveiler selection-report " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+    command = args.command_line
     table = markdown(results)
     out = Path(args.out)
     write_text_atomic(out / "selection.md", f"# Held-out selection accuracy (%)\n\nProduced by `{command}`: {len(demos)} held-out demonstrations (validation scenes of the imitation split), top-1 agreement with the teacher's label and with the oracle's acceptable set, by visible objects / occlusion level.\n\n{table}")
@@ -262,7 +262,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="simulated retrieval episodes on shipped cases, with a table and step images")
     p.add_argument("--episodes", type=int, default=6, help="episodes, cycling through the grid's conditions (default 6)")
     p.add_argument("--selector", default=None, help="default: sre with the shipped weights (heuristic without them)")
-    p.add_argument("--executor", default=None, help="default: analytic (fcn is the shipped learned decoder)")
+    p.add_argument("--executor", default=None, help="default: fcn with the shipped weights (analytic without them)")
     p.add_argument("--max-steps", type=int, default=15)
     p.add_argument("--no-fallback", action="store_true", help="do not fall back to the next object when the executor finds no push-grasp")
     p.add_argument("--cases", default=str(shipped_cases()))
@@ -276,16 +276,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=1)
     p.set_defaults(func=make_cases)
 
-    p = sub.add_parser("baselines", help="run selector+executor pairs on the grid and write a report")
-    p.add_argument("--policies", nargs="+", default=["heuristic+analytic", "oracle+analytic"])
+    p = sub.add_parser("eval", help="evaluate selector+executor pairs on the grid: report, error decomposition, bound check")
+    p.add_argument("--selector", help="one pair: the selector, options in brackets, e.g. 'noisy[rate=0.2]'")
+    p.add_argument("--executor", help="one pair: the executor, e.g. 'fcn[collision_check=false]'")
+    p.add_argument("--policies", nargs="+", help="several pairs, e.g. heuristic+analytic sre+fcn")
+    p.add_argument("--grid", action="store_true", help="every pair of --selectors x --executors")
+    p.add_argument("--selectors", nargs="+")
+    p.add_argument("--executors", nargs="+")
     p.add_argument("--conditions", nargs="*", help="e.g. 9-12-full (default: the whole grid)")
-    p.add_argument("--episodes", type=int, default=30, help="episodes per condition")
-    p.add_argument("--max-steps", type=int, default=15)
+    p.add_argument("--episodes", type=int, default=30, help="episodes per condition (default 30)")
+    p.add_argument("--max-steps", type=int, default=15, help="step cap (default 15), printed in the report")
     p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--backend", choices=["local", "ray"], default="local", help="ray: Ray tasks (pip install 'unveiler[ray]')")
+    p.add_argument("--no-decomposition", action="store_true", help="skip the oracle and noisy-oracle runs and the bound check")
+    p.add_argument("--delta-rates", nargs="+", type=float, default=[0.25, 0.5], help="wrong-pick injection rates for Delta")
+    p.add_argument("--no-overlays", action="store_true", help="skip the selection-probability figures")
     p.add_argument("--no-fallback", action="store_true")
     p.add_argument("--cases", default=str(shipped_cases()))
-    p.add_argument("--out", default="reports/sim-baselines")
-    p.set_defaults(func=baselines)
+    p.add_argument("--out", default="runs/eval")
+    p.set_defaults(func=evaluate)
 
     p = sub.add_parser("collect", help="collect teacher demonstrations for imitation learning (resumable)")
     p.add_argument("--teacher", choices=["heuristic", "oracle"], default="heuristic")
@@ -330,7 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.command_line = "unveiler " + " ".join(shlex.quote(a) for a in argv)  # written into reports
     return args.func(args)
 
 

@@ -40,3 +40,15 @@ def test_runs_resume_and_keep_faults_local(tmp_path):
     assert [(s["outcome"], s["selection"]["index"], s["plan"]["grasp"]) for s in rerun] == [
         (s["outcome"], s["selection"]["index"], s["plan"]["grasp"]) for s in first["steps"]
     ]  # the same episode replays exactly (timings aside)
+
+
+def test_policy_names_carry_component_options():
+    spec = PolicySpec.parse("sre+fcn[collision_check=false,descent_margin=0.01,config=compact]")
+    assert (spec.selector, spec.executor, spec.selector_config) == ("sre", "fcn", {})
+    assert spec.executor_config == {"collision_check": False, "descent_margin": 0.01, "config": "compact"}
+    assert spec.label == "sre+fcn[collision_check=false,config=compact,descent_margin=0.01]"
+    assert PolicySpec.parse(spec.label) == spec
+    assert PolicySpec.parse("random[seed=3]+analytic").selector_config == {"seed": 3}
+    for bad in ("sre+fcn[collision_check]", "sre+fcn[x=1", "sre", "+fcn"):
+        with pytest.raises(ValueError):
+            PolicySpec.parse(bad)

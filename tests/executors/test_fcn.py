@@ -43,3 +43,24 @@ def test_parameter_counts():
         paper = sum(p.numel() for p in FCNNetwork(fcn_config("paper")).parameters())
         compact = sum(p.numel() for p in FCNNetwork(fcn_config("compact")).parameters())
     assert 10e6 < paper < 14e6 and compact < 0.5e6
+
+
+def test_collision_check_keeps_the_fingers_off_neighbours(tmp_path):
+    from tests.executors.test_analytic import SPEC, WORKSPACE, finger_centres, heights_at
+
+    checked = make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", avoid_repeats=False)
+    unchecked = make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", collision_check=False)
+    collided = 0
+    for seed in range(4):
+        obs = observe(*random_scene(np.random.default_rng(seed), 12))
+        for index in range(0, obs.n_objects, 3):
+            plan = checked.plan(obs, index)
+            assert plan.is_valid and 0 < plan.info["vetoed_fraction"] < 1
+            assert np.all(heights_at(obs, finger_centres(plan.grasp)) < SPEC.grasp_height)  # descent free
+            fingers = finger_centres(unchecked.plan(obs, index).grasp)
+            px = WORKSPACE.world_to_pixel(np.array(fingers))
+            off_table = px.min() < 0 or px.max() >= 100
+            collided += int(off_table or np.any(heights_at(obs, fingers) >= SPEC.grasp_height))
+    assert collided > 0  # the untrained network alone puts fingers on objects or off the table
+    with pytest.raises(ValueError, match="collision_check"):
+        make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", collision_check="yes")

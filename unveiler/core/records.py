@@ -155,9 +155,36 @@ class StepRecord:
     info: Mapping[str, Any] = field(default_factory=dict)
 
     @property
+    def selector_choice(self) -> int:
+        """The selector's own pick: with a policy's fallback the executed index can differ,
+        and the selector's choice is kept in ``selection.info["selected"]``."""
+        return int(self.selection.info.get("selected", self.selection.index))
+
+    @property
     def selection_correct(self) -> bool | None:
-        """Whether the selected object is in the oracle's acceptable set (None without labels)."""
-        return None if self.acceptable is None else self.selection.index in self.acceptable
+        """Whether the selector's own pick is in the oracle's acceptable set (None without
+        labels, or when nothing visible is acceptable)."""
+        if not self.acceptable:
+            return None
+        return self.selector_choice in self.acceptable
+
+    @property
+    def executed(self) -> bool:
+        """Whether a push-grasp was carried out (not a step without a valid action or one the
+        simulator failed on)."""
+        return self.outcome not in (Outcome.NO_VALID_ACTION, Outcome.SIM_FAULT)
+
+    @property
+    def removed_selected(self) -> bool:
+        """Whether the push-grasp lifted the executed object alone (the executor's success).
+        Environments that do not say which mask was lifted (no ``info["grasped_mask"]``) are
+        taken at their outcome; a lifted object that had no mask was not the selected one."""
+        if not self.outcome.removed_an_object:
+            return False
+        if "grasped_mask" not in self.info:
+            return True
+        grasped = self.info["grasped_mask"]
+        return grasped is not None and int(grasped) == self.selection.index
 
     def to_dict(self) -> dict[str, Any]:
         obs = self.observation
@@ -292,15 +319,15 @@ class EpisodeRecord:
             raise RecordError(f"{path}: {exc}") from None
 
 
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` so that a reader sees the old file or the whole new one, never
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never
     a part: write a temporary file beside it, flush to disk, then ``os.replace``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
@@ -308,4 +335,9 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
+    """:func:`write_bytes_atomic` of UTF-8 text."""
+    return write_bytes_atomic(path, text.encode("utf-8"))
 

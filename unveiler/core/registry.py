@@ -21,7 +21,11 @@ _SELECTORS: dict[str, Factory] = {}
 _EXECUTORS: dict[str, Factory] = {}
 _BUILTIN_PACKAGES = ("unveiler.selectors", "unveiler.executors")
 _LAZY = {
-    "selector": {"oracle": "unveiler.sim.oracle_selector:OracleSelector", "sre": "unveiler.selectors.sre:SRESelector"},
+    "selector": {
+        "oracle": "unveiler.sim.oracle_selector:OracleSelector",
+        "noisy": "unveiler.sim.noisy_selector:NoisySelector",
+        "sre": "unveiler.selectors.sre:SRESelector",
+    },
     "executor": {"fcn": "unveiler.executors.fcn:FCNExecutor"},
 }
 """Components that import heavy packages (the simulator, torch): loaded only when asked for by name."""

@@ -6,6 +6,7 @@ from collections import Counter
 from dataclasses import dataclass
 from typing import Sequence
 
+import numpy as np
 from scipy.stats import binomtest
 
 from unveiler.core.records import EpisodeRecord
@@ -21,6 +22,20 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
 
 
 @dataclass(frozen=True)
+class Rate:
+    """A proportion k / n with its 95% Wilson interval (NaN and (0, 1) when n = 0)."""
+
+    k: int
+    n: int
+    value: float
+    ci: tuple[float, float]
+
+    @classmethod
+    def of(cls, k: int, n: int) -> "Rate":
+        return cls(int(k), int(n), k / n if n else float("nan"), wilson_interval(k, n))
+
+
+@dataclass(frozen=True)
 class Summary:
     """Figures of a group of episodes.
 
@@ -32,6 +47,13 @@ class Summary:
         outcomes: step outcome -> count.
         faults: episodes that ended with an error.
         mean_decision_ms: mean selector + executor wall time per step.
+        first_attempt: episodes whose first executed push-grasp lifted the object it was
+            planned for, alone, over episodes with an executed push-grasp.
+        grasp_success: executed push-grasps that lifted the object they were planned for,
+            alone, over executed push-grasps (steps without a valid action are not attempts).
+        selection_error: eps_sel, steps whose selector pick (before any fallback) is outside
+            the oracle's acceptable set, over steps the oracle labelled with a non-empty set.
+        selector_ms, executor_ms: median wall time per step of each component.
     """
 
     episodes: int
@@ -42,6 +64,15 @@ class Summary:
     outcomes: dict[str, int]
     faults: int
     mean_decision_ms: float
+    first_attempt: Rate
+    grasp_success: Rate
+    selection_error: Rate
+    selector_ms: float
+    executor_ms: float
+
+
+def _median_ms(values: list[float]) -> float:
+    return 1000 * float(np.median(values)) if values else float("nan")
 
 
 def summarise(records: Sequence[EpisodeRecord]) -> Summary:
@@ -49,8 +80,12 @@ def summarise(records: Sequence[EpisodeRecord]) -> Summary:
     successes = sum(r.success for r in records)
     steps = [r.n_steps for r in records]
     good = [r.n_steps for r in records if r.success]
-    outcomes = Counter(s.outcome.value for r in records for s in r.steps)
-    timings = [s.timings.total_s for r in records for s in r.steps]
+    all_steps = [s for r in records for s in r.steps]
+    outcomes = Counter(s.outcome.value for s in all_steps)
+    timings = [s.timings.total_s for s in all_steps]
+    executed = [s for s in all_steps if s.executed]
+    firsts = [next(s for s in r.steps if s.executed) for r in records if any(s.executed for s in r.steps)]
+    labelled = [s.selection_correct for s in all_steps if s.selection_correct is not None]
     return Summary(
         episodes=n,
         completion=successes / n if n else float("nan"),
@@ -60,4 +95,9 @@ def summarise(records: Sequence[EpisodeRecord]) -> Summary:
         outcomes=dict(sorted(outcomes.items())),
         faults=sum(r.error is not None for r in records),
         mean_decision_ms=1000 * sum(timings) / len(timings) if timings else float("nan"),
+        first_attempt=Rate.of(sum(s.removed_selected for s in firsts), len(firsts)),
+        grasp_success=Rate.of(sum(s.removed_selected for s in executed), len(executed)),
+        selection_error=Rate.of(sum(not ok for ok in labelled), len(labelled)),
+        selector_ms=_median_ms([s.timings.selector_s for s in all_steps]),
+        executor_ms=_median_ms([s.timings.executor_s for s in all_steps]),
     )

@@ -22,12 +22,51 @@ from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
 
 
+PRIVILEGED_SELECTORS = ("oracle", "noisy")
+"""Selectors built with the environment (they read the simulator's ground truth)."""
+
+
+def _parse_value(text: str) -> Any:
+    lowered = text.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _parse_component(text: str, whole: str) -> tuple[str, dict[str, Any]]:
+    """``name`` or ``name[key=value,...]`` -> (name, options)."""
+    name, bracket, rest = text.partition("[")
+    if not bracket:
+        return text, {}
+    if not rest.endswith("]") or not name:
+        raise ValueError(f"component options go in brackets after the name, e.g. 'sre+fcn[collision_check=false]', got {whole!r}")
+    options: dict[str, Any] = {}
+    for item in filter(None, rest[:-1].split(",")):
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"component option {item!r} in {whole!r} is not key=value")
+        options[key.strip()] = _parse_value(value.strip())
+    return name, options
+
+
+def _format_options(options: dict[str, Any]) -> str:
+    if not options:
+        return ""
+    return "[" + ",".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in sorted(options.items())) + "]"
+
+
 @dataclass(frozen=True)
 class PolicySpec:
     """A selector + executor pair by registry name (picklable, built inside a worker).
 
     ``fallback`` is FactorisedPolicy's: try the next most probable object when the executor
-    finds no push-grasp for the chosen one. The ``oracle`` selector gets the worker's env.
+    finds no push-grasp for the chosen one. The privileged selectors (``oracle``, ``noisy``)
+    get the worker's env.
     """
 
     selector: str
@@ -38,18 +77,23 @@ class PolicySpec:
 
     @property
     def label(self) -> str:
-        return f"{self.selector}+{self.executor}"
+        return f"{self.selector}{_format_options(self.selector_config)}+{self.executor}{_format_options(self.executor_config)}"
 
     @classmethod
     def parse(cls, text: str, fallback: bool = True) -> "PolicySpec":
+        """``selector+executor``, each optionally with constructor options in brackets:
+        ``heuristic+analytic[variant=sample]``, ``sre+fcn[collision_check=false]``. Values
+        are read as true/false, integers, numbers, else strings."""
         selector, sep, executor = text.partition("+")
         if not sep or not selector or not executor:
             raise ValueError(f"a policy is named selector+executor, e.g. 'heuristic+analytic', got {text!r}")
-        return cls(selector, executor, fallback=fallback)
+        selector, selector_config = _parse_component(selector, text)
+        executor, executor_config = _parse_component(executor, text)
+        return cls(selector, executor, selector_config, executor_config, fallback=fallback)
 
     def build(self, env) -> FactorisedPolicy:
         config = dict(self.selector_config)
-        if self.selector == "oracle":
+        if self.selector in PRIVILEGED_SELECTORS:
             config["env"] = env
         return FactorisedPolicy(make_selector(self.selector, **config), make_executor(self.executor, **self.executor_config), fallback=self.fallback)
 
@@ -65,8 +109,8 @@ class Job:
     info: dict[str, Any] = field(default_factory=dict)
 
 
-def run_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
-    """Run one job in this process and save its record."""
+def play_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
+    """Run one job in this process (one simulator per process) and return its record."""
     from unveiler.sim.env import process_env
 
     env = process_env()
@@ -76,6 +120,12 @@ def run_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
     record = run_episode(
         policy, env, job.max_steps, options={"case": job.case}, episode_id=f"{job.policy.label}/{job.case.stem}", info=meta, on_step=on_step
     )
+    return record
+
+
+def run_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
+    """Run one job in this process and save its record."""
+    record = play_job(job, on_step)
     record.save(job.output)
     return record
 
@@ -115,12 +165,56 @@ def load_finished(job: Job) -> EpisodeRecord | None:
         return None
 
 
-def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True) -> list[EpisodeRecord]:
-    """Run every job not already finished; returns the records in job order."""
+BACKENDS = ("local", "ray")
+
+
+def _ray_task(job: Job) -> EpisodeRecord:
+    _one_thread_per_worker()
+    return play_job(job)
+
+
+def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], records: list, workers: int, bar) -> None:
+    """Each job a Ray task (one CPU each); the driver writes the records, so the workers need
+    the package and the case files but not the output folder. Joins a running Ray instance
+    (``ray.init(address=...)`` before calling, or RAY_ADDRESS), else starts a local one with
+    ``workers`` CPUs and stops it afterwards."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("the ray backend needs Ray: pip install 'unveiler[ray]'") from exc
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
+    try:
+        task = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+        pending = {task.remote(jobs[i]): i for i in todo}
+        while pending:
+            (ref,), _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(ref)
+            try:
+                records[i] = ray.get(ref)
+                records[i].save(jobs[i].output)
+            except Exception as exc:  # noqa: BLE001 - a failed task or a dead worker costs its job only
+                records[i] = _failed(jobs[i], f"{type(exc).__name__}: {exc}")
+            bar.update()
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backend: str = "local") -> list[EpisodeRecord]:
+    """Run every job not already finished; returns the records in job order.
+
+    ``backend``: ``"local"`` (this process, or a pool of ``workers`` processes) or ``"ray"``
+    (Ray tasks; the extra ``unveiler[ray]``)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
     records: list[EpisodeRecord | None] = [load_finished(j) for j in jobs]
     todo = [i for i, r in enumerate(records) if r is None]
     bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", disable=not progress, unit="ep")
-    if workers <= 1:
+    if backend == "ray":
+        _run_on_ray(jobs, todo, records, workers, bar)
+    elif workers <= 1:
         for i in todo:
             try:
                 records[i] = run_job(jobs[i])

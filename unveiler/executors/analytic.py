@@ -55,30 +55,16 @@ from unveiler.core.geometry import N_ROTATIONS, GripperSpec, angle_bin, bin_angl
 from unveiler.core.registry import register_executor
 from unveiler.core.seeding import observation_rng
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
+from unveiler.executors.footprints import BoxSums, CollisionCheck, FingerGeometry
+from unveiler.executors.memory import TriedStarts
 from unveiler.perception.masks import mask_contours
-from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
+from unveiler.perception.rotation import (
+    pad_for_rotation,
+    rotate_to_bin,
+    unrotate_score_maps,
+)
 
 VARIANTS = ("clearance", "sample")
-
-
-class _BoxSums:
-    """Sums of a (P, P) binary map over a box at a fixed offset from every anchor pixel.
-
-    ``box(rows, cols)`` gives, for each anchor (r, c), the sum over rows r+rows[0]..r+rows[1]
-    and columns c+cols[0]..c+cols[1] (inclusive), zeros outside the map. One integral image
-    makes every box O(1) per anchor; offsets must lie within ``margin``.
-    """
-
-    def __init__(self, binary: np.ndarray, margin: int) -> None:
-        self.size, self.margin = binary.shape[0], margin
-        padded = cv2.copyMakeBorder(binary.astype(np.uint8), margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0)
-        self.integral = cv2.integral(padded, sdepth=cv2.CV_32S)
-
-    def box(self, rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
-        p, m, ii = self.size, self.margin, self.integral
-        r0, r1 = m + rows[0], m + rows[1] + 1
-        c0, c1 = m + cols[0], m + cols[1] + 1
-        return ii[r1 : r1 + p, c1 : c1 + p] - ii[r0 : r0 + p, c1 : c1 + p] - ii[r1 : r1 + p, c0 : c0 + p] + ii[r0 : r0 + p, c0 : c0 + p]
 
 
 def _first_blocking(captures: np.ndarray, descent_free: np.ndarray, alone: np.ndarray, inside: np.ndarray) -> str:
@@ -108,6 +94,9 @@ class AnalyticExecutor:
             pads at closing (rasterisation puts a touching neighbour's edge there; more than
             a couple of cells is a second object in the grasp). They lower the score.
         seed: the ``"sample"`` variant's seed.
+        avoid_repeats: the clearance variant vetoes starts it already chose on an unchanged
+            scene this episode (:mod:`unveiler.executors.memory`); ``reset()`` starts an
+            episode.
     """
 
     def __init__(
@@ -119,6 +108,7 @@ class AnalyticExecutor:
         descent_margin: float = 0.005,
         intruder_tolerance_px: int = 2,
         seed: int = 0,
+        avoid_repeats: bool = True,
     ) -> None:
         if variant not in VARIANTS:
             raise ValueError(f"analytic executor variant must be one of {VARIANTS}, got {variant!r}")
@@ -137,6 +127,12 @@ class AnalyticExecutor:
             raise ValueError(f"intruder_tolerance_px must be >= 0, got {intruder_tolerance_px}")
         self.intruder_tolerance_px = int(intruder_tolerance_px)
         self.seed = int(seed)
+        self.tried = TriedStarts() if avoid_repeats and variant == "clearance" else None
+
+    def reset(self) -> None:
+        """A new episode: forget the starts tried."""
+        if self.tried is not None:
+            self.tried.reset()
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
         index = obs.check_index(index)
@@ -170,7 +166,7 @@ class AnalyticExecutor:
         aperture = float(rng.uniform(g.aperture_min, g.aperture_max))
         x, y = obs.workspace.pixel_to_world(p1)
         grasp = PushGrasp((x, y), bin_angle(rotation_bin), aperture, pixel=(int(p1[0]), int(p1[1])), rotation_bin=rotation_bin)
-        return ExecutionPlan(grasp, info={"variant": "sample", "push_target_px": [int(p2[0]), int(p2[1])], "n_starts": int(len(starts))})
+        return ExecutionPlan(grasp, info={"variant": "sample", "push_target_px": [int(p2[0]), int(p2[1])], "n_starts": len(starts)})
 
     # -- deterministic clearance planner -------------------------------------------------------
 
@@ -183,15 +179,9 @@ class AnalyticExecutor:
             )
         heights, padding = pad_for_rotation(obs.heightmap)
         object_mask, _ = pad_for_rotation(mask)
-        inside, _ = pad_for_rotation(np.ones(obs.shape, dtype=bool))
-        finger_px = max(1, round(g.finger_width / s))
-        push_px = max(1, round(g.push_distance / s))
-        pad_cols = (-(finger_px // 2), finger_px - 1 - finger_px // 2)
-        end_cols = (pad_cols[0] + push_px, pad_cols[1] + push_px)
-        swept_cols = (pad_cols[0], end_cols[1])
-        palm_rows = max(1, round(g.palm_width / (2 * s)))
-        palm_cols = max(0, round(g.palm_depth / (2 * s)))
-        margin = push_px + finger_px + max(palm_rows, math.ceil((g.aperture_max / 2 + g.finger_thickness + self.descent_margin) / s)) + 2
+        geometry = FingerGeometry.of(g, s, self.descent_margin)
+        finger_px, margin = geometry.finger_px, geometry.margin
+        end_cols, swept_cols = geometry.end_cols, geometry.swept_cols
 
         logits = np.full((N_ROTATIONS, padding.size, padding.size), -np.inf, dtype=np.float32)
         apertures = np.full(N_ROTATIONS, np.nan)
@@ -199,10 +189,8 @@ class AnalyticExecutor:
         for k in range(N_ROTATIONS):
             rot_heights = rotate_to_bin(heights, k)
             rot_object = rotate_to_bin(object_mask, k)
-            rot_inside = rotate_to_bin(inside, k)
             occupied = rot_heights > g.grasp_height
-            near_fingers = rot_heights > g.grasp_height - self.descent_margin
-            under_palm = rot_heights > g.grasp_height + g.finger_length
+            collisions = CollisionCheck(rot_heights, k, obs.shape, geometry, g, self.descent_margin)
             graspable = occupied & rot_object
             others = occupied & ~rot_object
             rows = np.flatnonzero(graspable.any(axis=1))
@@ -215,40 +203,28 @@ class AnalyticExecutor:
                 reasons["too_wide"] = reasons.get("too_wide", 0) + 1
                 continue
             aperture = max(aperture, g.aperture_min)
-            inner = math.ceil(aperture / (2 * s)) - 1  # rows |d| <= inner lie strictly between the fingers
-            outer = max(inner + 1, math.floor((aperture / 2 + g.finger_thickness) / s))
+            inner, outer = geometry.finger_rows(aperture)  # rows |d| <= inner lie strictly between the fingers
             # Rows r for which every object row lies within r - inner .. r + inner.
             row_ok = np.zeros(padding.size, dtype=bool)
             row_ok[max(0, rows[-1] - inner) : rows[0] + inner + 1] = True
 
             finger_rows = ((-outer, -(inner + 1)), (inner + 1, outer))
-            finger_area = (outer - inner) * finger_px
-            occupied_sums, inside_sums = _BoxSums(occupied, margin), _BoxSums(rot_inside, margin)
-            grow = round(self.descent_margin / s)
-            near_sums = _BoxSums(near_fingers, margin)
-            # Grown outward and along the push only: toward the object, side_margin already
-            # keeps the fingers clear of it.
-            descent_rows = ((-outer - grow, -(inner + 1)), (inner + 1, outer + grow))
-            descent_cols = (pad_cols[0] - grow, pad_cols[1] + grow)
-            descent_hits = sum(near_sums.box(fr, descent_cols) for fr in descent_rows)
-            if under_palm.any():
-                descent_hits = descent_hits + _BoxSums(under_palm, margin).box((-palm_rows, palm_rows), (-palm_cols, palm_cols))
-            start_inside = sum(inside_sums.box(fr, pad_cols) for fr in finger_rows)
-            end_inside = sum(inside_sums.box(fr, end_cols) for fr in finger_rows)
+            occupied_sums = BoxSums(occupied, margin)
+            descent_hits = collisions.descent_hits(inner, outer)
+            on_table = collisions.fingers_inside(inner, outer)
             plough = sum(occupied_sums.box(fr, swept_cols) for fr in finger_rows)
-            capture = _BoxSums(graspable, margin).box((-inner, inner), end_cols)
-            intruders = _BoxSums(others, margin).box((-inner, inner), end_cols)
+            capture = BoxSums(graspable, margin).box((-inner, inner), end_cols)
+            intruders = BoxSums(others, margin).box((-inner, inner), end_cols)
 
             feasible = (
                 row_ok[:, None]
                 & (descent_hits == 0)
-                & (start_inside == 2 * finger_area)
-                & (end_inside == 2 * finger_area)
+                & on_table
                 & (capture > 0)
                 & (intruders <= self.intruder_tolerance_px)
             )
             if not feasible.any():
-                reason = _first_blocking(row_ok[:, None] & (capture > 0), descent_hits == 0, intruders <= self.intruder_tolerance_px, (start_inside == 2 * finger_area) & (end_inside == 2 * finger_area))
+                reason = _first_blocking(row_ok[:, None] & (capture > 0), descent_hits == 0, intruders <= self.intruder_tolerance_px, on_table)
                 reasons[reason] = reasons.get(reason, 0) + 1
                 continue
             best_capture = min(int(graspable.sum()), (2 * inner + 1) * finger_px)
@@ -260,11 +236,17 @@ class AnalyticExecutor:
         score_maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
         # The aperture belongs to the bin: with it, every finite map entry is a complete action.
         info: dict[str, Any] = {"variant": "clearance", "infeasible_bins": reasons, "bin_apertures": [None if np.isnan(a) else float(a) for a in apertures]}
+        if self.tried is not None:
+            score_maps, info["tried_starts"] = self.tried.veto(obs, score_maps)
         if not np.isfinite(score_maps).any():
-            return ExecutionPlan.no_valid_action("no feasible push-grasp in any rotation", score_maps=score_maps, **info)
+            if self.tried is not None:
+                self.tried.remember(obs, None)
+            return ExecutionPlan.no_valid_action("no feasible push-grasp in any rotation (that was not tried on this scene)", score_maps=score_maps, **info)
         k, r, c = np.unravel_index(int(np.argmax(score_maps)), score_maps.shape)
         x, y = obs.workspace.pixel_to_world((r, c))
         grasp = PushGrasp((x, y), bin_angle(int(k)), float(apertures[k]), pixel=(int(r), int(c)), rotation_bin=int(k))
         info["score"] = float(score_maps[k, r, c]) * self.temperature
         info["n_feasible"] = int(np.isfinite(score_maps).sum())
+        if self.tried is not None:
+            self.tried.remember(obs, grasp)
         return ExecutionPlan(grasp, score_maps=score_maps, info=info)

@@ -15,6 +15,16 @@ extra cost (one output channel). Training: cross-entropy of the grasp logits ove
 of the demonstrated rotation at the demonstrated start pixel (as the authors train), and an L1
 loss on the aperture there. Inference runs in ``eval()`` mode: no dropout, frozen batch
 statistics.
+
+Collision check (on by default, ``collision_check=False`` turns it off): before the argmax,
+starts whose fingers (at the aperture the network predicts there) or palm would descend onto
+something, or whose fingers would leave the workspace, are vetoed, with the same footprint
+test the analytic planner uses (:mod:`unveiler.executors.footprints`). It is geometry, not a
+planner: it says nothing about whether the grasp captures the object (that stays the
+network's call), only that the gripper can get there, as a motion planner's collision check
+would on a real arm. Measured without it (reports/learned-vs-heuristic), the shipped network's
+argmax often lands a pixel or two off a free start, the fingers hit a neighbour, the scene
+does not change and the same collision repeats until the step cap.
 """
 
 from __future__ import annotations
@@ -32,6 +42,8 @@ from torch import nn
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
+from unveiler.executors.footprints import CollisionCheck, FingerGeometry
+from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import load_for_inference
 from unveiler.perception import normalise_heightmap
 from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
@@ -168,29 +180,82 @@ class FCNExecutor:
         gripper: aperture limits the aperture map is squashed into.
         threads: torch intra-op threads (None leaves torch's setting).
         allow_random: build an untrained network when there are no weights.
+        collision_check: veto starts whose fingers or palm would collide (module docstring).
+        descent_margin: the collision check's clearance in metres (the analytic planner's).
+        avoid_repeats: veto starts already tried on an unchanged scene this episode
+            (:mod:`unveiler.executors.memory`); ``reset()`` starts an episode.
     """
 
-    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | FCNConfig = "compact", gripper: GripperSpec | None = None, threads: int | None = None, allow_random: bool = False, seed: int = 0) -> None:
+    def __init__(
+        self,
+        weights: str | os.PathLike[str] | None = None,
+        config: str | FCNConfig = "compact",
+        gripper: GripperSpec | None = None,
+        threads: int | None = None,
+        allow_random: bool = False,
+        seed: int = 0,
+        collision_check: bool = True,
+        descent_margin: float = 0.005,
+        avoid_repeats: bool = True,
+    ) -> None:
         self.config = config if isinstance(config, FCNConfig) else fcn_config(config)
         self.gripper = gripper or GripperSpec()
+        if not isinstance(collision_check, bool):
+            raise ValueError(f"collision_check must be true or false, got {collision_check!r}")
+        if not descent_margin >= 0:
+            raise ValueError(f"descent_margin must be >= 0 metres, got {descent_margin}")
+        self.collision_check = collision_check
+        self.descent_margin = float(descent_margin)
+        self.tried = TriedStarts() if avoid_repeats else None
         if threads is not None:
             torch.set_num_threads(int(threads))
         torch.manual_seed(seed)
         self.network = FCNNetwork(self.config)
         self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder")
 
+    def reset(self) -> None:
+        """A new episode: forget the starts tried."""
+        if self.tried is not None:
+            self.tried.reset()
+
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
         index = obs.check_index(index)
         scenes, objects, padding = rotated_inputs(obs, index, self.config)
         with torch.inference_mode():
             logits, aperture = self.network(scenes, objects)
+        g = self.gripper
         logits = logits.numpy()
+        widths = (g.aperture_min + aperture.numpy() * (g.aperture_max - g.aperture_min)).astype(np.float32)
+        info: dict[str, Any] = {"executor": "fcn", "config": self.config.name, "collision_check": self.collision_check}
+        if self.collision_check:
+            free = self._collision_free(obs, widths)
+            info["vetoed_fraction"] = float(1.0 - free.mean())
+            logits = np.where(free, logits, -np.inf)
         # Starts outside the workspace are not actions: mark them before turning the maps back.
         maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
-        apertures = padding.crop(unrotate_score_maps(aperture.numpy(), fill=0.0))
+        if self.tried is not None:
+            maps, info["tried_starts"] = self.tried.veto(obs, maps)
+        if not np.isfinite(maps).any():
+            if self.tried is not None:
+                self.tried.remember(obs, None)
+            return ExecutionPlan.no_valid_action("every start of the decoder's map collides or was tried on this scene", score_maps=maps, **info)
+        apertures = padding.crop(unrotate_score_maps(widths, fill=g.aperture_min))
         k, r, c = np.unravel_index(int(np.argmax(maps)), maps.shape)
-        g = self.gripper
-        width = float(g.aperture_min + apertures[k, r, c] * (g.aperture_max - g.aperture_min))
         x, y = obs.workspace.pixel_to_world((r, c))
-        grasp = PushGrasp((x, y), bin_angle(int(k)), width, pixel=(int(r), int(c)), rotation_bin=int(k))
-        return ExecutionPlan(grasp, score_maps=maps, info={"executor": "fcn", "config": self.config.name})
+        grasp = PushGrasp((x, y), bin_angle(int(k)), float(apertures[k, r, c]), pixel=(int(r), int(c)), rotation_bin=int(k))
+        if self.tried is not None:
+            self.tried.remember(obs, grasp)
+        return ExecutionPlan(grasp, score_maps=maps, info=info)
+
+    def _collision_free(self, obs: Observation, widths: np.ndarray) -> np.ndarray:
+        """(16, P, P) bool in each bin's frame: the start is free for the aperture ``widths``
+        (metres, same shape) the network predicts there."""
+        g = self.gripper
+        geometry = FingerGeometry.of(g, obs.pixel_size, self.descent_margin)
+        heights, _ = pad_for_rotation(obs.heightmap)
+        inner, outer = geometry.finger_rows(widths)
+        free = np.zeros(widths.shape, dtype=bool)
+        for k in range(N_ROTATIONS):
+            check = CollisionCheck(rotate_to_bin(heights, k), k, obs.shape, geometry, g, self.descent_margin)
+            free[k] = check.free(inner[k], outer[k])
+        return free

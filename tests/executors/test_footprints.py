@@ -1,0 +1,84 @@
+import numpy as np
+import pytest
+
+from unveiler import GripperSpec
+from unveiler.executors.footprints import CollisionCheck, FingerGeometry
+from unveiler.perception import pad_for_rotation, rotate_to_bin
+
+SPEC = GripperSpec()
+PIXEL = 0.005
+
+
+def brute_force_free(rot_heights, rot_inside, geometry, inner, outer, r, c, margin=0.005):
+    """The footprint test for one start, cell by cell."""
+    g, p = geometry, rot_heights.shape[0]
+
+    def cells(rows, cols):
+        return [(r + dr, c + dc) for dr in range(rows[0], rows[1] + 1) for dc in range(cols[0], cols[1] + 1)]
+
+    def value(image, cell, outside):
+        rr, cc = cell
+        return image[rr, cc] if 0 <= rr < p and 0 <= cc < p else outside
+
+    grown_cols = (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow)
+    for rows in ((-outer - g.grow, -inner - 1), (inner + 1, outer + g.grow)):
+        if any(value(rot_heights, cell, 0.0) > SPEC.grasp_height - margin for cell in cells(rows, grown_cols)):
+            return False
+    palm = cells((-g.palm_rows, g.palm_rows), (-g.palm_cols, g.palm_cols))
+    if any(value(rot_heights, cell, 0.0) > SPEC.grasp_height + SPEC.finger_length for cell in palm):
+        return False
+    for cols in (g.pad_cols, g.end_cols):
+        for rows in ((-outer, -inner - 1), (inner + 1, outer)):
+            if not all(value(rot_inside, cell, False) for cell in cells(rows, cols)):
+                return False
+    return True
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(3)
+    heights = np.zeros((100, 100), dtype=np.float32)
+    for _ in range(10):
+        r, c = rng.integers(5, 90, size=2)
+        heights[r : r + rng.integers(3, 12), c : c + rng.integers(3, 12)] = rng.choice([0.012, 0.03, 0.09])
+    padded, _ = pad_for_rotation(heights)
+    inside, _ = pad_for_rotation(np.ones((100, 100), dtype=bool))
+    return padded, inside
+
+
+@pytest.mark.parametrize("k", [0, 3, 8])
+def test_per_start_apertures_match_cell_by_cell_footprints(scene, k):
+    padded, inside = scene
+    geometry = FingerGeometry.of(SPEC, PIXEL, 0.005)
+    rot_heights, rot_inside = rotate_to_bin(padded, k), rotate_to_bin(inside, k)
+    check = CollisionCheck(rot_heights, k, (100, 100), geometry, SPEC, 0.005)
+    rng = np.random.default_rng(k)
+    apertures = rng.uniform(SPEC.aperture_min, SPEC.aperture_max, size=rot_heights.shape).astype(np.float32)
+    inner, outer = geometry.finger_rows(apertures)
+    free = check.free(inner, outer)
+    assert 0 < free.mean() < 1
+    for r, c in rng.integers(0, rot_heights.shape[0], size=(150, 2)):
+        expected = brute_force_free(rot_heights, rot_inside, geometry, int(inner[r, c]), int(outer[r, c]), r, c)
+        assert free[r, c] == expected, (r, c)
+    # One shared aperture gives the same answer as a constant per-start map.
+    i, o = geometry.finger_rows(0.05)
+    assert np.array_equal(check.free(i, o), check.free(np.full_like(inner, i), np.full_like(outer, o)))
+
+
+def test_finger_rows_agree_for_numbers_and_arrays():
+    geometry = FingerGeometry.of(SPEC, PIXEL, 0.005)
+    widths = np.linspace(SPEC.aperture_min, SPEC.aperture_max, 97)
+    inner, outer = geometry.finger_rows(widths.astype(np.float32))
+    for w, i, o in zip(widths, inner, outer):
+        assert geometry.finger_rows(float(np.float32(w))) == (i, o)  # a float32 map rounds like its numbers
+        assert i * PIXEL < w / 2 + 1e-9 and (o - i) * PIXEL >= SPEC.finger_thickness - PIXEL
+
+
+def test_aperture_beyond_the_gripper_is_an_error(scene):
+    padded, _ = scene
+    geometry = FingerGeometry.of(SPEC, PIXEL, 0.005)
+    check = CollisionCheck(rotate_to_bin(padded, 0), 0, (100, 100), geometry, SPEC, 0.005)
+    with pytest.raises(ValueError, match="finger rows"):
+        check.free(*geometry.finger_rows(0.5))
+    with pytest.raises(ValueError, match="not padded"):
+        CollisionCheck(np.zeros((50, 50)), 0, (100, 100), geometry, SPEC, 0.005)

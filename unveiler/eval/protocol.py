@@ -1,0 +1,177 @@
+"""The evaluation protocol: which episodes an evaluation runs, and the figures made from them.
+
+One evaluation is a list of policies (selector + executor pairs) on the grid's shipped case
+files. With the error decomposition on, it adds for every executor the runs the decomposition
+needs (:mod:`unveiler.eval.decomposition`): the oracle selector in front of it (eps_exec) and
+the noisy oracle at each injection rate (Delta). Every episode is one job writing one record
+under ``out/episodes/<policy>/<condition>/<case>.json``, so a rerun of the same command
+resumes, and a policy evaluated twice on the same cases is run once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+from unveiler.core.records import EpisodeRecord
+from unveiler.eval.conditions import Condition
+from unveiler.eval.decomposition import BoundCheck, DeltaEstimate, check_bound, estimate_delta
+from unveiler.eval.metrics import Summary, summarise
+from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_jobs
+
+DEFAULT_DELTA_RATES = (0.25, 0.5)
+
+
+def oracle_policy(executor: PolicySpec, fallback: bool) -> PolicySpec:
+    """The oracle selector in front of ``executor``'s executor."""
+    return PolicySpec("oracle", executor.executor, {}, dict(executor.executor_config), fallback=fallback)
+
+
+def noisy_policy(executor: PolicySpec, rate: float, fallback: bool, seed: int = 0) -> PolicySpec:
+    """The oracle with wrong picks injected at ``rate`` in front of ``executor``'s executor."""
+    return PolicySpec("noisy", executor.executor, {"base": "oracle", "rate": float(rate), "seed": int(seed)}, dict(executor.executor_config), fallback=fallback)
+
+
+def _executor_key(policy: PolicySpec) -> tuple[str, tuple]:
+    return policy.executor, tuple(sorted(policy.executor_config.items()))
+
+
+@dataclass(frozen=True)
+class EvalPlan:
+    """What an evaluation runs.
+
+    Attributes:
+        policies: the evaluated pairs, in report order.
+        conditions: the grid cells.
+        episodes: episodes per condition (the first N case files of each).
+        max_steps: the step cap.
+        cases: the folder holding one sub-folder of case files per condition.
+        decomposition: also run what the error decomposition needs.
+        delta_rates: injection rates of the noisy oracle (p = 0 is the oracle pair).
+        fallback: the policies' executor fallback (FactorisedPolicy).
+    """
+
+    policies: tuple[PolicySpec, ...]
+    conditions: tuple[Condition, ...]
+    episodes: int
+    max_steps: int
+    cases: Path
+    decomposition: bool = True
+    delta_rates: tuple[float, ...] = DEFAULT_DELTA_RATES
+    fallback: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.policies:
+            raise ValueError("an evaluation needs at least one policy")
+        if self.episodes < 1:
+            raise ValueError(f"episodes per condition must be >= 1, got {self.episodes}")
+        if self.decomposition and (not self.delta_rates or any(not 0 < r <= 1 for r in self.delta_rates)):
+            raise ValueError(f"delta rates must lie in (0, 1], got {self.delta_rates}")
+
+    def executors(self) -> list[PolicySpec]:
+        """One policy per distinct executor (name and options), in first-seen order."""
+        seen: dict[tuple, PolicySpec] = {}
+        for policy in self.policies:
+            seen.setdefault(_executor_key(policy), policy)
+        return list(seen.values())
+
+    def support_policies(self) -> list[PolicySpec]:
+        """The decomposition's runs: oracle and noisy oracle per executor."""
+        if not self.decomposition:
+            return []
+        runs = []
+        for executor in self.executors():
+            runs.append(oracle_policy(executor, self.fallback))
+            runs += [noisy_policy(executor, rate, self.fallback) for rate in self.delta_rates]
+        return runs
+
+    def all_policies(self) -> list[PolicySpec]:
+        labels, out = set(), []
+        for policy in [*self.policies, *self.support_policies()]:
+            if policy.label not in labels:
+                labels.add(policy.label)
+                out.append(policy)
+        return out
+
+    def jobs(self, out: Path) -> list[Job]:
+        jobs = []
+        for policy in self.all_policies():
+            for condition in self.conditions:
+                files = case_files(self.cases / condition.name)
+                if len(files) < self.episodes:
+                    raise ValueError(f"{self.cases / condition.name} has {len(files)} case files, fewer than the {self.episodes} episodes asked for")
+                for case in files[: self.episodes]:
+                    path = out / "episodes" / policy.label / condition.name / f"{case.stem}.json"
+                    jobs.append(Job(policy, case, path, self.max_steps, {"condition": condition.name}))
+        return jobs
+
+
+@dataclass
+class EvalResult:
+    """The figures of an evaluation.
+
+    Attributes:
+        plan: what was run.
+        summaries: (policy label, condition name) -> Summary, for every policy run.
+        deltas: (executor label, condition name) -> Delta estimate.
+        bounds: (policy label, condition name) -> bound check (evaluated policies only).
+        records: (policy label, condition name) -> the episode records.
+        wall_s: seconds this run took (resumed episodes cost nothing).
+    """
+
+    plan: EvalPlan
+    summaries: dict[tuple[str, str], Summary] = field(default_factory=dict)
+    deltas: dict[tuple[str, str], DeltaEstimate] = field(default_factory=dict)
+    bounds: dict[tuple[str, str], BoundCheck] = field(default_factory=dict)
+    records: dict[tuple[str, str], list[EpisodeRecord]] = field(default_factory=dict)
+    wall_s: float = 0.0
+
+
+def executor_label(policy: PolicySpec) -> str:
+    return policy.label.split("+", 1)[1]
+
+
+def analyse(plan: EvalPlan, records: Sequence[EpisodeRecord]) -> EvalResult:
+    """Summaries, Delta estimates and bound checks from the records of ``plan``'s jobs."""
+    result = EvalResult(plan)
+    for record in records:
+        key = (str(record.info.get("policy")), str(record.info.get("condition")))
+        result.records.setdefault(key, []).append(record)
+    for policy in plan.all_policies():
+        for condition in plan.conditions:
+            group = result.records.get((policy.label, condition.name), [])
+            result.summaries[(policy.label, condition.name)] = summarise(group)
+    if not plan.decomposition:
+        return result
+    for executor in plan.executors():
+        oracle = oracle_policy(executor, plan.fallback)
+        for condition in plan.conditions:
+            by_rate: dict[float, Any] = {0.0: result.records.get((oracle.label, condition.name), [])}
+            for rate in plan.delta_rates:
+                by_rate[rate] = result.records.get((noisy_policy(executor, rate, plan.fallback).label, condition.name), [])
+            try:
+                result.deltas[(executor_label(executor), condition.name)] = estimate_delta(by_rate)
+            except ValueError:
+                continue
+    for policy in plan.policies:
+        oracle = oracle_policy(policy, plan.fallback)
+        for condition in plan.conditions:
+            delta = result.deltas.get((executor_label(policy), condition.name))
+            if delta is None:
+                continue
+            result.bounds[(policy.label, condition.name)] = check_bound(
+                result.summaries[(policy.label, condition.name)], result.summaries[(oracle.label, condition.name)], delta, plan.max_steps
+            )
+    return result
+
+
+def evaluate(plan: EvalPlan, out: str | Path, workers: int = 1, backend: str = "local", progress: bool = True) -> EvalResult:
+    """Run (or resume) every job of ``plan`` under ``out`` and analyse the records."""
+    import time
+
+    start = time.perf_counter()
+    records = run_jobs(plan.jobs(Path(out)), workers=workers, progress=progress, backend=backend)
+    result = analyse(plan, records)
+    result.wall_s = time.perf_counter() - start
+    return result
