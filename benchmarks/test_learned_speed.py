@@ -43,7 +43,8 @@ def test_sre_input_size_and_width(benchmark, scene12, size, width):
 
 @pytest.mark.parametrize("channels,stride", [((16, 32, 64), 2), ((16, 32, 64), 4), ((12, 24, 48), 4)])
 def test_fcn_channels_and_stem(benchmark, scene12, channels, stride):
-    benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride)).plan, scene12, 0)
+    """The network's sizes (the collision check off: it costs the same for every size)."""
+    benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride), collision_check=False).plan, scene12, 0)
 
 
 def test_decision_paper_configuration(benchmark, scene12):

@@ -64,3 +64,16 @@ def test_collision_check_keeps_the_fingers_off_neighbours(tmp_path):
     assert collided > 0  # the untrained network alone puts fingers on objects or off the table
     with pytest.raises(ValueError, match="collision_check"):
         make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", collision_check="yes")
+
+
+def test_testing_only_the_starts_in_view_changes_nothing(tmp_path, monkeypatch):
+    from unveiler.executors import fcn
+
+    executor = make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", avoid_repeats=False)
+    obs = observe(*random_scene(np.random.default_rng(5), 10))
+    in_view = [executor.plan(obs, i) for i in range(3)]
+    assert all(len(used) < 0.75 * 144 * 144 for used in fcn._starts_in_view(obs.shape))  # a real saving
+    monkeypatch.setattr(fcn, "_starts_in_view", lambda shape: tuple(np.arange(144 * 144, dtype=np.int32) for _ in range(16)))
+    everywhere = [executor.plan(obs, i) for i in range(3)]
+    for a, b in zip(in_view, everywhere):
+        assert a.grasp == b.grasp and np.array_equal(a.score_maps, b.score_maps)

@@ -1,14 +1,10 @@
-"""Markdown and JSON tables of episode summaries."""
+"""The markdown table of episode summaries that `unveiler demo` prints, and the outcome abbreviations."""
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import asdict
-from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Sequence
 
-from unveiler.core.records import to_jsonable, write_text_atomic
 from unveiler.eval.metrics import Summary
 
 OUTCOME_SHORT = {
@@ -36,8 +32,3 @@ def markdown_table(rows: Sequence[tuple[str, str, Summary]]) -> str:
         )
     legend = ", ".join(f"{v} = {k}" for k, v in OUTCOME_SHORT.items())
     return "\n".join(lines) + f"\n\nFaults: episodes ended by an error (in the records). Outcome counts are over steps: {legend}.\n"
-
-
-def write_results(path: str | Path, rows: Sequence[tuple[str, str, Summary]], meta: Mapping) -> Path:
-    data = {"schema": 1, **meta, "rows": [{"policy": p, "condition": c, **asdict(s)} for p, c, s in rows]}
-    return write_text_atomic(path, json.dumps(to_jsonable(data), indent=1))

@@ -29,6 +29,7 @@ does not change and the same collision repeats until the step cap.
 
 from __future__ import annotations
 
+import functools
 import os
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
@@ -253,9 +254,23 @@ class FCNExecutor:
         g = self.gripper
         geometry = FingerGeometry.of(g, obs.pixel_size, self.descent_margin)
         heights, _ = pad_for_rotation(obs.heightmap)
-        inner, outer = geometry.finger_rows(widths)
+        # Only the starts that turn back into the heightmap can become actions: test those.
+        used = _starts_in_view(obs.shape)
         free = np.zeros(widths.shape, dtype=bool)
+        flat_free, flat_widths = free.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
         for k in range(N_ROTATIONS):
             check = CollisionCheck(rotate_to_bin(heights, k), k, obs.shape, geometry, g, self.descent_margin)
-            free[k] = check.free(inner[k], outer[k])
+            inner, outer = geometry.finger_rows(flat_widths[k].take(used[k]))
+            flat_free[k, used[k]] = check.free(inner, outer, used[k])
         return free
+
+
+@functools.lru_cache(maxsize=8)
+def _starts_in_view(shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
+    """Per rotation bin, the flat indices of the (P, P) rotated-frame pixels that turning the
+    maps back (:func:`unrotate_score_maps`, nearest neighbour) and cropping read: every other
+    pixel of a bin's map is thrown away."""
+    _, padding = pad_for_rotation(np.zeros(shape, dtype=np.float32))
+    index = np.arange(padding.size * padding.size, dtype=np.float32).reshape(padding.size, padding.size)
+    read = padding.crop(unrotate_score_maps(np.stack([index] * N_ROTATIONS), fill=-1.0))
+    return tuple(np.unique(bin_read[bin_read >= 0]).astype(np.int32) for bin_read in read)

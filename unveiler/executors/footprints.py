@@ -109,42 +109,76 @@ class _RowWindowSums:
 
     def __init__(self, binary: np.ndarray, cols: tuple[int, int], margin: int) -> None:
         p, m = binary.shape[0], margin
-        padded = np.pad(binary.astype(np.int32), m)
-        across = np.zeros((p + 2 * m, p + 2 * m + 1), dtype=np.int32)
-        np.cumsum(padded, axis=1, out=across[:, 1:])
-        window = across[:, m + cols[1] + 1 : m + cols[1] + 1 + p] - across[:, m + cols[0] : m + cols[0] + p]
-        down = np.zeros((p + 2 * m + 1, p), dtype=np.int32)
-        np.cumsum(window, axis=0, out=down[1:])
+        padded = cv2.copyMakeBorder(binary.astype(np.uint8), m, m, m, m, cv2.BORDER_CONSTANT, value=0)
+        # The integral image already cumulates down the rows: differencing two of its columns
+        # gives the column-window sums cumulated down, for every anchor column at once.
+        integral = cv2.integral(padded, sdepth=cv2.CV_32S)
+        down = np.ascontiguousarray(integral[:, m + cols[1] + 1 : m + cols[1] + 1 + p] - integral[:, m + cols[0] : m + cols[0] + p])
         down.flags.writeable = False
         self._down = down.ravel()
         # Flat index of (anchor row + m, anchor column): a row offset d adds d * P.
-        self._anchors = (np.arange(p)[:, None] + m) * p + np.arange(p)[None, :]
+        self._anchors = ((np.arange(p)[:, None] + m) * p + np.arange(p)[None, :]).astype(np.int32)
         self.size, self.margin = p, m
 
-    def rows(self, first: np.ndarray | int, last: np.ndarray | int) -> np.ndarray:
-        """(P, P) sums over rows r+first .. r+last (inclusive), offsets per anchor or shared
-        (the caller keeps them within the margin: see :meth:`CollisionCheck.free`)."""
-        p = self.size
-        return self._down.take(self._anchors + (last + 1) * p) - self._down.take(self._anchors + first * p)
+    def anchors(self, at: np.ndarray | None) -> np.ndarray:
+        """Flat anchors of every start ((P, P)) or of the starts ``at`` (flat pixel indices)."""
+        return self._anchors if at is None else at + np.int32(self.margin * self.size)
+
+    def rows(self, first: np.ndarray | int, last: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+        """Sums over rows r+first .. r+last (inclusive), offsets per anchor or shared (the
+        caller keeps them within the margin: see :meth:`CollisionCheck.free`); (P, P), or one
+        per start of ``at``."""
+        p, anchors = self.size, self.anchors(at)
+        return self._down.take(anchors + (last + 1) * p) - self._down.take(anchors + first * p)
+
+
+class _WorkspaceRows:
+    """For one rotation bin: whether the fingers stay on the workspace, for any aperture.
+
+    ``full[r + m, c]``: row r is inside the workspace over the finger's columns both at the
+    start (``pad_cols``) and at the end (``end_cols``) of a push from column c. The workspace
+    turned into a bin's frame is convex, and so is its nearest-neighbour raster along every
+    column, so the rows that pass form one run per column: both fingers (rows ``inner + 1 ..
+    outer`` either side) are inside exactly when rows r - outer and r + outer are, two reads
+    per start whatever the aperture.
+    """
+
+    def __init__(self, rotated_inside: np.ndarray, geometry: FingerGeometry) -> None:
+        p, m = rotated_inside.shape[0], geometry.margin
+        full = np.ones((p + 2 * m, p), dtype=bool)
+        full[:m] = full[m + p :] = False
+        for cols in (geometry.pad_cols, geometry.end_cols):
+            width = cols[1] - cols[0] + 1
+            sums = _RowWindowSums(rotated_inside, cols, m)
+            full[m : m + p] &= sums.rows(0, 0) == width
+        runs = np.diff(full.astype(np.int8), axis=0)
+        if np.any((runs == 1).sum(axis=0) > 1):
+            raise AssertionError("the rotated workspace is not row-convex; the two-read finger test does not apply")
+        full.flags.writeable = False
+        self._full = full.ravel()
+        self._anchors = ((np.arange(p)[:, None] + m) * p + np.arange(p)[None, :]).astype(np.int32)
+        self.size, self.margin = p, m
+
+    def fingers_inside(self, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+        anchors = self._anchors if at is None else at + np.int32(self.margin * self.size)
+        shift = np.asarray(outer, dtype=np.int32) * self.size
+        return self._full.take(anchors - shift) & self._full.take(anchors + shift)
 
 
 @functools.lru_cache(maxsize=8)
-def _workspace_windows(shape: tuple[int, int], geometry: FingerGeometry) -> tuple[tuple[_RowWindowSums, _RowWindowSums], ...]:
-    """Per rotation bin, the workspace's row-window sums over the finger columns at the start
-    and at the end of the push (they depend only on the heightmap's shape: cached)."""
+def _workspace_rows(shape: tuple[int, int], geometry: FingerGeometry) -> tuple[_WorkspaceRows, ...]:
+    """Per rotation bin, the finger-on-workspace test (it depends only on the heightmap's
+    shape and the footprint: cached)."""
     inside, _ = pad_for_rotation(np.ones(shape, dtype=bool))
-    windows = []
-    for k in range(N_ROTATIONS):
-        rotated = rotate_to_bin(inside, k)
-        windows.append((_RowWindowSums(rotated, geometry.pad_cols, geometry.margin), _RowWindowSums(rotated, geometry.end_cols, geometry.margin)))
-    return tuple(windows)
+    return tuple(_WorkspaceRows(rotate_to_bin(inside, k), geometry) for k in range(N_ROTATIONS))
 
 
 class CollisionCheck:
     """Which starts of one rotation bin let the fingers and palm descend and push freely.
 
     ``inner`` and ``outer`` (from :meth:`FingerGeometry.finger_rows`) are ints shared by every
-    start, or (P, P) int arrays giving each start its own aperture.
+    start, or (P, P) int arrays giving each start its own aperture. With ``at`` (1-D flat pixel
+    indices) only those starts are tested, and ``inner``/``outer`` are per start of ``at``.
 
     Args:
         rot_heights: (P, P) heights in metres in bin ``rotation_bin``'s frame, padded by
@@ -165,8 +199,8 @@ class CollisionCheck:
         self._near = _RowWindowSums(rot_heights > gripper.grasp_height - descent_margin, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), m)
         under_palm = rot_heights > gripper.grasp_height + gripper.finger_length
         self._palm_hits = BoxSums(under_palm, m).box((-g.palm_rows, g.palm_rows), (-g.palm_cols, g.palm_cols)) if under_palm.any() else None
-        self._inside_start, self._inside_end = _workspace_windows(tuple(shape), geometry)[rotation_bin]
-        if self._inside_start.size != rot_heights.shape[0]:
+        self._workspace = _workspace_rows(tuple(shape), geometry)[rotation_bin]
+        if self._workspace.size != rot_heights.shape[0]:
             raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
 
     def _check_rows(self, inner: np.ndarray | int, outer: np.ndarray | int) -> None:
@@ -174,23 +208,21 @@ class CollisionCheck:
         if low < 0 or high > self.geometry.margin:
             raise ValueError(f"finger rows inner={low}..outer={high - 1} are outside 0..{self.geometry.margin - 1}: an aperture beyond the gripper's limits?")
 
-    def descent_hits(self, inner: np.ndarray | int, outer: np.ndarray | int) -> np.ndarray:
-        """(P, P) int: cells the grown finger footprints and the palm would land on."""
+    def descent_hits(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+        """Cells the grown finger footprints and the palm would land on (int, (P, P) or per
+        start of ``at``)."""
         self._check_rows(inner, outer)
         grow = self.geometry.grow
-        hits = self._near.rows(-outer - grow, -inner - 1) + self._near.rows(inner + 1, outer + grow)
+        hits = self._near.rows(-outer - grow, -inner - 1, at) + self._near.rows(inner + 1, outer + grow, at)
         if self._palm_hits is not None:
-            hits = hits + self._palm_hits
+            hits = hits + (self._palm_hits if at is None else self._palm_hits.ravel().take(at))
         return hits
 
-    def fingers_inside(self, inner: np.ndarray | int, outer: np.ndarray | int) -> np.ndarray:
-        """(P, P) bool: both fingers lie inside the workspace at the start and the end."""
+    def fingers_inside(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+        """Whether both fingers lie inside the workspace at the start and the end."""
         self._check_rows(inner, outer)
-        area = 2 * (np.asarray(outer) - np.asarray(inner)) * self.geometry.finger_px
-        start = self._inside_start.rows(-outer, -inner - 1) + self._inside_start.rows(inner + 1, outer)
-        end = self._inside_end.rows(-outer, -inner - 1) + self._inside_end.rows(inner + 1, outer)
-        return (start == area) & (end == area)
+        return self._workspace.fingers_inside(outer, at)
 
-    def free(self, inner: np.ndarray | int, outer: np.ndarray | int) -> np.ndarray:
-        """(P, P) bool: no descent contact and the fingers stay on the workspace."""
-        return (self.descent_hits(inner, outer) == 0) & self.fingers_inside(inner, outer)
+    def free(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+        """No descent contact, and the fingers stay on the workspace."""
+        return (self.descent_hits(inner, outer, at) == 0) & self.fingers_inside(inner, outer, at)
