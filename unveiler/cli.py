@@ -197,7 +197,7 @@ def train_component(args: argparse.Namespace) -> int:
 
     config = TrainConfig(
         component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-        seed=args.seed, threads=args.threads, feasibility=args.feasibility,
+        seed=args.seed, threads=args.threads, feasibility=args.feasibility, collision_mask=args.collision_mask,
     )
     command = args.command_line
     curves = train(config, args.data, args.out, command=command)
@@ -317,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--feasibility", action="store_true", help="decoder: also learn where the analytic planner finds feasible starts")
+    p.add_argument("--collision-mask", action="store_true", help="decoder: rank only the starts the executor's collision check lets through")
     p.add_argument("--out", required=True)
     p.set_defaults(func=train_component)
 

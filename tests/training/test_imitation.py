@@ -73,3 +73,20 @@ def test_symmetric_views_keep_the_heuristics_choice(demo_folder):
             for mirror in (False, True):
                 view = imitation.symmetric_view(d, k, mirror)
                 assert heuristic.select(imitation.as_observation(view)).index == choice
+
+
+def test_collision_mask_ranks_only_free_starts(demo_folder):
+    from unveiler.core.geometry import GripperSpec
+    from unveiler.training.demonstrations import load_demonstrations
+
+    demos = load_demonstrations(demo_folder)[:4]
+    batch = imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), collision_mask=True)
+    allowed, targets = batch[5], batch[2]
+    assert allowed.shape == (4, 144, 144) and 0 < allowed.float().mean() < 1
+    assert all(allowed[i, r, c] for i, (r, c) in enumerate(targets.tolist()))  # the demonstrated start stays in
+    network = imitation.FCNNetwork(TINY_FCN).eval()
+    masked, _ = imitation.decoder_loss(network, batch)
+    unmasked, _ = imitation.decoder_loss(network, (*batch[:5], torch.zeros(0)))
+    assert float(masked.detach()) < float(unmasked.detach())  # fewer competitors for the demonstrated start
+    config = imitation.TrainConfig(component="decoder", epochs=1, batch_size=4, threads=1, collision_mask=True)
+    assert imitation.train(config, [demo_folder], demo_folder.parent / "masked", progress=False)["epoch"] == [1]

@@ -15,7 +15,9 @@ record the curves and write a checkpoint. The run folder holds:
 SRE loss: cross-entropy of the teacher's label over the valid objects (``multi_obstacle``:
 binary cross-entropy against the oracle's acceptable set). Decoder loss: cross-entropy over the
 pixels of the demonstrated rotation at the demonstrated start, an L1 aperture loss there, and
-(``feasibility``) -log of the probability mass the map puts on feasible starts.
+(``feasibility``) -log of the probability mass the map puts on feasible starts; with
+``collision_mask`` the cross-entropy runs over the starts the executor's collision check lets
+through (at the demonstrated aperture), as the argmax does at inference.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from unveiler.core.records import write_text_atomic
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
 from unveiler.executors.fcn import FCNNetwork, fcn_config, rotated_inputs
+from unveiler.executors.footprints import CollisionCheck, FingerGeometry
 from unveiler.perception import pad_for_rotation, rotate_to_bin
 from unveiler.nn.checkpoints import save_checkpoint
 from unveiler.selectors.sre import KIND as SRE_KIND
@@ -65,6 +68,9 @@ class TrainConfig:
             analytic planner finds the push-grasp feasible (a training-time signal only). Off by
             default: 8 epochs with it on the shipped data left SRE + FCN at 12/20 episodes on
             6-9 partial and 9-12 full cases (the shipped weights, without it: 68 % and 52 % of 50).
+        collision_mask: (decoder) train the cross-entropy over the starts whose fingers and palm
+            descend free at the demonstrated aperture (the ``fcn`` executor's collision check),
+            so that training ranks the same candidates inference chooses among.
     """
 
     component: str = "sre"
@@ -78,6 +84,7 @@ class TrainConfig:
     threads: int = 2
     augment: bool = True
     feasibility: bool = False
+    collision_mask: bool = False
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
@@ -176,31 +183,51 @@ def feasible_starts(obs: Observation, index: int, rotation_bin: int, planner) ->
     return rotate_to_bin(padded, rotation_bin)
 
 
-def decoder_batch(demos: Sequence[Demonstration], config, gripper: GripperSpec, planner=None) -> tuple[torch.Tensor, ...]:
+def collision_free_starts(obs: Observation, rotation_bin: int, aperture: float, gripper: GripperSpec, descent_margin: float = 0.005) -> np.ndarray:
+    """(P, P) bool in ``rotation_bin``'s frame: starts the ``fcn`` executor's collision check
+    lets through for a push-grasp of ``aperture`` metres."""
+    geometry = FingerGeometry.of(gripper, obs.pixel_size, descent_margin)
+    heights, _ = pad_for_rotation(obs.heightmap)
+    check = CollisionCheck(rotate_to_bin(heights, rotation_bin), rotation_bin, obs.shape, geometry, gripper, descent_margin)
+    return check.free(*geometry.finger_rows(float(np.clip(aperture, gripper.aperture_min, gripper.aperture_max))))
+
+
+def decoder_batch(demos: Sequence[Demonstration], config, gripper: GripperSpec, planner=None, collision_mask: bool = False) -> tuple[torch.Tensor, ...]:
     """Scene and object inputs (B, 1, P, P) at the demonstrated rotation, target pixels (B, 2),
-    aperture fractions (B,) and, with ``planner``, feasible-start masks (B, P, P)."""
-    scenes, objects, targets, apertures, feasible = [], [], [], [], []
+    aperture fractions (B,), with ``planner`` feasible-start masks (B, P, P), and with
+    ``collision_mask`` the collision-free starts (B, P, P; the demonstrated start always in)."""
+    scenes, objects, targets, apertures, feasible, allowed = [], [], [], [], [], []
     for d in demos:
         obs = as_observation(d)
         scene, obj, padding = rotated_inputs(obs, d.label, config, bins=[d.grasp_bin])
         scenes.append(scene)
         objects.append(obj)
-        targets.append(_rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size))
+        target = _rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size)
+        targets.append(target)
         apertures.append((d.grasp_aperture - gripper.aperture_min) / (gripper.aperture_max - gripper.aperture_min))
         if planner is not None:
             feasible.append(torch.from_numpy(feasible_starts(obs, d.label, d.grasp_bin, planner)))
+        if collision_mask:
+            free = collision_free_starts(obs, d.grasp_bin, d.grasp_aperture, gripper)
+            free[target] = True
+            allowed.append(torch.from_numpy(free))
     masks = torch.stack(feasible) if feasible else torch.zeros(0)
-    return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks
+    free_masks = torch.stack(allowed) if allowed else torch.zeros(0)
+    return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks, free_masks
 
 
 def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
-    """CE at the demonstrated start + L1 aperture + (with masks) -log of the probability mass
-    on feasible starts: the geometry teaches the map where fingers cannot go."""
-    scene, obj, targets, apertures, feasible = batch
+    """CE at the demonstrated start (over the collision-free starts, with those masks) + L1
+    aperture + (with feasibility masks) -log of the probability mass on feasible starts: the
+    geometry teaches the map where fingers cannot go."""
+    scene, obj, targets, apertures, feasible, allowed = batch
     logits, aperture = network(scene, obj)
     b, p, _ = logits.shape
     flat_index = targets[:, 0] * p + targets[:, 1]
-    ce = F.cross_entropy(logits.reshape(b, -1), flat_index)
+    ranked = logits.reshape(b, -1)
+    if allowed.numel():
+        ranked = ranked.masked_fill(~allowed.reshape(b, -1), float("-inf"))
+    ce = F.cross_entropy(ranked, flat_index)
     if feasible.numel():
         flat = logits.reshape(b, -1)
         mask = feasible.reshape(b, -1)
@@ -209,7 +236,7 @@ def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, fl
         ce = ce - on_feasible[has].mean() if has.any() else ce
     predicted = aperture.reshape(b, -1)[torch.arange(b), flat_index]
     l1 = (predicted - apertures).abs().mean()
-    best = logits.reshape(b, -1).argmax(dim=1)
+    best = ranked.argmax(dim=1)
     distance = torch.sqrt(((best // p - targets[:, 0]) ** 2 + (best % p - targets[:, 1]) ** 2).float())
     return ce + l1, {"pixel_error": float(distance.mean()), "aperture_l1": float(l1.detach())}
 
@@ -264,7 +291,7 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         from unveiler.executors.analytic import AnalyticExecutor
 
         planner = AnalyticExecutor(gripper=gripper) if config.feasibility else None
-        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner)  # noqa: E731
+        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask)  # noqa: E731
         loss_fn, kind = decoder_loss, FCN_KIND
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
