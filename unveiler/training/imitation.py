@@ -70,7 +70,13 @@ class TrainConfig:
             6-9 partial and 9-12 full cases (the shipped weights, without it: 68 % and 52 % of 50).
         collision_mask: (decoder) train the cross-entropy over the starts whose fingers and palm
             descend free at the demonstrated aperture (the ``fcn`` executor's collision check),
-            so that training ranks the same candidates inference chooses among.
+            so that training ranks the same candidates inference chooses among. Measured on 50
+            shipped cases per condition with SRE + FCN (collision check and memory on): 98, 98,
+            96, 96, 96, 94 % completion over the grid (2-6 partial ... 9-12 full) against 98, 98,
+            98, 100, 84, 94 % for the shipped decoder (trained without it on the same data):
+            no clear difference, so the shipped weights stay. With ``feasibility`` as well:
+            80 and 90 % at 9-12 partial and full; with the shipped data plus 1,645
+            demonstrations of training episodes 1600-2799: 88 and 86 % (one seed each).
     """
 
     component: str = "sre"
