@@ -179,7 +179,7 @@ def collect(args: argparse.Namespace) -> int:
 
     config = DemoConfig(
         teacher=args.teacher, split=args.split, episodes=args.episodes, first_episode=args.first_episode,
-        max_steps=args.max_steps, executor={"variant": args.executor_variant},
+        max_steps=args.max_steps, executor={"variant": args.executor_variant}, learner=args.learner,
     )
     manifest = run_collection(config, args.out, workers=args.workers)
     rate = manifest["throughput"]["labelled_decisions_per_hour"]
@@ -303,6 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--first-episode", type=int, default=0)
     p.add_argument("--max-steps", type=int, default=15)
     p.add_argument("--executor-variant", choices=["sample", "clearance"], default="sample", help="sample = the paper's Algorithm 2")
+    p.add_argument("--learner", help="DAgger: this selector+executor acts (e.g. sre+fcn) while the teacher labels")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", required=True)
     p.set_defaults(func=collect)

@@ -11,6 +11,12 @@ executed push-grasp (pixel, rotation bin, aperture) and its outcome. One shard p
 (``episode-<seed>.npz``, written to a temporary file and renamed), so an interrupted
 collection resumes at the first missing episode; ``manifest.json`` holds the configuration,
 the seeds, the counts and the measured throughput.
+
+DAgger (``learner``, e.g. ``"sre+fcn"``): the learner acts and the teacher labels the states it
+visits. Before each step the teacher's decision on the same observation is recorded; the
+learner's push-grasp is what the simulator executes. The teacher's push-grasp is never tried,
+so these labels cannot pass the success filter: every step where the teacher plans a valid
+push-grasp is kept, with outcome ``"dagger"``.
 """
 
 from __future__ import annotations
@@ -51,6 +57,8 @@ class DemoConfig:
         object_set: ``"seen"`` for training (the unseen set is for evaluation).
         max_steps: step cap per episode.
         executor: the grasp-pose heuristic's configuration.
+        learner: a ``selector+executor`` policy that acts while the teacher labels (DAgger);
+            None: the teacher acts.
     """
 
     teacher: str = "heuristic"
@@ -62,6 +70,7 @@ class DemoConfig:
     object_set: str = "seen"
     max_steps: int = 15
     executor: dict[str, Any] = field(default_factory=lambda: {"variant": "sample"})
+    learner: str | None = None
 
     def __post_init__(self) -> None:
         if self.teacher not in TEACHERS:
@@ -70,12 +79,16 @@ class DemoConfig:
             raise ValueError(f"DemoConfig.split must be 'train' or 'val' (evaluation seeds are never used), got {self.split!r}")
         if self.episodes < 1 or self.first_episode < 0:
             raise ValueError("DemoConfig.episodes must be >= 1 and first_episode >= 0")
+        if self.learner is not None:
+            from unveiler.eval.rollouts import PolicySpec
+
+            PolicySpec.parse(self.learner)  # a malformed name fails here, not in a worker
 
     def seeds(self) -> list[int]:
         return [split_seed(self.split, self.first_episode + i) for i in range(self.episodes)]
 
 
-def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | None, outcome: Outcome, step: int) -> dict[str, np.ndarray]:
+def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | None, outcome: Outcome | str, step: int) -> dict[str, np.ndarray]:
     grasp = decision.plan.grasp
     return {
         "heightmap": obs.heightmap.astype(np.float32),
@@ -89,7 +102,7 @@ def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] |
         "grasp_pixel": np.asarray(grasp.pixel, dtype=np.int32),
         "grasp_bin": np.int32(grasp.rotation_bin),
         "grasp_aperture": np.float64(grasp.aperture),
-        "outcome": np.array(outcome.value),
+        "outcome": np.array(outcome.value if isinstance(outcome, Outcome) else str(outcome)),
         "step": np.int32(step),
     }
 
@@ -117,6 +130,26 @@ def _save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, 
         raise
 
 
+class _LabelledLearner:
+    """The learner's policy, asking the teacher for its decision on every observation first
+    (the oracle teacher can only answer for the environment's current observation, i.e. before
+    the step). ``labels`` maps id(observation) to the teacher's decision until the step's hook
+    takes it."""
+
+    def __init__(self, learner: FactorisedPolicy, teacher: FactorisedPolicy) -> None:
+        self.learner, self.teacher = learner, teacher
+        self.labels: dict[int, Decision] = {}
+
+    def reset(self) -> None:
+        self.learner.reset()
+        self.teacher.reset()
+        self.labels.clear()
+
+    def act(self, obs: Observation) -> Decision:
+        self.labels[id(obs)] = self.teacher.act(obs)
+        return self.learner.act(obs)
+
+
 def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, Any]:
     """Run one teacher episode and write its shard; returns the episode's counts."""
     from unveiler.sim import SceneSpec
@@ -128,23 +161,42 @@ def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, An
     lo = max(config.n_objects[0], 2 if occlusion != "none" else 1)
     spec = SceneSpec((lo, config.n_objects[1]), occlusion, config.object_set)
     selector_config = {"env": env} if config.teacher == "oracle" else {}
-    policy = FactorisedPolicy(make_selector(config.teacher, **selector_config), make_executor("analytic", seed=seed, **config.executor), fallback=True)
+    teacher = FactorisedPolicy(make_selector(config.teacher, **selector_config), make_executor("analytic", seed=seed, **config.executor), fallback=True)
     kept: list[dict[str, np.ndarray]] = []
+    if config.learner is None:
+        policy = teacher
 
-    def keep(obs: Observation, decision: Decision, step) -> None:
-        grasped = step.info.get("grasped_mask")
-        if step.outcome in SUCCESSFUL and grasped == decision.selection.index:
-            kept.append(_pack_step(obs, decision, step.acceptable, step.outcome, step.step))
+        def keep(obs: Observation, decision: Decision, step) -> None:
+            grasped = step.info.get("grasped_mask")
+            if step.outcome in SUCCESSFUL and grasped == decision.selection.index:
+                kept.append(_pack_step(obs, decision, step.acceptable, step.outcome, step.step))
+
+    else:
+        from unveiler.eval.rollouts import PolicySpec
+
+        policy = _LabelledLearner(PolicySpec.parse(config.learner).build(env), teacher)
+
+        def keep(obs: Observation, decision: Decision, step) -> None:
+            label = policy.labels.pop(id(obs), None)
+            if label is not None and label.plan.is_valid:
+                kept.append(_pack_step(obs, label, step.acceptable, "dagger", step.step))
 
     start = time.perf_counter()
     record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec}, on_step=keep)
     meta = {
-        "seed": seed, "occlusion": occlusion, "n_objects": list(spec.n_objects), "teacher": config.teacher,
+        "seed": seed, "occlusion": occlusion, "n_objects": list(spec.n_objects), "teacher": config.teacher, "learner": config.learner,
         "steps": record.n_steps, "kept": len(kept), "success": record.success, "error": record.error,
         "seconds": time.perf_counter() - start,
     }
     _save_shard(folder / f"episode-{seed}.npz", kept, meta)
     return meta
+
+
+def _one_torch_thread() -> None:
+    """The worker processes share the cores: a learner acting in each uses one torch thread."""
+    import torch
+
+    torch.set_num_threads(1)
 
 
 def shard_meta(path: Path) -> dict[str, Any] | None:
@@ -165,6 +217,8 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
         previous = json.loads(manifest_path.read_text())
         if previous.get("config", {}).get("teacher") not in (None, config.teacher):
             raise ValueError(f"{folder} holds {previous['config']['teacher']!r} demonstrations; use another folder for {config.teacher!r}")
+        if previous.get("config", {}).get("learner") != config.learner:
+            raise ValueError(f"{folder} holds demonstrations with learner {previous['config'].get('learner')!r}; use another folder for learner {config.learner!r}")
     seeds = config.seeds()
     metas: dict[int, dict[str, Any]] = {}
     for seed in seeds:
@@ -179,7 +233,7 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
                 metas[seed] = collect_episode(config, seed, folder)
                 bar.update()
         else:
-            with futures.ProcessPoolExecutor(max_workers=workers) as pool:
+            with futures.ProcessPoolExecutor(max_workers=workers, initializer=_one_torch_thread) as pool:
                 pending = {pool.submit(collect_episode, config, seed, folder): seed for seed in todo}
                 for future in futures.as_completed(pending):
                     seed = pending[future]
