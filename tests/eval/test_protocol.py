@@ -147,3 +147,18 @@ def test_report_from_hand_built_records(tmp_path):
 
 def test_rate_of_nothing():
     assert np.isnan(Rate.of(0, 0).value) and Rate.of(0, 0).ci == (0.0, 1.0)
+
+
+def test_eval_names_policies_one_way_only():
+    from unveiler.cli import _eval_policies, build_parser
+
+    def policies(*argv):
+        return [p.label for p in _eval_policies(build_parser().parse_args(["eval", *argv]))]
+
+    assert policies("--grid", "--selectors", "heuristic", "sre", "--executors", "analytic", "fcn[collision_check=false]") == [
+        "heuristic+analytic", "heuristic+fcn[collision_check=false]", "sre+analytic", "sre+fcn[collision_check=false]"]
+    assert policies("--selector", "noisy[rate=0.2]", "--executor", "analytic") == ["noisy[rate=0.2]+analytic"]
+    assert policies("--policies", "random+analytic", "oracle+fcn") == ["random+analytic", "oracle+fcn"]
+    for bad in (["--grid", "--selectors", "heuristic"], ["--selector", "heuristic"], ["--selector", "sre", "--executor", "fcn", "--policies", "random+analytic"], []):
+        with pytest.raises(SystemExit):
+            policies(*bad)
