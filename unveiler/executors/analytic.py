@@ -239,8 +239,6 @@ class AnalyticExecutor:
         if self.tried is not None:
             score_maps, info["tried_starts"] = self.tried.veto(obs, score_maps)
         if not np.isfinite(score_maps).any():
-            if self.tried is not None:
-                self.tried.remember(obs, None)
             return ExecutionPlan.no_valid_action("no feasible push-grasp in any rotation (that was not tried on this scene)", score_maps=score_maps, **info)
         k, r, c = np.unravel_index(int(np.argmax(score_maps)), score_maps.shape)
         x, y = obs.workspace.pixel_to_world((r, c))

@@ -237,8 +237,6 @@ class FCNExecutor:
         if self.tried is not None:
             maps, info["tried_starts"] = self.tried.veto(obs, maps)
         if not np.isfinite(maps).any():
-            if self.tried is not None:
-                self.tried.remember(obs, None)
             return ExecutionPlan.no_valid_action("every start of the decoder's map collides or was tried on this scene", score_maps=maps, **info)
         apertures = padding.crop(unrotate_score_maps(widths, fill=g.aperture_min))
         k, r, c = np.unravel_index(int(np.argmax(maps)), maps.shape)
