@@ -61,3 +61,14 @@ def test_demo_defaults_to_the_shipped_learned_models(capsys, tmp_path):
     assert "| sre+fcn | 2-6-partial |" in capsys.readouterr().out
     record = json.loads((tmp_path / "episode-0.json").read_text())
     assert record["steps"][0]["plan"]["info"]["executor"] == "fcn" and record["steps"][0]["plan"]["info"]["collision_check"]
+
+
+def test_make_cases_passes_the_named_conditions(monkeypatch, tmp_path, capsys):
+    import unveiler.eval.cases as cases
+
+    calls = []
+    monkeypatch.setattr(cases, "generate_grid_cases", lambda folder, n, conditions, **kw: calls.append((n, [c.name for c in conditions])) or {"9-12-full": 0.5})
+    assert main(["make-cases", "--out", str(tmp_path), "--per-condition", "100", "--conditions", "9-12-full", "9-12-partial"]) == 0
+    assert calls == [(100, ["9-12-full", "9-12-partial"])] and "9-12-full: acceptance rate 0.50" in capsys.readouterr().out
+    with pytest.raises(ValueError, match="named like '9-12-full'"):
+        main(["make-cases", "--out", str(tmp_path), "--conditions", "dense"])

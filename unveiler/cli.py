@@ -121,8 +121,10 @@ def demo(args: argparse.Namespace) -> int:
 def make_cases(args: argparse.Namespace) -> int:
     """Generate the evaluation case files of the grid."""
     from unveiler.eval.cases import generate_grid_cases
+    from unveiler.eval.conditions import GRID, Condition
 
-    rates = generate_grid_cases(args.out, args.per_condition, object_set=args.object_set, workers=args.workers)
+    conditions = tuple(Condition.parse(c) for c in args.conditions) if args.conditions else GRID
+    rates = generate_grid_cases(args.out, args.per_condition, conditions, object_set=args.object_set, workers=args.workers)
     for name, rate in sorted(rates.items()):
         print(f"{name}: acceptance rate {rate:.2f} (scenes accepted / attempts)")
     return 0
@@ -197,7 +199,7 @@ def train_component(args: argparse.Namespace) -> int:
 
     config = TrainConfig(
         component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
-        seed=args.seed, threads=args.threads, feasibility=args.feasibility, collision_mask=args.collision_mask,
+        seed=args.seed, threads=args.threads, feasibility=args.feasibility, collision_mask=args.collision_mask, lr_schedule=args.lr_schedule,
     )
     command = args.command_line
     curves = train(config, args.data, args.out, command=command)
@@ -271,7 +273,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("make-cases", help="generate the evaluation case files of the grid")
     p.add_argument("--out", default=str(shipped_cases()))
-    p.add_argument("--per-condition", type=int, default=30)
+    p.add_argument("--per-condition", type=int, default=30, help="cases per condition; existing case files are kept")
+    p.add_argument("--conditions", nargs="*", help="e.g. 9-12-full (default: the whole grid)")
     p.add_argument("--object-set", default="unseen")
     p.add_argument("--workers", type=int, default=1)
     p.set_defaults(func=make_cases)
@@ -315,6 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--epochs", type=int, default=8)
     p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--lr-schedule", choices=("constant", "cosine"), default="constant", help="cosine: decay the learning rate to 0 over the epochs")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--feasibility", action="store_true", help="decoder: also learn where the analytic planner finds feasible starts")

@@ -77,3 +77,10 @@ def test_testing_only_the_starts_in_view_changes_nothing(tmp_path, monkeypatch):
     everywhere = [executor.plan(obs, i) for i in range(3)]
     for a, b in zip(in_view, everywhere):
         assert a.grasp == b.grasp and np.array_equal(a.score_maps, b.score_maps)
+
+
+def test_config_fields_can_be_overridden_by_name_and_unknown_ones_are_refused(tmp_path):
+    executor = make_executor("fcn", config="compact", allow_random=True, weights=tmp_path / "none.safetensors", stem_stride=2)
+    assert executor.config.stem_stride == 2 and executor.config.channels == (12, 24, 48)
+    with pytest.raises(ValueError, match="unknown decoder option"):
+        make_executor("fcn", allow_random=True, weights=tmp_path / "none.safetensors", stride=2)

@@ -9,6 +9,7 @@ from unveiler.perception import (
     object_crops,
     pad_for_rotation,
     padded_size,
+    placed_target,
     rotate_all_bins,
     rotate_from_bin,
     rotate_to_bin,
@@ -97,3 +98,17 @@ def test_target_crop_keeps_scale_or_shrinks_to_fit():
     assert crop.shape == (144, 144) and (crop > 0).sum() == 144 * 72
     with pytest.raises(PerceptionError):
         target_crop(np.zeros((0, 4)))
+
+
+def test_placed_target_puts_the_reference_where_the_target_is():
+    reference = np.zeros((5, 3), dtype=np.float32)
+    reference[2, 1] = 0.07  # the reference's centre cell
+    frame = placed_target(reference, (100, 100), (40.0, 61.0), size=100)
+    assert frame.shape == (100, 100) and frame[40, 61] == np.float32(0.07) and np.count_nonzero(frame) == 1
+    # In the object crops' layout: a 144 frame pads the heightmap by 22 on each side.
+    assert placed_target(reference, (100, 100), (40.0, 61.0), size=144)[62, 83] == np.float32(0.07)
+    # Near the edge the part outside the heightmap is dropped.
+    edge = placed_target(np.full((9, 9), 0.05, dtype=np.float32), (100, 100), (0.0, 99.0), size=100)
+    assert np.count_nonzero(edge) == 5 * 5 and edge[0, 99] == np.float32(0.05)
+    with pytest.raises(PerceptionError, match="reference"):
+        placed_target(np.zeros((0, 3)), (100, 100), (50.0, 50.0))

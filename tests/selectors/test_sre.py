@@ -51,6 +51,19 @@ def test_padded_objects_are_masked_and_change_nothing():
     assert torch.allclose(masked[0, :n], plain[0], atol=1e-5)
 
 
+def test_the_target_input_says_where_the_target_is_or_only_what_it_looks_like():
+    obs = scene()
+    _, placed, _ = sre_inputs(obs, TINY)
+    _, centred, _ = sre_inputs(obs, sre_config("compact", input_size=64, target_input="reference"))
+    moved = obs.__class__(obs.heightmap, obs.masks, obs.target_reference, (10.0, 12.0), obs.target_index)
+    _, placed_moved, _ = sre_inputs(moved, TINY)
+    _, centred_moved, _ = sre_inputs(moved, sre_config("compact", input_size=64, target_input="reference"))
+    assert not torch.equal(placed, placed_moved) and torch.equal(centred, centred_moved)
+    assert not torch.equal(placed, centred)
+    with pytest.raises(ValueError, match="target_input"):
+        sre_config("compact", target_input="mask")
+
+
 def test_resnet_has_torchvision_names_and_loads_their_state_dict(tmp_path):
     model = ResNet18(width=64)
     names = set(model.state_dict())
@@ -81,6 +94,17 @@ def test_checkpoints_check_kind_configuration_and_damage(tmp_path):
         load_checkpoint(damaged, other, "sre", TINY.to_dict())
     with pytest.raises(CheckpointError, match="not found"):
         load_checkpoint(tmp_path / "missing.safetensors", other, "sre", TINY.to_dict())
+
+
+def test_a_checkpoint_older_than_the_placed_target_loads_only_as_a_reference_sre(tmp_path):
+    old_config = {k: v for k, v in TINY.to_dict().items() if k != "target_input"}  # written before the field existed
+    path = save_checkpoint(tmp_path / "old.safetensors", SRENetwork(TINY), "sre", old_config)
+    selector = SRESelector(weights=path, config=TINY, target_input="reference")
+    assert selector.config.target_input == "reference"
+    with pytest.raises(CheckpointError, match="target_input='reference' \\(model 'placed'\\)"):
+        SRESelector(weights=path, config=TINY)
+    with pytest.raises(ValueError, match="unknown SRE option"):
+        SRESelector(weights=path, target="reference")
 
 
 def test_shipped_weights_are_hash_checked(tmp_path):

@@ -75,6 +75,30 @@ def test_symmetric_views_keep_the_heuristics_choice(demo_folder):
                 assert heuristic.select(imitation.as_observation(view)).index == choice
 
 
+def test_the_placed_target_turns_with_the_scene(demo_folder):
+    from unveiler.perception import placed_target
+    from unveiler.training.demonstrations import load_demonstrations
+
+    d = load_demonstrations(demo_folder)[0]
+    placed = placed_target(d.target_reference, d.heightmap.shape, d.target_prior_px, size=100)
+    for k in range(4):
+        for mirror in (False, True):
+            view = imitation.symmetric_view(d, k, mirror)
+            turned = np.rot90(placed, k)
+            expected = turned[:, ::-1] if mirror else turned
+            assert np.array_equal(placed_target(view.target_reference, view.heightmap.shape, view.target_prior_px, size=100), expected)
+
+
+def test_cosine_learning_rate_falls_from_lr_to_zero():
+    cosine = imitation.TrainConfig(epochs=4, lr=1e-3, lr_schedule="cosine")
+    assert imitation.learning_rate(cosine, 0.0) == pytest.approx(1e-3)
+    assert imitation.learning_rate(cosine, 2.0) == pytest.approx(5e-4)
+    assert imitation.learning_rate(cosine, 4.0) == pytest.approx(0.0, abs=1e-12)
+    assert imitation.learning_rate(imitation.TrainConfig(epochs=4, lr=1e-3), 3.0) == 1e-3
+    with pytest.raises(ValueError, match="lr_schedule"):
+        imitation.TrainConfig(lr_schedule="step")
+
+
 def test_collision_mask_ranks_only_free_starts(demo_folder):
     from unveiler.core.geometry import GripperSpec
     from unveiler.training.demonstrations import load_demonstrations

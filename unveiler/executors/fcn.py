@@ -185,6 +185,8 @@ class FCNExecutor:
         descent_margin: the collision check's clearance in metres (the analytic planner's).
         avoid_repeats: veto starts already tried on an unchanged scene this episode
             (:mod:`unveiler.executors.memory`); ``reset()`` starts an episode.
+        overrides: FCNConfig fields changed from the named configuration, e.g.
+            ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """
 
     def __init__(
@@ -198,8 +200,15 @@ class FCNExecutor:
         collision_check: bool = True,
         descent_margin: float = 0.005,
         avoid_repeats: bool = True,
+        **overrides: Any,
     ) -> None:
-        self.config = config if isinstance(config, FCNConfig) else fcn_config(config)
+        if isinstance(config, FCNConfig):
+            self.config = replace(config, **overrides)
+        else:
+            unknown = sorted(set(overrides) - set(FCNConfig.__dataclass_fields__))
+            if unknown:
+                raise ValueError(f"unknown decoder option(s) {unknown}; FCNConfig fields: {sorted(FCNConfig.__dataclass_fields__)}")
+            self.config = fcn_config(config, **overrides)
         self.gripper = gripper or GripperSpec()
         if not isinstance(collision_check, bool):
             raise ValueError(f"collision_check must be true or false, got {collision_check!r}")

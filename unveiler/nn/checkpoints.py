@@ -47,13 +47,17 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
     return {k: (v if k == "kind" else json.loads(v)) for k, v in raw.items()}
 
 
-def load_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any]) -> dict[str, Any]:
-    """Load weights into ``model`` after checking kind and configuration; returns the metadata."""
+def load_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any], legacy: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Load weights into ``model`` after checking kind and configuration; returns the metadata.
+
+    ``legacy``: configuration fields added after older checkpoints were written, with the value
+    that reproduces how those checkpoints were trained; a file without such a field is read as
+    having that value (so it loads only into a model configured the old way)."""
     path = Path(path)
     metadata = read_metadata(path)
     if metadata.get("kind") != kind:
         raise CheckpointError(f"{path} holds a {metadata.get('kind')!r} checkpoint, not {kind!r}")
-    saved = metadata.get("config", {})
+    saved = {**(legacy or {}), **metadata.get("config", {})}
     if saved != config:
         differences = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
         raise CheckpointError(f"{path} was trained with another configuration: {', '.join(f'{k}={saved.get(k)!r} (model {config.get(k)!r})' for k in differences)}")
@@ -75,16 +79,25 @@ def sha256(path: str | os.PathLike[str]) -> str:
     return digest.hexdigest()
 
 
-def load_for_inference(network: torch.nn.Module, weights: str | os.PathLike[str] | None, default: Path, kind: str, config: dict[str, Any], allow_random: bool, train_command: str) -> dict[str, Any]:
+def load_for_inference(
+    network: torch.nn.Module,
+    weights: str | os.PathLike[str] | None,
+    default: Path,
+    kind: str,
+    config: dict[str, Any],
+    allow_random: bool,
+    train_command: str,
+    legacy: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Load ``weights`` (``default`` when None; hash-checked when listed in a shipped manifest)
     into ``network`` and put it in eval mode (no dropout, frozen batch statistics). Without a
     file, ``allow_random`` keeps the random initialisation; otherwise CheckpointError says how
-    to make the weights."""
+    to make the weights. ``legacy`` as in :func:`load_checkpoint`."""
     from unveiler.nn.shipping import verified
 
     path = Path(weights) if weights is not None else default
     if path.is_file():
-        metadata = load_checkpoint(verified(path), network, kind, config)
+        metadata = load_checkpoint(verified(path), network, kind, config, legacy)
     elif allow_random:
         metadata = {"weights": "random initialisation"}
     else:

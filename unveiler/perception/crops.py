@@ -23,6 +23,16 @@ from unveiler.perception.rotation import pad_for_rotation
 DEFAULT_CROP_SIZE = 144
 
 
+def _frame(images: np.ndarray, size: int) -> np.ndarray:
+    """(N, H, W) full-frame images centred in ``size`` x ``size`` squares (shrunk to fit when
+    the square is smaller than the heightmap) -> (N, size, size) float32."""
+    if size >= max(images.shape[1:]):
+        return pad_for_rotation(images, size=size)[0]
+    # A square smaller than the heightmap: pad to a square, then shrink the whole frame.
+    square, _ = pad_for_rotation(images, size=max(images.shape[1:]))
+    return np.stack([cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) for m in square]).reshape(-1, size, size)
+
+
 def _check(heightmap: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     heightmap = np.asarray(heightmap, dtype=np.float32)
     masks = np.asarray(masks)
@@ -57,11 +67,7 @@ def object_crops(
         raise PerceptionError(f"crop size must be positive, got {size}")
     isolated = np.where(masks, heightmap[None], 0.0).astype(np.float32)
     if mode == "frame":
-        if size >= max(heightmap.shape):
-            return pad_for_rotation(isolated, size=size)[0]
-        # A square smaller than the heightmap: pad to a square, then shrink the whole frame.
-        square, _ = pad_for_rotation(isolated, size=max(heightmap.shape))
-        return np.stack([cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) for m in square]).reshape(-1, size, size)
+        return _frame(isolated, size)
     if mode == "centred":
         if window_px < 1:
             raise PerceptionError(f"window_px must be positive, got {window_px}")
@@ -91,3 +97,34 @@ def target_crop(reference: np.ndarray, size: int = DEFAULT_CROP_SIZE) -> np.ndar
         scale = size / max(h, w)
         reference = cv2.resize(reference, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
     return pad_for_rotation(reference, size=size)[0]
+
+
+def placed_target(reference: np.ndarray, shape: tuple[int, int], centre_px: tuple[float, float], size: int = DEFAULT_CROP_SIZE) -> np.ndarray:
+    """The target reference pasted into an empty heightmap-sized frame, centred at
+    ``centre_px`` (the target's approximate location), then laid out as a ``"frame"`` object
+    crop. Unlike :func:`target_crop` it says where the target is, in the same frame as the
+    object crops, which a hidden target's blockers can only be told from.
+
+    Args:
+        reference: (h, w) top-down heights of the target alone, at the heightmap's pixel size.
+        shape: (H, W) of the heightmap.
+        centre_px: (row, col) in heightmap pixels; the part of the reference outside the frame
+            is dropped.
+        size: output side in pixels.
+    Returns:
+        (size, size) float32 heights in metres.
+    """
+    reference = np.asarray(reference, dtype=np.float32)
+    if reference.ndim != 2 or reference.size == 0:
+        raise PerceptionError(f"target reference must be a non-empty (h, w) depth crop, got {reference.shape}")
+    if len(shape) != 2 or min(shape) < 1:
+        raise PerceptionError(f"heightmap shape must be (H, W), got {shape}")
+    h, w = reference.shape
+    top = int(round(float(centre_px[0]) - (h - 1) / 2))
+    left = int(round(float(centre_px[1]) - (w - 1) / 2))
+    frame = np.zeros(shape, dtype=np.float32)
+    r0, c0 = max(0, top), max(0, left)
+    r1, c1 = min(shape[0], top + h), min(shape[1], left + w)
+    if r1 > r0 and c1 > c0:
+        frame[r0:r1, c0:c1] = reference[r0 - top : r1 - top, c0 - left : c1 - left]
+    return _frame(frame[None], size)[0]

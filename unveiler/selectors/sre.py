@@ -2,8 +2,9 @@
 
 Inputs, each a one-channel height image replicated to three channels and normalised as
 ImageNet images (:func:`unveiler.perception.to_network_input`): the scene heightmap padded to
-``input_size`` (144 for the default 100 x 100 heightmap), the target reference centred in a
-square of that size, and one ``"frame"`` crop per object (its heights alone in the full frame,
+``input_size`` (144 for the default 100 x 100 heightmap), the target reference pasted into
+the same frame at the target's approximate location (``SREConfig.target_input``), and one
+``"frame"`` crop per object (its heights alone in the full frame,
 so position is kept; see :mod:`unveiler.perception.crops`).
 
 Network (one code path for both configurations):
@@ -42,9 +43,12 @@ from torch import nn
 from unveiler.core.types import Observation, Selection
 from unveiler.nn.checkpoints import load_for_inference
 from unveiler.nn.resnet import ResNet18
-from unveiler.perception import object_crops, target_crop, to_network_input
+from unveiler.perception import object_crops, placed_target, target_crop, to_network_input
 
 KIND = "sre"
+TARGET_INPUTS = ("placed", "reference")
+# Config fields newer than some checkpoints, with the value those checkpoints were trained with.
+LEGACY_FIELDS = {"target_input": "reference"}
 
 
 @dataclass(frozen=True)
@@ -63,6 +67,17 @@ class SREConfig:
         model_dim, heads, blocks, ff_dim: the attention and transformer sizes.
         dropout: training dropout (off at inference: the selector calls ``eval()``).
         max_height: metres mapped to 1 before ImageNet normalisation.
+        binary_masks, multi_obstacle: the paper's ablation switches (module docstring).
+        target_input: ``"placed"`` (default): the target reference pasted into the frame at
+            ``obs.target_prior_px`` (:func:`~unveiler.perception.placed_target`), so the query
+            says where the target is, in the object crops' frame; ``"reference"``: the reference
+            alone, centred (:func:`~unveiler.perception.target_crop`), which says what the target
+            looks like but not where it is, so a hidden target's blockers cannot be told.
+            Trained alike (oracle-train and oracle-train2, 12 epochs, the best validation loss
+            kept), the ``"reference"`` SRE agreed with the oracle on 44 % of the 307 validation
+            decisions and the ``"placed"`` one on 58 %; with SRE + FCN on the 50 shipped cases
+            of 9-12 objects they completed 47 and 48 of 50 (full occlusion), 42 and 47 of 50
+            (partial), in 5.66 and 4.44 (full), 7.62 and 5.66 (partial) mean steps.
     """
 
     name: str = "compact"
@@ -78,8 +93,11 @@ class SREConfig:
     max_height: float = 0.30
     binary_masks: bool = False
     multi_obstacle: bool = False
+    target_input: str = "placed"
 
     def __post_init__(self) -> None:
+        if self.target_input not in TARGET_INPUTS:
+            raise ValueError(f"SREConfig.target_input must be one of {TARGET_INPUTS}, got {self.target_input!r}")
         if self.model_dim % self.heads:
             raise ValueError(f"SREConfig.model_dim {self.model_dim} must be divisible by heads {self.heads}")
         if self.input_size < 32:
@@ -166,7 +184,10 @@ def sre_inputs(obs: Observation, config: SREConfig) -> tuple[torch.Tensor, torch
     scene = object_crops(obs.heightmap, np.ones((1, *obs.shape), dtype=bool), size=size)[0]  # the whole map as one "object"
     heights = obs.heightmap if not config.binary_masks else np.full(obs.shape, config.max_height, dtype=np.float32)
     objects = object_crops(heights, obs.masks, size=size)
-    target = target_crop(obs.target_reference, size=size)
+    if config.target_input == "placed":
+        target = placed_target(obs.target_reference, obs.shape, obs.target_prior_px, size=size)
+    else:
+        target = target_crop(obs.target_reference, size=size)
     to_tensor = lambda a: torch.from_numpy(to_network_input(a, config.max_height))  # noqa: E731
     return to_tensor(scene)[None], to_tensor(target)[None], to_tensor(objects)[None]
 
@@ -185,15 +206,24 @@ class SRESelector:
         threads: torch intra-op threads (None leaves torch's setting).
         allow_random: build an untrained network when there are no weights (tests, timing);
             otherwise missing weights are an error.
+        overrides: SREConfig fields changed from the named configuration, e.g.
+            ``target_input="reference"`` for a checkpoint trained before the placed target
+            (``sre[weights=old.safetensors,target_input=reference]`` in a policy name).
     """
 
-    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", threads: int | None = None, allow_random: bool = False, seed: int = 0) -> None:
-        self.config = config if isinstance(config, SREConfig) else sre_config(config)
+    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", threads: int | None = None, allow_random: bool = False, seed: int = 0, **overrides: Any) -> None:
+        if isinstance(config, SREConfig):
+            self.config = replace(config, **overrides)
+        else:
+            unknown = sorted(set(overrides) - set(SREConfig.__dataclass_fields__))
+            if unknown:
+                raise ValueError(f"unknown SRE option(s) {unknown}; SREConfig fields: {sorted(SREConfig.__dataclass_fields__)}")
+            self.config = sre_config(config, **overrides)
         if threads is not None:
             torch.set_num_threads(int(threads))
         torch.manual_seed(seed)
         self.network = SRENetwork(self.config)
-        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre")
+        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre", LEGACY_FIELDS)
 
     def select(self, obs: Observation) -> Selection:
         scene, target, objects = sre_inputs(obs, self.config)

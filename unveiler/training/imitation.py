@@ -48,6 +48,7 @@ from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs
 from unveiler.training.demonstrations import Demonstration, load_demonstrations
 
 COMPONENTS = ("sre", "decoder")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,11 @@ class TrainConfig:
         component: ``"sre"`` or ``"decoder"``.
         model: the component's named configuration (``"compact"`` or ``"paper"``).
         epochs, batch_size, lr, weight_decay: optimisation (Adam).
+        lr_schedule: ``"constant"`` or ``"cosine"`` (per batch, from ``lr`` to 0 at the last
+            epoch). At a constant rate the SRE's validation agreement with the oracle moved by
+            up to 36 points from one epoch to the next (oracle-train + oracle-train2, 12
+            epochs); the shipped SRE was trained with ``"cosine"``, its last three epochs
+            within 8 points.
         val_fraction: fraction of episodes (scenes) held out for validation.
         seed: seeds the split, the initialisation, the batch order and the augmentation.
         threads: torch intra-op threads.
@@ -76,7 +82,9 @@ class TrainConfig:
             98, 100, 84, 94 % for the shipped decoder (trained without it on the same data):
             no clear difference, so the shipped weights stay. With ``feasibility`` as well:
             80 and 90 % at 9-12 partial and full; with the shipped data plus 1,645
-            demonstrations of training episodes 1600-2799: 88 and 86 % (one seed each).
+            demonstrations of training episodes 1600-2799: 88 and 86 % (one seed each; all
+            with the SRE shipped before the placed target). With the placed-target SRE on the
+            100 cases of 9-12 objects: 93 and 91 % against 89 and 96 % for the shipped decoder.
     """
 
     component: str = "sre"
@@ -91,12 +99,22 @@ class TrainConfig:
     augment: bool = True
     feasibility: bool = False
     collision_mask: bool = False
+    lr_schedule: str = "constant"
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
             raise ValueError(f"TrainConfig.component must be one of {COMPONENTS}, got {self.component!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"TrainConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
+
+
+def learning_rate(config: TrainConfig, progress_epochs: float) -> float:
+    """The learning rate after ``progress_epochs`` (fractional) epochs of ``config.epochs``."""
+    if config.lr_schedule == "constant":
+        return config.lr
+    return 0.5 * config.lr * (1.0 + math.cos(math.pi * min(1.0, progress_epochs / config.epochs)))
 
 
 def split_by_scene(demos: Sequence[Demonstration], val_fraction: float, seed: int) -> tuple[list[Demonstration], list[Demonstration]]:
@@ -321,7 +339,9 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         network.train()
         losses = []
         batches = range(0, len(order), config.batch_size)
-        for start in tqdm(batches, desc=f"{config.component} epoch {epoch + 1}/{config.epochs}", disable=not progress, unit="batch"):
+        for step, start in enumerate(tqdm(batches, desc=f"{config.component} epoch {epoch + 1}/{config.epochs}", disable=not progress, unit="batch")):
+            for group in optimiser.param_groups:
+                group["lr"] = learning_rate(config, epoch + step / len(batches))
             batch = make_batch([train_set[i] for i in order[start : start + config.batch_size]], rng if config.augment else None)
             loss, _ = loss_fn(network, batch)
             optimiser.zero_grad()
