@@ -23,10 +23,13 @@ def _sre(config):
 
 
 def _fcn(config, collision_check=True):
+    """The decoder with the shipped weights where they fit; without the collision check the
+    edge guard is off too (the network alone)."""
     shipped = fcn_weights()
     weights = shipped if config == fcn_config("compact") and shipped.exists() else shipped.with_name("absent")
     # avoid_repeats off: every round must plan the same scene from scratch.
-    return FCNExecutor(weights=weights, config=config, allow_random=True, collision_check=collision_check, avoid_repeats=False)
+    guard = {} if collision_check else {"edge_margin": 0.0}
+    return FCNExecutor(weights=weights, config=config, allow_random=True, collision_check=collision_check, avoid_repeats=False, **guard)
 
 
 @pytest.mark.parametrize("collision_check", [True, False], ids=["collision-check", "network-alone"])

@@ -84,3 +84,28 @@ def test_config_fields_can_be_overridden_by_name_and_unknown_ones_are_refused(tm
     assert executor.config.stem_stride == 2 and executor.config.channels == (12, 24, 48)
     with pytest.raises(ValueError, match="unknown decoder option"):
         make_executor("fcn", allow_random=True, weights=tmp_path / "none.safetensors", stride=2)
+
+
+def test_objects_near_an_edge_are_not_pushed_toward_it():
+    from unveiler.executors.fcn import bins_toward_near_edges
+
+    near_plus_x = np.zeros((100, 100), dtype=bool)
+    near_plus_x[40:50, 92:98] = True  # 1 px (5 mm) from the last column
+    assert np.flatnonzero(bins_toward_near_edges(near_plus_x, 0.005, 0.03)).tolist() == [0, 1, 2, 14, 15]
+    near_plus_y = np.zeros((100, 100), dtype=bool)
+    near_plus_y[1:8, 40:50] = True  # row 0 is the +y edge: pushes at 45-135 degrees point off it
+    assert np.flatnonzero(bins_toward_near_edges(near_plus_y, 0.005, 0.03)).tolist() == [2, 3, 4, 5, 6]
+    assert not bins_toward_near_edges(near_plus_y, 0.005, 0.0).any()
+    assert not bins_toward_near_edges(near_plus_y, 0.005, 0.005).any()  # exactly at the margin is allowed
+
+
+def test_the_decoder_never_pushes_a_near_edge_object_toward_the_edge(tmp_path):
+    from unveiler.perception.masks import boundary_distance, mask_centroids
+
+    obs = observe(*random_scene(np.random.default_rng(3), 8))
+    index = int(np.argmin(boundary_distance(mask_centroids(obs.masks), obs.shape)))  # the object nearest an edge
+    guarded = make_executor("fcn", config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", edge_margin=0.25)
+    plan = guarded.plan(obs, index)
+    vetoed = plan.info["edge_vetoed_bins"]
+    assert vetoed and plan.grasp.rotation_bin not in vetoed
+    assert not np.isfinite(plan.score_maps[vetoed]).any()

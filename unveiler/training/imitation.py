@@ -84,7 +84,8 @@ class TrainConfig:
             80 and 90 % at 9-12 partial and full; with the shipped data plus 1,645
             demonstrations of training episodes 1600-2799: 88 and 86 % (one seed each; all
             with the SRE shipped before the placed target). With the placed-target SRE on the
-            100 cases of 9-12 objects: 93 and 91 % against 89 and 96 % for the shipped decoder.
+            100 cases of 9-12 objects (edge guard off): 93 and 91 % against 89 and 96 % for the
+            shipped decoder.
     """
 
     component: str = "sre"
