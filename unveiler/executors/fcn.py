@@ -50,7 +50,7 @@ from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.executors.footprints import CollisionCheck, FingerGeometry
 from unveiler.executors.memory import TriedStarts
-from unveiler.nn.checkpoints import load_for_inference
+from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.perception import normalise_heightmap
 from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
 
@@ -215,13 +215,7 @@ class FCNExecutor:
         edge_margin: float = 0.08,
         **overrides: Any,
     ) -> None:
-        if isinstance(config, FCNConfig):
-            self.config = replace(config, **overrides)
-        else:
-            unknown = sorted(set(overrides) - set(FCNConfig.__dataclass_fields__))
-            if unknown:
-                raise ValueError(f"unknown decoder option(s) {unknown}; FCNConfig fields: {sorted(FCNConfig.__dataclass_fields__)}")
-            self.config = fcn_config(config, **overrides)
+        self.config = resolve_config(config, fcn_config, FCNConfig, overrides, "decoder")
         self.gripper = gripper or GripperSpec()
         if not isinstance(collision_check, bool):
             raise ValueError(f"collision_check must be true or false, got {collision_check!r}")

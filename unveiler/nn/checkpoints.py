@@ -10,8 +10,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from safetensors import SafetensorError
@@ -104,3 +105,14 @@ def load_for_inference(
         raise CheckpointError(f"no {kind} weights at {path} (train them with `{train_command}`, or pass allow_random=True)")
     network.eval()
     return metadata
+
+
+def resolve_config(config: Any, named: Callable[..., Any], config_type: type, overrides: dict[str, Any], component: str) -> Any:
+    """A component's configuration: ``config`` (a name for ``named`` or a ``config_type``
+    dataclass) with the fields in ``overrides`` changed; an unknown field is a ValueError that
+    lists the known ones."""
+    fields = sorted(config_type.__dataclass_fields__)
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown {component} option(s) {unknown}; {config_type.__name__} fields: {fields}")
+    return replace(config, **overrides) if isinstance(config, config_type) else named(config, **overrides)

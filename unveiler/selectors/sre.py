@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from unveiler.core.types import Observation, Selection
-from unveiler.nn.checkpoints import load_for_inference
+from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.nn.resnet import ResNet18
 from unveiler.perception import object_crops, placed_target, target_crop, to_network_input
 
@@ -212,13 +212,7 @@ class SRESelector:
     """
 
     def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", threads: int | None = None, allow_random: bool = False, seed: int = 0, **overrides: Any) -> None:
-        if isinstance(config, SREConfig):
-            self.config = replace(config, **overrides)
-        else:
-            unknown = sorted(set(overrides) - set(SREConfig.__dataclass_fields__))
-            if unknown:
-                raise ValueError(f"unknown SRE option(s) {unknown}; SREConfig fields: {sorted(SREConfig.__dataclass_fields__)}")
-            self.config = sre_config(config, **overrides)
+        self.config = resolve_config(config, sre_config, SREConfig, overrides, "SRE")
         if threads is not None:
             torch.set_num_threads(int(threads))
         torch.manual_seed(seed)
