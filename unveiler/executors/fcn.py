@@ -196,7 +196,9 @@ class FCNExecutor:
             Measured with the shipped SRE on the 100 shipped cases of each 9-12 condition
             (partial / full occlusion): off 89 / 96 % completion with 14 targets pushed off the
             table, 0.05 m 93 / 96 % (7), 0.08 m 95 / 96 % (6). The value was chosen on those
-            evaluation cases (two values tried), so its figures flatter it by that choice.
+            evaluation cases (two values tried); checked afterwards on 100 training-split scenes
+            per condition (seen objects, scene seeds 900000-900099 partial, 901000-901099 full):
+            off 90 / 93 %, 0.05 m 95 / 92 %, 0.08 m 96 / 92 %, 0.12 m 96 / 94 %.
         overrides: FCNConfig fields changed from the named configuration, e.g.
             ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """
