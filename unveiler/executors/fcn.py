@@ -255,8 +255,9 @@ class FCNExecutor:
             logits = np.where(free, logits, -np.inf)
         if self.edge_margin > 0:
             toward_edge = bins_toward_near_edges(obs.masks[index], obs.pixel_size, self.edge_margin)
-            if not toward_edge.all():  # an object near every edge keeps every bin
-                logits = np.where(toward_edge[:, None, None], -np.inf, logits)
+            if toward_edge.all():  # an object near every edge keeps every bin
+                toward_edge[:] = False
+            logits = np.where(toward_edge[:, None, None], -np.inf, logits)
             info["edge_vetoed_bins"] = [int(k) for k in np.flatnonzero(toward_edge)]
         # Starts outside the workspace are not actions: mark them before turning the maps back.
         maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
@@ -301,13 +302,15 @@ def bins_toward_near_edges(mask: np.ndarray, pixel_size: float, margin: float) -
         (rows.min() * pixel_size, (0.0, 1.0)),  # +y edge
         ((h - 1 - rows.max()) * pixel_size, (0.0, -1.0)),  # -y edge
     )
-    angles = np.array([bin_angle(k) for k in range(N_ROTATIONS)])
-    directions = np.stack([np.cos(angles), np.sin(angles)], axis=1)
     vetoed = np.zeros(N_ROTATIONS, dtype=bool)
     for gap, normal in gaps_and_normals:
         if gap < margin:
-            vetoed |= directions @ np.asarray(normal) > 0.5 + 1e-9
+            vetoed |= _PUSH_DIRECTIONS @ np.asarray(normal) > 0.5 + 1e-9
     return vetoed
+
+
+# (16, 2) unit push directions (x, y) of the rotation bins.
+_PUSH_DIRECTIONS = np.array([(np.cos(bin_angle(k)), np.sin(bin_angle(k))) for k in range(N_ROTATIONS)])
 
 
 @functools.lru_cache(maxsize=8)
