@@ -50,6 +50,12 @@ def test_fcn_channels_and_stem(benchmark, scene12, channels, stride):
     benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride), collision_check=False).plan, scene12, 0)
 
 
+@pytest.mark.parametrize("upsample", ["bicubic", "bilinear"])
+def test_fcn_upsampling(benchmark, scene12, upsample):
+    """Cubic against bilinear upsampling of the compact decoder's output maps (network alone)."""
+    benchmark(_fcn(fcn_config("compact", upsample=upsample), collision_check=False).plan, scene12, 0)
+
+
 def test_decision_paper_configuration(benchmark, scene12):
     """The paper's sizes on this CPU, for the efficiency comparison (not a budget)."""
     policy = FactorisedPolicy(_sre(sre_config("paper")), _fcn(fcn_config("paper")))

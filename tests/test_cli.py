@@ -70,5 +70,8 @@ def test_make_cases_passes_the_named_conditions(monkeypatch, tmp_path, capsys):
     monkeypatch.setattr(cases, "generate_grid_cases", lambda folder, n, conditions, **kw: calls.append((n, [c.name for c in conditions])) or {"9-12-full": 0.5})
     assert main(["make-cases", "--out", str(tmp_path), "--per-condition", "100", "--conditions", "9-12-full", "9-12-partial"]) == 0
     assert calls == [(100, ["9-12-full", "9-12-partial"])] and "9-12-full: acceptance rate 0.50" in capsys.readouterr().out
+    calls.clear()
+    monkeypatch.setattr(cases, "generate_grid_cases", lambda folder, n, conditions, **kw: calls.append(kw["split"]) or {})
+    assert main(["make-cases", "--out", str(tmp_path), "--split", "val", "--object-set", "seen"]) == 0 and calls == ["val"]
     with pytest.raises(ValueError, match="named like '9-12-full'"):
         main(["make-cases", "--out", str(tmp_path), "--conditions", "dense"])

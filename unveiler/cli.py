@@ -124,7 +124,7 @@ def make_cases(args: argparse.Namespace) -> int:
     from unveiler.eval.conditions import GRID, Condition
 
     conditions = tuple(Condition.parse(c) for c in args.conditions) if args.conditions else GRID
-    rates = generate_grid_cases(args.out, args.per_condition, conditions, object_set=args.object_set, workers=args.workers)
+    rates = generate_grid_cases(args.out, args.per_condition, conditions, object_set=args.object_set, workers=args.workers, split=args.split)
     for name, rate in sorted(rates.items()):
         print(f"{name}: acceptance rate {rate:.2f} (scenes accepted / attempts)")
     return 0
@@ -200,6 +200,7 @@ def train_component(args: argparse.Namespace) -> int:
     config = TrainConfig(
         component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
         seed=args.seed, threads=args.threads, feasibility=args.feasibility, collision_mask=args.collision_mask, lr_schedule=args.lr_schedule,
+        augment=not args.no_augment,
     )
     command = args.command_line
     curves = train(config, args.data, args.out, command=command)
@@ -276,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--per-condition", type=int, default=30, help="cases per condition; existing case files are kept")
     p.add_argument("--conditions", nargs="*", help="e.g. 9-12-full (default: the whole grid)")
     p.add_argument("--object-set", default="unseen")
+    p.add_argument("--split", choices=["eval", "val"], default="eval", help="seed split: eval (the shipped cases) or val (tuning cases, e.g. with --object-set seen)")
     p.add_argument("--workers", type=int, default=1)
     p.set_defaults(func=make_cases)
 
@@ -323,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--feasibility", action="store_true", help="decoder: also learn where the analytic planner finds feasible starts")
     p.add_argument("--collision-mask", action="store_true", help="decoder: rank only the starts the executor's collision check lets through")
+    p.add_argument("--no-augment", action="store_true", help="no symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=train_component)
 

@@ -109,3 +109,33 @@ def test_the_decoder_never_pushes_a_near_edge_object_toward_the_edge(tmp_path):
     vetoed = plan.info["edge_vetoed_bins"]
     assert vetoed and plan.grasp.rotation_bin not in vetoed
     assert not np.isfinite(plan.score_maps[vetoed]).any()
+
+
+@pytest.mark.parametrize("upsample", ["bilinear", "bicubic"])
+def test_only_cubic_upsampling_lets_the_start_fall_between_the_stride_4_nodes(upsample):
+    """A bilinear interpolant peaks at its nodes: with stride-4 maps every argmax lies on rows
+    and columns 1 or 2 modulo 4 (the pixels next to a node); a cubic one can peak anywhere."""
+    import torch
+
+    torch.manual_seed(0)
+    network = FCNNetwork(fcn_config("compact", channels=(4, 8, 8), dropout=0.0, upsample=upsample)).eval()
+    with torch.no_grad():
+        logits, _ = network(torch.rand(32, 1, 144, 144), torch.rand(32, 1, 144, 144))
+    flat = logits.reshape(32, -1).argmax(dim=1)
+    phases = {(int(i) // 144 % 4, int(i) % 144 % 4) for i in flat}
+    if upsample == "bilinear":
+        assert phases <= {(1, 1), (1, 2), (2, 1), (2, 2)}
+    else:
+        assert phases - {(1, 1), (1, 2), (2, 1), (2, 2)}
+
+
+def test_a_checkpoint_older_than_the_upsample_field_loads_only_as_bilinear(tmp_path):
+    from unveiler.nn.checkpoints import CheckpointError, save_checkpoint
+
+    old_config = {k: v for k, v in TINY.to_dict().items() if k != "upsample"}  # written before the field existed
+    path = save_checkpoint(tmp_path / "old.safetensors", FCNNetwork(TINY), "fcn", old_config)
+    assert make_executor("fcn", weights=path, config=TINY, upsample="bilinear").config.upsample == "bilinear"
+    with pytest.raises(CheckpointError, match="upsample='bilinear' \\(model 'bicubic'\\)"):
+        make_executor("fcn", weights=path, config=TINY)
+    with pytest.raises(ValueError, match="FCNConfig.upsample must be one of"):
+        fcn_config("compact", upsample="nearest")

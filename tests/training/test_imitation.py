@@ -114,3 +114,24 @@ def test_collision_mask_ranks_only_free_starts(demo_folder):
     assert float(masked.detach()) < float(unmasked.detach())  # fewer competitors for the demonstrated start
     config = imitation.TrainConfig(component="decoder", epochs=1, batch_size=4, threads=1, collision_mask=True)
     assert imitation.train(config, [demo_folder], demo_folder.parent / "masked", progress=False)["epoch"] == [1]
+
+
+def test_decoder_augmentation_mirrors_inputs_and_target_across_the_push_axis(demo_folder):
+    from unveiler.core.geometry import GripperSpec
+    from unveiler.training.demonstrations import load_demonstrations
+
+    demos = load_demonstrations(demo_folder)[:8]
+    plain = imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), collision_mask=True)
+    rng = np.random.default_rng(3)
+    flips = np.random.default_rng(3).random(8) < 0.5
+    assert flips.any() and not flips.all()
+    mirrored = imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), collision_mask=True, rng=rng)
+    size = plain[0].shape[-1]
+    for i, flipped in enumerate(flips):
+        expect = (lambda t: t.flip(-2)) if flipped else (lambda t: t)
+        assert torch.equal(mirrored[0][i], expect(plain[0][i])) and torch.equal(mirrored[1][i], expect(plain[1][i]))
+        assert torch.equal(mirrored[5][i], expect(plain[5][i]))
+        row, col = plain[2][i].tolist()
+        assert mirrored[2][i].tolist() == ([size - 1 - row, col] if flipped else [row, col])
+        assert mirrored[5][i][tuple(mirrored[2][i].tolist())]  # the demonstrated start stays allowed
+    assert torch.equal(mirrored[3], plain[3])

@@ -1,5 +1,7 @@
-"""Generating the shipped evaluation cases: one folder per grid condition, seeds from the
-evaluation split (disjoint from training seeds by construction)."""
+"""Generating case files: one folder per grid condition. The shipped evaluation cases take
+their seeds from the evaluation split (disjoint from training seeds by construction); tuning
+cases (``split="val"``, seen objects) come from the validation split, so that a setting chosen
+on them has not looked at the evaluation scenes."""
 
 from __future__ import annotations
 
@@ -12,6 +14,8 @@ from tqdm import tqdm
 
 from unveiler.core.seeding import split_seed
 from unveiler.eval.conditions import GRID, Condition
+
+CASE_SPLITS = ("eval", "val")
 
 
 def _generate(condition: Condition, seed: int, path: Path, object_set: str) -> tuple[Path, int]:
@@ -29,18 +33,22 @@ def generate_grid_cases(
     object_set: str = "unseen",
     workers: int = 1,
     first_index: int = 0,
+    split: str = "eval",
 ) -> dict[str, float]:
     """Write ``per_condition`` case files for each condition under ``folder/<condition>/``
-    (existing files are kept, so a run resumes). Returns each condition's acceptance rate
+    (existing files are kept, so a run resumes). ``split``: the seed split, ``"eval"`` (the
+    shipped cases) or ``"val"`` (tuning cases). Returns each condition's acceptance rate
     (scenes accepted / attempts) over the cases generated in this call."""
+    if split not in CASE_SPLITS:
+        raise ValueError(f"case split must be one of {CASE_SPLITS}, got {split!r} (training scenes are for demonstrations)")
     root = Path(folder)
     jobs = []
     for condition in conditions:
         if condition not in GRID:
             raise ValueError(f"condition {condition.name} is not in the evaluation grid {[c.name for c in GRID]}")
         for i in range(first_index, first_index + per_condition):
-            # Each condition owns 10,000 evaluation seeds, fixed by its place in GRID.
-            seed = split_seed("eval", 10_000 * GRID.index(condition) + i)
+            # Each condition owns 10,000 seeds of the split, fixed by its place in GRID.
+            seed = split_seed(split, 10_000 * GRID.index(condition) + i)
             path = root / condition.name / f"case-{seed}.json"
             if not path.exists():
                 jobs.append((condition, seed, path, object_set))

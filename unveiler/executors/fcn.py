@@ -55,6 +55,9 @@ from unveiler.perception import normalise_heightmap
 from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
 
 KIND = "fcn"
+UPSAMPLE_MODES = ("bicubic", "bilinear")
+# Checkpoints written before ``upsample`` existed were trained with bilinear upsampling.
+LEGACY_FIELDS = {"upsample": "bilinear"}
 
 
 @dataclass(frozen=True)
@@ -73,6 +76,13 @@ class FCNConfig:
             blocks run at; the output is upsampled back to the input size).
         dropout: training dropout before the fusion head.
         max_height: metres mapped to 1.
+        upsample: how the stride-4 output maps are brought to the input size, ``"bicubic"`` or
+            ``"bilinear"``. A bilinear interpolant peaks only at its nodes, so with bilinear
+            upsampling the argmax start can only fall on a 4-pixel lattice (2 cm at 5 mm
+            pixels; checked on the shipped bilinear decoder: every bin's argmax sat at rows and
+            columns 1 or 2 modulo 4), while a push-grasp's start row must be right to about a
+            pixel for the fingers to straddle the object. A cubic interpolant can peak between
+            its nodes, so the network can place the start on any pixel, at the same cost.
     """
 
     name: str = "compact"
@@ -81,6 +91,11 @@ class FCNConfig:
     stem_stride: int = 4
     dropout: float = 0.1
     max_height: float = 0.30
+    upsample: str = "bicubic"
+
+    def __post_init__(self) -> None:
+        if self.upsample not in UPSAMPLE_MODES:
+            raise ValueError(f"FCNConfig.upsample must be one of {UPSAMPLE_MODES}, got {self.upsample!r}")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -159,7 +174,7 @@ class FCNNetwork(nn.Module):
         fused = self.fuse(torch.cat([scene_deep, object_deep], dim=1))
         fused = F.interpolate(fused, size=scene_shallow.shape[-2:], mode="bilinear", align_corners=False)
         refined = self.refine(torch.cat([fused, scene_shallow, object_shallow], dim=1))
-        out = F.interpolate(self.out(refined), size=size, mode="bilinear", align_corners=False)
+        out = F.interpolate(self.out(refined), size=size, mode=self.config.upsample, align_corners=False)
         return out[:, 0], torch.sigmoid(out[:, 1])
 
 
@@ -233,7 +248,7 @@ class FCNExecutor:
             torch.set_num_threads(int(threads))
         torch.manual_seed(seed)
         self.network = FCNNetwork(self.config)
-        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder")
+        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS)
 
     def reset(self) -> None:
         """A new episode: forget the starts tried."""

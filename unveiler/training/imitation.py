@@ -69,7 +69,8 @@ class TrainConfig:
         threads: torch intra-op threads.
         augment: (SRE) train on a random one of the square workspace's 8 symmetries (rotations
             by 90 degrees and mirror images) of each scene: boundary and target distances, and
-            so the teacher's choice, do not change under them.
+            so the teacher's choice, do not change under them. (Decoder) mirror half the
+            demonstrations across their push axis (:func:`decoder_batch`).
         feasibility: (decoder) add a loss that moves probability onto start pixels where the
             analytic planner finds the push-grasp feasible (a training-time signal only). Off by
             default: 8 epochs with it on the shipped data left SRE + FCN at 12/20 episodes on
@@ -217,25 +218,43 @@ def collision_free_starts(obs: Observation, rotation_bin: int, aperture: float, 
     return check.free(*geometry.finger_rows(float(np.clip(aperture, gripper.aperture_min, gripper.aperture_max))))
 
 
-def decoder_batch(demos: Sequence[Demonstration], config, gripper: GripperSpec, planner=None, collision_mask: bool = False) -> tuple[torch.Tensor, ...]:
+def decoder_batch(
+    demos: Sequence[Demonstration], config, gripper: GripperSpec, planner=None, collision_mask: bool = False, rng: np.random.Generator | None = None
+) -> tuple[torch.Tensor, ...]:
     """Scene and object inputs (B, 1, P, P) at the demonstrated rotation, target pixels (B, 2),
     aperture fractions (B,), with ``planner`` feasible-start masks (B, P, P), and with
-    ``collision_mask`` the collision-free starts (B, P, P; the demonstrated start always in)."""
+    ``collision_mask`` the collision-free starts (B, P, P; the demonstrated start always in).
+
+    With ``rng`` (training augmentation) each demonstration is mirrored across its push axis
+    with probability 1/2: in the bin's frame (push along +col) the rows are flipped, inputs,
+    target and masks alike. The gripper is symmetric about the push axis, so the mirrored
+    push-grasp does to the mirrored scene what the demonstrated one did (turning the scene by
+    a multiple of 90 degrees would teach nothing new: the decoder already sees every scene in
+    the frame of each of the 16 push directions)."""
     scenes, objects, targets, apertures, feasible, allowed = [], [], [], [], [], []
     for d in demos:
         obs = as_observation(d)
         scene, obj, padding = rotated_inputs(obs, d.label, config, bins=[d.grasp_bin])
-        scenes.append(scene)
-        objects.append(obj)
         target = _rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size)
-        targets.append(target)
-        apertures.append((d.grasp_aperture - gripper.aperture_min) / (gripper.aperture_max - gripper.aperture_min))
+        masks = []
         if planner is not None:
-            feasible.append(torch.from_numpy(feasible_starts(obs, d.label, d.grasp_bin, planner)))
+            masks.append(feasible_starts(obs, d.label, d.grasp_bin, planner))
         if collision_mask:
             free = collision_free_starts(obs, d.grasp_bin, d.grasp_aperture, gripper)
             free[target] = True
-            allowed.append(torch.from_numpy(free))
+            masks.append(free)
+        if rng is not None and rng.random() < 0.5:
+            scene, obj = scene.flip(-2), obj.flip(-2)
+            target = (padding.size - 1 - target[0], target[1])
+            masks = [m[::-1].copy() for m in masks]
+        scenes.append(scene)
+        objects.append(obj)
+        targets.append(target)
+        apertures.append((d.grasp_aperture - gripper.aperture_min) / (gripper.aperture_max - gripper.aperture_min))
+        if planner is not None:
+            feasible.append(torch.from_numpy(masks.pop(0)))
+        if collision_mask:
+            allowed.append(torch.from_numpy(masks.pop(0)))
     masks = torch.stack(feasible) if feasible else torch.zeros(0)
     free_masks = torch.stack(allowed) if allowed else torch.zeros(0)
     return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks, free_masks
@@ -316,7 +335,7 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         from unveiler.executors.analytic import AnalyticExecutor
 
         planner = AnalyticExecutor(gripper=gripper) if config.feasibility else None
-        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask)  # noqa: E731
+        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask, rng)  # noqa: E731
         loss_fn, kind = decoder_loss, FCN_KIND
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
