@@ -200,7 +200,7 @@ def train_component(args: argparse.Namespace) -> int:
     config = TrainConfig(
         component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
         seed=args.seed, threads=args.threads, feasibility=args.feasibility, collision_mask=args.collision_mask, lr_schedule=args.lr_schedule,
-        augment=not args.no_augment,
+        augment=not args.no_augment, other_bins=args.other_bins,
     )
     command = args.command_line
     curves = train(config, args.data, args.out, command=command)
@@ -325,6 +325,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--feasibility", action="store_true", help="decoder: also learn where the analytic planner finds feasible starts")
     p.add_argument("--collision-mask", action="store_true", help="decoder: rank only the starts the executor's collision check lets through")
+    p.add_argument("--other-bins", type=int, default=0, help="decoder: rotations besides the demonstrated one in each cross-entropy (0: per-rotation loss)")
     p.add_argument("--no-augment", action="store_true", help="no symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=train_component)

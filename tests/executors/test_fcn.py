@@ -139,3 +139,38 @@ def test_a_checkpoint_older_than_the_upsample_field_loads_only_as_bilinear(tmp_p
         make_executor("fcn", weights=path, config=TINY)
     with pytest.raises(ValueError, match="FCNConfig.upsample must be one of"):
         fcn_config("compact", upsample="nearest")
+
+
+
+def test_the_target_guard_vetoes_exactly_the_starts_whose_fingers_sweep_a_target_at_the_edge(tmp_path):
+    from unveiler.executors.fcn import edge_gaps
+    from unveiler.perception.rotation import unrotate_score_maps
+    from unveiler.perception.masks import boundary_distance, mask_centroids
+
+    objects, _ = random_scene(np.random.default_rng(3), 8)
+    probe = observe(objects, 0)
+    target = int(np.argmin(boundary_distance(mask_centroids(probe.masks), probe.shape)))  # nearest an edge
+    obs = observe(objects, target)
+    assert obs.target_index is not None
+    gap = min(edge_gaps(obs.masks[obs.target_index], obs.pixel_size))
+    selected = (obs.target_index + 1) % len(obs.masks)
+    options = dict(config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", edge_margin=0.0)
+    before = make_executor("fcn", **options).plan(obs, selected)
+    guard = make_executor("fcn", **options, target_guard_margin=gap + 0.01)
+    after = guard.plan(obs, selected)
+    assert after.info["target_guard"] and after.is_valid
+    # Far from the edge by the guard's measure: nothing changes.
+    assert np.array_equal(make_executor("fcn", **options, target_guard_margin=gap).plan(obs, selected).score_maps, before.score_maps)
+    # The maps lose exactly the starts the sweep test flags (at the apertures the network predicts).
+    from unveiler.executors.fcn import rotated_inputs
+    import torch
+
+    scenes, objs, padding = rotated_inputs(obs, selected, guard.config)
+    with torch.no_grad():
+        _, aperture = guard.network(scenes, objs)
+    g = guard.gripper
+    widths = (g.aperture_min + aperture.numpy() * (g.aperture_max - g.aperture_min)).astype(np.float32)
+    sweeps = guard._sweeps_over(obs.masks[obs.target_index] & (obs.heightmap > g.grasp_height), widths, obs.pixel_size)
+    swept = padding.crop(unrotate_score_maps(np.where(sweeps, 1.0, 0.0), fill=0.0)) > 0.5
+    assert swept.any()
+    assert np.array_equal(np.isfinite(after.score_maps), np.isfinite(before.score_maps) & ~swept)

@@ -82,3 +82,21 @@ def test_aperture_beyond_the_gripper_is_an_error(scene):
         check.free(*geometry.finger_rows(0.5))
     with pytest.raises(ValueError, match="not padded"):
         CollisionCheck(np.zeros((50, 50)), 0, (100, 100), geometry, SPEC, 0.005)
+
+
+def test_finger_sweep_hits_count_the_cells_under_the_fingers_path():
+    from unveiler.executors.footprints import finger_sweep_hits
+
+    geometry = FingerGeometry.of(GripperSpec(), 0.005, 0.005)
+    inner, outer = geometry.finger_rows(0.05)
+    cells = np.zeros((144, 144), dtype=bool)
+    cells[70, 80] = True
+    hits = finger_sweep_hits(cells, geometry, inner, outer)
+    lo, hi = geometry.swept_cols
+    # A start at (r, c) sweeps rows r +- (inner+1 .. outer) over columns c+lo .. c+hi.
+    for r, c in [(70 - inner - 1, 80 - hi), (70 + outer, 80 - lo), (70 - outer, 80)]:
+        assert hits[r, c] == 1, (r, c)
+    for r, c in [(70, 80), (70 - inner, 80), (70 - outer - 1, 80), (70 + inner + 1, 80 - hi - 1), (70 + inner + 1, 80 - lo + 1)]:
+        assert hits[r, c] == 0, (r, c)
+    at = np.array([(70 - inner - 1) * 144 + 80 - hi, 70 * 144 + 80], dtype=np.int32)
+    assert finger_sweep_hits(cells, geometry, np.full(2, inner), np.full(2, outer), at).tolist() == [1, 0]

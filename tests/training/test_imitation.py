@@ -135,3 +135,31 @@ def test_decoder_augmentation_mirrors_inputs_and_target_across_the_push_axis(dem
         assert mirrored[2][i].tolist() == ([size - 1 - row, col] if flipped else [row, col])
         assert mirrored[5][i][tuple(mirrored[2][i].tolist())]  # the demonstrated start stays allowed
     assert torch.equal(mirrored[3], plain[3])
+
+
+def test_other_rotations_join_the_decoder_cross_entropy(demo_folder):
+    from unveiler.core.geometry import GripperSpec
+    from unveiler.training.demonstrations import load_demonstrations
+
+    assert imitation.contrast_bins(3, 3, None) == [7, 11, 15] and imitation.contrast_bins(3, 15, None) == sorted(set(range(16)) - {3}, key=lambda k: (k - 3) % 16)
+    drawn = imitation.contrast_bins(3, 5, np.random.default_rng(0))
+    assert len(set(drawn)) == 5 and 3 not in drawn
+    demos = load_demonstrations(demo_folder)[:4]
+    single = imitation.decoder_batch(demos, TINY_FCN, GripperSpec())
+    batch = imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), other_bins=3)
+    assert batch[0].shape == (16, 1, 144, 144) and torch.equal(batch[2], single[2])
+    assert torch.equal(batch[0][::4], single[0])  # each demonstration's own rotation comes first
+    network = imitation.FCNNetwork(TINY_FCN).eval()
+    with torch.no_grad():
+        joint, metrics = imitation.decoder_loss(network, batch)
+        alone, alone_metrics = imitation.decoder_loss(network, single)
+    assert float(joint) > float(alone)  # more competitors for the demonstrated start
+    assert 0.0 <= metrics["rotation_accuracy"] <= 1.0 and "rotation_accuracy" not in alone_metrics
+    assert metrics["pixel_error"] == pytest.approx(alone_metrics["pixel_error"])
+    with pytest.raises(ValueError, match="other_bins cannot be combined"):
+        imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), collision_mask=True, other_bins=3)
+    with pytest.raises(ValueError, match="other_bins must be in"):
+        imitation.TrainConfig(component="decoder", other_bins=16)
+    config = imitation.TrainConfig(component="decoder", epochs=1, batch_size=4, threads=1, other_bins=2)
+    curves = imitation.train(config, [demo_folder], demo_folder.parent / "contrast", progress=False)
+    assert "val_rotation_accuracy" in curves

@@ -30,6 +30,11 @@ Edge guard (``edge_margin``, 8 cm by default, 0 turns it off): an object near a 
 not pushed toward that edge. The network's start is sometimes off the object; a push-grasp whose
 fingers close on nothing shoves what is ahead of them, and toward a nearby edge that is off the
 table (most of the dense scenes' lost targets before the guard).
+
+Target guard (``target_guard_margin``, off by default): while the visible target comes within
+that distance of a table edge, starts whose fingers would sweep over the target's cells are
+vetoed, whichever object is selected: a finger that ploughs a target lying at the edge pushes it
+off. A correct grasp of the target passes its fingers beside it, so those starts stay.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ from torch import nn
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.executors.footprints import CollisionCheck, FingerGeometry
+from unveiler.executors.footprints import CollisionCheck, FingerGeometry, finger_sweep_hits
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.perception import normalise_heightmap
@@ -82,7 +87,16 @@ class FCNConfig:
             pixels; checked on the shipped bilinear decoder: every bin's argmax sat at rows and
             columns 1 or 2 modulo 4), while a push-grasp's start row must be right to about a
             pixel for the fingers to straddle the object. A cubic interpolant can peak between
-            its nodes, so the network can place the start on any pixel, at the same cost.
+            its nodes, so the network can place the start on any pixel; it costs 4.4 ms more
+            per plan on 2 threads (21.0 against 25.4 ms, the network alone,
+            ``benchmarks/test_learned_speed.py::test_fcn_upsampling``, one run). Measured
+            with the shipped SRE on tuning cases (``unveiler make-cases --split val
+            --object-set seen``, 100 per 9-12 condition, never the shipped evaluation cases),
+            completion at partial / full occlusion: the bilinear decoder 93 / 90 %, retrained
+            with cubic upsampling and mirror augmentation on the same data and epochs 96 / 97 %
+            (heuristic + analytic 96 / 98 %). Its chosen start is one the analytic planner
+            finds feasible on 57.5 % of 200 validation decisions (bilinear 53 %), within a
+            pixel of one on 83 % (75 %).
     """
 
     name: str = "compact"
@@ -230,6 +244,7 @@ class FCNExecutor:
         descent_margin: float = 0.005,
         avoid_repeats: bool = True,
         edge_margin: float = 0.08,
+        target_guard_margin: float = 0.0,
         **overrides: Any,
     ) -> None:
         self.config = resolve_config(config, fcn_config, FCNConfig, overrides, "decoder")
@@ -242,6 +257,9 @@ class FCNExecutor:
         if not edge_margin >= 0:
             raise ValueError(f"edge_margin must be >= 0 metres, got {edge_margin}")
         self.edge_margin = float(edge_margin)
+        if not target_guard_margin >= 0:
+            raise ValueError(f"target_guard_margin must be >= 0 metres, got {target_guard_margin}")
+        self.target_guard_margin = float(target_guard_margin)
         self.descent_margin = float(descent_margin)
         self.tried = TriedStarts() if avoid_repeats else None
         if threads is not None:
@@ -274,6 +292,14 @@ class FCNExecutor:
                 toward_edge[:] = False
             logits = np.where(toward_edge[:, None, None], -np.inf, logits)
             info["edge_vetoed_bins"] = [int(k) for k in np.flatnonzero(toward_edge)]
+        if self.target_guard_margin > 0 and obs.target_index is not None:
+            target = obs.masks[obs.target_index] & (obs.heightmap > g.grasp_height)
+            if target.any() and min(edge_gaps(target, obs.pixel_size)) < self.target_guard_margin:
+                sweeps = self._sweeps_over(target, widths, obs.pixel_size)
+                guarded = np.where(sweeps, -np.inf, logits)
+                # Where every start left sweeps the target, the guard stands down.
+                info["target_guard"] = bool(np.isfinite(guarded).any())
+                logits = guarded if info["target_guard"] else logits
         # Starts outside the workspace are not actions: mark them before turning the maps back.
         maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
         if self.tried is not None:
@@ -287,6 +313,19 @@ class FCNExecutor:
         if self.tried is not None:
             self.tried.remember(obs, grasp)
         return ExecutionPlan(grasp, score_maps=maps, info=info)
+
+    def _sweeps_over(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
+        """(16, P, P) bool in each bin's frame: a finger would pass over ``cells`` ((H, W)
+        bool) during the push from that start, at the aperture ``widths`` predicts there."""
+        geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
+        padded, _ = pad_for_rotation(cells)
+        used = _starts_in_view(cells.shape)
+        sweeps = np.zeros(widths.shape, dtype=bool)
+        flat_sweeps, flat_widths = sweeps.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
+        for k in range(N_ROTATIONS):
+            inner, outer = geometry.finger_rows(flat_widths[k].take(used[k]))
+            flat_sweeps[k, used[k]] = finger_sweep_hits(rotate_to_bin(padded, k), geometry, inner, outer, used[k]) > 0
+        return sweeps
 
     def _collision_free(self, obs: Observation, widths: np.ndarray) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: the start is free for the aperture ``widths``
@@ -309,20 +348,24 @@ def bins_toward_near_edges(mask: np.ndarray, pixel_size: float, margin: float) -
     """(16,) bool: rotation bins whose push direction lies within 60 degrees of the outward
     normal of a workspace edge that the object (``mask``, (H, W) bool) comes within ``margin``
     metres of. Row 0 is the +y edge, the last column the +x edge (DESIGN's pixel convention)."""
-    rows, cols = np.nonzero(mask)
-    h, w = mask.shape
-    gaps_and_normals = (
-        ((w - 1 - cols.max()) * pixel_size, (1.0, 0.0)),  # +x edge
-        (cols.min() * pixel_size, (-1.0, 0.0)),  # -x edge
-        (rows.min() * pixel_size, (0.0, 1.0)),  # +y edge
-        ((h - 1 - rows.max()) * pixel_size, (0.0, -1.0)),  # -y edge
-    )
     vetoed = np.zeros(N_ROTATIONS, dtype=bool)
-    for gap, normal in gaps_and_normals:
+    for gap, normal in zip(edge_gaps(mask, pixel_size), _EDGE_NORMALS):
         if gap < margin:
             vetoed |= _PUSH_DIRECTIONS @ np.asarray(normal) > 0.5 + 1e-9
     return vetoed
 
+
+def edge_gaps(mask: np.ndarray, pixel_size: float) -> tuple[float, float, float, float]:
+    """Metres between the object (``mask``, (H, W) bool, not empty) and the +x, -x, +y and -y
+    workspace edges (the order of ``_EDGE_NORMALS``). Row 0 is the +y edge, the last column the
+    +x edge (DESIGN's pixel convention)."""
+    rows, cols = np.nonzero(mask)
+    h, w = mask.shape
+    return ((w - 1 - cols.max()) * pixel_size, cols.min() * pixel_size, rows.min() * pixel_size, (h - 1 - rows.max()) * pixel_size)
+
+
+# Outward normals (x, y) of the +x, -x, +y and -y workspace edges.
+_EDGE_NORMALS = ((1.0, 0.0), (-1.0, 0.0), (0.0, 1.0), (0.0, -1.0))
 
 # (16, 2) unit push directions (x, y) of the rotation bins.
 _PUSH_DIRECTIONS = np.array([(np.cos(bin_angle(k)), np.sin(bin_angle(k))) for k in range(N_ROTATIONS)])

@@ -226,3 +226,14 @@ class CollisionCheck:
     def free(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
         """No descent contact, and the fingers stay on the workspace."""
         return (self.descent_hits(inner, outer, at) == 0) & self.fingers_inside(inner, outer, at)
+
+
+def finger_sweep_hits(rot_cells: np.ndarray, geometry: FingerGeometry, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+    """Cells of ``rot_cells`` ((P, P) bool in a bin's frame) that either finger passes over
+    from the start of the push to its end (rows ``inner + 1 .. outer`` either side, columns
+    ``swept_cols``); (P, P) int, or one per start of ``at``. ``inner``/``outer`` as in
+    :class:`CollisionCheck`."""
+    if int(np.min(inner)) < 0 or int(np.max(outer)) >= geometry.margin:
+        raise ValueError(f"finger rows inner={int(np.min(inner))}..outer={int(np.max(outer))} are outside 0..{geometry.margin - 1}")
+    sums = _RowWindowSums(rot_cells, geometry.swept_cols, geometry.margin)
+    return sums.rows(-outer, -inner - 1, at) + sums.rows(inner + 1, outer, at)

@@ -35,7 +35,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from unveiler.core.geometry import GripperSpec, bin_angle
+from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.records import write_text_atomic
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
@@ -59,6 +59,14 @@ class TrainConfig:
         component: ``"sre"`` or ``"decoder"``.
         model: the component's named configuration (``"compact"`` or ``"paper"``).
         epochs, batch_size, lr, weight_decay: optimisation (Adam).
+        other_bins: (decoder) rotations besides the demonstrated one that each demonstration
+            runs through in training, its cross-entropy taken over the starts of all of them.
+            With 0 (the authors' loss) each rotation's map is normalised on its own, so nothing
+            trains the maps' levels against each other, yet inference takes the argmax over all
+            16: measured on 150 validation decisions of the cubic decoder trained that way, the
+            argmax over all rotations was a start the analytic planner finds feasible on 55 %,
+            the argmax inside the demonstrated rotation on 71 %, and the chosen rotation was the
+            demonstrated one on 17 %.
         lr_schedule: ``"constant"`` or ``"cosine"`` (per batch, from ``lr`` to 0 at the last
             epoch). At a constant rate the SRE's validation agreement with the oracle moved by
             up to 36 points from one epoch to the next (oracle-train + oracle-train2, 12
@@ -70,7 +78,13 @@ class TrainConfig:
         augment: (SRE) train on a random one of the square workspace's 8 symmetries (rotations
             by 90 degrees and mirror images) of each scene: boundary and target distances, and
             so the teacher's choice, do not change under them. (Decoder) mirror half the
-            demonstrations across their push axis (:func:`decoder_batch`).
+            demonstrations across their push axis (:func:`decoder_batch`); with cubic
+            upsampling, validation loss 3.16 without and 2.99 with it (best of 8 epochs,
+            oracle-train + oracle-train2). The shipped decoder is trained with it. With
+            oracle-train3 added, 12 epochs and the cosine schedule the validation loss fell
+            to 2.59 (a different validation set) but SRE + FCN completed 94 / 93 % of the
+            tuning cases at 9-12 objects, partial / full, against 96 / 97 % for the shipped
+            decoder (one seed each), so the shipped decoder keeps the smaller data.
         feasibility: (decoder) add a loss that moves probability onto start pixels where the
             analytic planner finds the push-grasp feasible (a training-time signal only). Off by
             default: 8 epochs with it on the shipped data left SRE + FCN at 12/20 episodes on
@@ -102,12 +116,15 @@ class TrainConfig:
     feasibility: bool = False
     collision_mask: bool = False
     lr_schedule: str = "constant"
+    other_bins: int = 0
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
             raise ValueError(f"TrainConfig.component must be one of {COMPONENTS}, got {self.component!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if not 0 <= self.other_bins < N_ROTATIONS:
+            raise ValueError(f"TrainConfig.other_bins must be in [0, {N_ROTATIONS - 1}], got {self.other_bins}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"TrainConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
 
@@ -218,23 +235,45 @@ def collision_free_starts(obs: Observation, rotation_bin: int, aperture: float, 
     return check.free(*geometry.finger_rows(float(np.clip(aperture, gripper.aperture_min, gripper.aperture_max))))
 
 
+def contrast_bins(rotation_bin: int, n: int, rng: np.random.Generator | None) -> list[int]:
+    """``n`` rotation bins other than ``rotation_bin``: random ones with ``rng``, else spread
+    evenly around the circle (a fixed choice for validation)."""
+    others = [k for k in range(N_ROTATIONS) if k != rotation_bin]
+    if rng is not None:
+        return [others[i] for i in rng.choice(len(others), size=n, replace=False)]
+    return [(rotation_bin + round((j + 1) * N_ROTATIONS / (n + 1))) % N_ROTATIONS for j in range(n)]
+
+
 def decoder_batch(
-    demos: Sequence[Demonstration], config, gripper: GripperSpec, planner=None, collision_mask: bool = False, rng: np.random.Generator | None = None
+    demos: Sequence[Demonstration],
+    config,
+    gripper: GripperSpec,
+    planner=None,
+    collision_mask: bool = False,
+    rng: np.random.Generator | None = None,
+    other_bins: int = 0,
 ) -> tuple[torch.Tensor, ...]:
-    """Scene and object inputs (B, 1, P, P) at the demonstrated rotation, target pixels (B, 2),
-    aperture fractions (B,), with ``planner`` feasible-start masks (B, P, P), and with
-    ``collision_mask`` the collision-free starts (B, P, P; the demonstrated start always in).
+    """Scene and object inputs (B * (1 + other_bins), 1, P, P): per demonstration the
+    demonstrated rotation first, then ``other_bins`` other rotations (:func:`contrast_bins`);
+    target pixels (B, 2) in the demonstrated rotation's frame, aperture fractions (B,), with
+    ``planner`` feasible-start masks (B, P, P), and with ``collision_mask`` the collision-free
+    starts (B, P, P; the demonstrated start always in); both masks only with ``other_bins=0``.
 
     With ``rng`` (training augmentation) each demonstration is mirrored across its push axis
     with probability 1/2: in the bin's frame (push along +col) the rows are flipped, inputs,
     target and masks alike. The gripper is symmetric about the push axis, so the mirrored
     push-grasp does to the mirrored scene what the demonstrated one did (turning the scene by
     a multiple of 90 degrees would teach nothing new: the decoder already sees every scene in
-    the frame of each of the 16 push directions)."""
+    the frame of each of the 16 push directions). Flipping the other rotations' inputs too
+    gives the mirrored scene in the frames of other rotations (bin j of the mirrored scene is
+    bin 2k - j of the original, flipped), so they stay valid contrasts."""
+    if other_bins and (planner is not None or collision_mask):
+        raise ValueError("other_bins cannot be combined with feasibility or collision masks (they cover the demonstrated rotation only)")
     scenes, objects, targets, apertures, feasible, allowed = [], [], [], [], [], []
     for d in demos:
         obs = as_observation(d)
-        scene, obj, padding = rotated_inputs(obs, d.label, config, bins=[d.grasp_bin])
+        bins = [int(d.grasp_bin), *contrast_bins(int(d.grasp_bin), other_bins, rng)] if other_bins else [int(d.grasp_bin)]
+        scene, obj, padding = rotated_inputs(obs, d.label, config, bins=bins)
         target = _rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size)
         masks = []
         if planner is not None:
@@ -261,12 +300,16 @@ def decoder_batch(
 
 
 def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
-    """CE at the demonstrated start (over the collision-free starts, with those masks) + L1
-    aperture + (with feasibility masks) -log of the probability mass on feasible starts: the
-    geometry teaches the map where fingers cannot go."""
+    """CE at the demonstrated start (over the collision-free starts, with those masks; over the
+    starts of every rotation in the batch, with other rotations) + L1 aperture + (with
+    feasibility masks) -log of the probability mass on feasible starts: the geometry teaches
+    the map where fingers cannot go. Metrics: the argmax's pixel distance to the demonstrated
+    start (within the demonstrated rotation's map) and, with other rotations, how often the
+    argmax over all of them lies in the demonstrated one."""
     scene, obj, targets, apertures, feasible, allowed = batch
     logits, aperture = network(scene, obj)
-    b, p, _ = logits.shape
+    b, p = targets.shape[0], logits.shape[-1]
+    rotations = logits.shape[0] // b
     flat_index = targets[:, 0] * p + targets[:, 1]
     ranked = logits.reshape(b, -1)
     if allowed.numel():
@@ -280,9 +323,12 @@ def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, fl
         ce = ce - on_feasible[has].mean() if has.any() else ce
     predicted = aperture.reshape(b, -1)[torch.arange(b), flat_index]
     l1 = (predicted - apertures).abs().mean()
-    best = ranked.argmax(dim=1)
+    best = ranked[:, : p * p].argmax(dim=1)
     distance = torch.sqrt(((best // p - targets[:, 0]) ** 2 + (best % p - targets[:, 1]) ** 2).float())
-    return ce + l1, {"pixel_error": float(distance.mean()), "aperture_l1": float(l1.detach())}
+    metrics = {"pixel_error": float(distance.mean()), "aperture_l1": float(l1.detach())}
+    if rotations > 1:
+        metrics["rotation_accuracy"] = float((ranked.argmax(dim=1) < p * p).float().mean())
+    return ce + l1, metrics
 
 
 # -- the loop ----------------------------------------------------------------------------------
@@ -335,7 +381,7 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         from unveiler.executors.analytic import AnalyticExecutor
 
         planner = AnalyticExecutor(gripper=gripper) if config.feasibility else None
-        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask, rng)  # noqa: E731
+        make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask, rng, config.other_bins)  # noqa: E731
         loss_fn, kind = decoder_loss, FCN_KIND
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
