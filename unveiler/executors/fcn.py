@@ -34,7 +34,10 @@ table (most of the dense scenes' lost targets before the guard).
 Target guard (``target_guard_margin``, off by default): while the visible target comes within
 that distance of a table edge, starts whose fingers would sweep over the target's cells are
 vetoed, whichever object is selected: a finger that ploughs a target lying at the edge pushes it
-off. A correct grasp of the target passes its fingers beside it, so those starts stay.
+off. A correct grasp of the target passes its fingers beside it, so those starts stay. Measured
+with the shipped SRE on the tuning cases (100 per 9-12 condition, partial / full occlusion):
+off 96 / 97 % completion, 8 cm 95 / 97 %, always on (``target_guard_margin=1``) 96 / 98 %; no
+clear difference, so it stays off.
 """
 
 from __future__ import annotations
@@ -227,7 +230,11 @@ class FCNExecutor:
             table, 0.05 m 93 / 96 % (7), 0.08 m 95 / 96 % (6). The value was chosen on those
             evaluation cases (two values tried); checked afterwards on 100 training-split scenes
             per condition (seen objects, scene seeds 900000-900099 partial, 901000-901099 full):
-            off 90 / 93 %, 0.05 m 95 / 92 %, 0.08 m 96 / 92 %, 0.12 m 96 / 94 %.
+            off 90 / 93 %, 0.05 m 95 / 92 %, 0.08 m 96 / 92 %, 0.12 m 96 / 94 %. (Those figures
+            are for the bilinear decoder shipped before.)
+        target_guard_margin: metres; while the visible target comes within it of a workspace
+            edge, starts whose fingers would sweep over the target are vetoed (module
+            docstring). 0 (default) turns it off.
         overrides: FCNConfig fields changed from the named configuration, e.g.
             ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """

@@ -66,7 +66,13 @@ class TrainConfig:
             16: measured on 150 validation decisions of the cubic decoder trained that way, the
             argmax over all rotations was a start the analytic planner finds feasible on 55 %,
             the argmax inside the demonstrated rotation on 71 %, and the chosen rotation was the
-            demonstrated one on 17 %.
+            demonstrated one on 17 %. With 3 (two seeds) the chosen rotation was the demonstrated
+            one on 29 and 40 %, and with the shipped SRE on the tuning cases (100 per 9-12
+            condition) SRE + FCN took 3.4-3.9 steps with 47-49 % grasp success against 4.4-5.3
+            steps and 37-46 % for the per-rotation loss (two seeds each), completion 95 / 96 %
+            for both seeds against 96 / 97 and 92 / 92 %. The shipped decoder uses 7 (10 epochs,
+            cosine schedule): 99 / 99 %, 3.43 / 3.28 steps (reports/tuning). Training costs
+            1 + other_bins times as much per epoch.
         lr_schedule: ``"constant"`` or ``"cosine"`` (per batch, from ``lr`` to 0 at the last
             epoch). At a constant rate the SRE's validation agreement with the oracle moved by
             up to 36 points from one epoch to the next (oracle-train + oracle-train2, 12
