@@ -174,3 +174,28 @@ def test_the_target_guard_vetoes_exactly_the_starts_whose_fingers_sweep_a_target
     swept = padding.crop(unrotate_score_maps(np.where(sweeps, 1.0, 0.0), fill=0.0)) > 0.5
     assert swept.any()
     assert np.array_equal(np.isfinite(after.score_maps), np.isfinite(before.score_maps) & ~swept)
+
+
+@pytest.mark.parametrize("size_in,size_out", [(36, 144), (9, 36), (5, 17)])
+def test_the_matrix_bicubic_upsampling_is_pytorchs(size_in, size_out):
+    import torch
+    import torch.nn.functional as F
+
+    from unveiler.executors.fcn import upsample
+
+    maps = torch.randn(3, 2, size_in, size_in, generator=torch.Generator().manual_seed(0))
+    expected = F.interpolate(maps, size=(size_out, size_out), mode="bicubic", align_corners=False)
+    assert torch.allclose(upsample(maps, (size_out, size_out), "bicubic"), expected, atol=1e-5)
+    assert torch.equal(upsample(maps, (size_out, size_out), "bilinear"), F.interpolate(maps, size=(size_out, size_out), mode="bilinear", align_corners=False))
+
+
+def test_upsampling_made_while_planning_can_train_afterwards():
+    import torch
+
+    from unveiler.executors.fcn import upsample
+
+    with torch.inference_mode():
+        upsample(torch.zeros(1, 1, 6, 6), (24, 24), "bicubic")
+    maps = torch.ones(1, 1, 6, 6, requires_grad=True)
+    upsample(maps, (24, 24), "bicubic").sum().backward()
+    assert maps.grad is not None and torch.isfinite(maps.grad).all()

@@ -43,6 +43,7 @@ clear difference, so it stays off.
 from __future__ import annotations
 
 import functools
+import math
 import os
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
@@ -60,7 +61,7 @@ from unveiler.executors.footprints import CollisionCheck, FingerGeometry, finger
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.perception import normalise_heightmap
-from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin, unrotate_score_maps
+from unveiler.perception.rotation import pad_for_rotation, rotate_from_bin, rotate_to_bin, unrotate_score_maps
 
 KIND = "fcn"
 UPSAMPLE_MODES = ("bicubic", "bilinear")
@@ -90,9 +91,9 @@ class FCNConfig:
             pixels; checked on the shipped bilinear decoder: every bin's argmax sat at rows and
             columns 1 or 2 modulo 4), while a push-grasp's start row must be right to about a
             pixel for the fingers to straddle the object. A cubic interpolant can peak between
-            its nodes, so the network can place the start on any pixel; it costs 4.4 ms more
-            per plan on 2 threads (21.0 against 25.4 ms, the network alone,
-            ``benchmarks/test_learned_speed.py::test_fcn_upsampling``, one run). Measured
+            its nodes, so the network can place the start on any pixel (computed as two
+            matrix products, :func:`upsample`, at about the cost of the bilinear kernel:
+            ``benchmarks/test_learned_speed.py::test_fcn_upsampling``). Measured
             with the shipped SRE on tuning cases (``unveiler make-cases --split val
             --object-set seen``, 100 per 9-12 condition, never the shipped evaluation cases),
             completion at partial / full occlusion: the bilinear decoder 93 / 90 %, retrained
@@ -191,8 +192,48 @@ class FCNNetwork(nn.Module):
         fused = self.fuse(torch.cat([scene_deep, object_deep], dim=1))
         fused = F.interpolate(fused, size=scene_shallow.shape[-2:], mode="bilinear", align_corners=False)
         refined = self.refine(torch.cat([fused, scene_shallow, object_shallow], dim=1))
-        out = F.interpolate(self.out(refined), size=size, mode=self.config.upsample, align_corners=False)
+        out = upsample(self.out(refined), tuple(size), self.config.upsample)
         return out[:, 0], torch.sigmoid(out[:, 1])
+
+
+@functools.lru_cache(maxsize=8)
+def _cubic_matrix(size_in: int, size_out: int) -> np.ndarray:
+    """(size_out, size_in) weights of 1-D cubic convolution (A = -0.75, half-pixel centres,
+    indices clamped at the borders): the interpolation ``F.interpolate(mode="bicubic",
+    align_corners=False)`` applies along each axis."""
+    a, scale = -0.75, size_in / size_out
+    matrix = np.zeros((size_out, size_in), dtype=np.float64)
+    for i in range(size_out):
+        source = scale * (i + 0.5) - 0.5
+        first = math.floor(source)
+        t = source - first
+        weights = (
+            ((a * (t + 1) - 5 * a) * (t + 1) + 8 * a) * (t + 1) - 4 * a,
+            ((a + 2) * t - (a + 3)) * t * t + 1,
+            ((a + 2) * (1 - t) - (a + 3)) * (1 - t) * (1 - t) + 1,
+            ((a * (2 - t) - 5 * a) * (2 - t) + 8 * a) * (2 - t) - 4 * a,
+        )
+        for offset, weight in zip(range(-1, 3), weights):
+            matrix[i, min(max(first + offset, 0), size_in - 1)] += weight
+    matrix = matrix.astype(np.float32)
+    matrix.flags.writeable = False
+    return matrix
+
+
+def upsample(maps: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tensor:
+    """(B, C, h, w) -> (B, C, *size), ``mode`` "bicubic" or "bilinear" (half-pixel centres).
+
+    Bicubic is computed as two small matrix products with the separable cubic weights rather
+    than with ``F.interpolate``: the same interpolation (tests/executors/test_fcn.py compares
+    them), but PyTorch's CPU bicubic kernel took 5.4 ms of a 49 ms decoder plan for the 16 x 2
+    maps of 36 x 36 -> 144 x 144 on 2 threads, and the products a fraction of that."""
+    if mode != "bicubic":
+        return F.interpolate(maps, size=size, mode=mode, align_corners=False)
+    # The cache holds numpy arrays: a tensor made under ``torch.inference_mode`` (planning)
+    # could not take part in a later training step's autograd graph.
+    rows = torch.tensor(_cubic_matrix(maps.shape[-2], size[0]), dtype=maps.dtype)
+    cols = torch.tensor(_cubic_matrix(maps.shape[-1], size[1]), dtype=maps.dtype)
+    return rows @ maps @ cols.T
 
 
 def rotated_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, torch.Tensor, Any]:
@@ -313,10 +354,11 @@ class FCNExecutor:
             maps, info["tried_starts"] = self.tried.veto(obs, maps)
         if not np.isfinite(maps).any():
             return ExecutionPlan.no_valid_action("every start of the decoder's map collides or was tried on this scene", score_maps=maps, **info)
-        apertures = padding.crop(unrotate_score_maps(widths, fill=g.aperture_min))
         k, r, c = np.unravel_index(int(np.argmax(maps)), maps.shape)
+        # Only the chosen bin's aperture map is needed: turn that one back.
+        aperture_map = padding.crop(rotate_from_bin(widths[k], int(k), "nearest", g.aperture_min))
         x, y = obs.workspace.pixel_to_world((r, c))
-        grasp = PushGrasp((x, y), bin_angle(int(k)), float(apertures[k, r, c]), pixel=(int(r), int(c)), rotation_bin=int(k))
+        grasp = PushGrasp((x, y), bin_angle(int(k)), float(aperture_map[r, c]), pixel=(int(r), int(c)), rotation_bin=int(k))
         if self.tried is not None:
             self.tried.remember(obs, grasp)
         return ExecutionPlan(grasp, score_maps=maps, info=info)
