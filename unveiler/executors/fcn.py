@@ -368,13 +368,11 @@ class FCNExecutor:
         bool) during the push from that start, at the aperture ``widths`` predicts there."""
         geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
         padded, _ = pad_for_rotation(cells)
-        used = _starts_in_view(cells.shape)
-        sweeps = np.zeros(widths.shape, dtype=bool)
-        flat_sweeps, flat_widths = sweeps.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
-        for k in range(N_ROTATIONS):
-            inner, outer = geometry.finger_rows(flat_widths[k].take(used[k]))
-            flat_sweeps[k, used[k]] = finger_sweep_hits(rotate_to_bin(padded, k), geometry, inner, outer, used[k]) > 0
-        return sweeps
+
+        def sweeps(k: int, inner: np.ndarray, outer: np.ndarray, at: np.ndarray) -> np.ndarray:
+            return finger_sweep_hits(rotate_to_bin(padded, k), geometry, inner, outer, at) > 0
+
+        return _test_starts_in_view(cells.shape, widths, geometry, sweeps)
 
     def _collision_free(self, obs: Observation, widths: np.ndarray) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: the start is free for the aperture ``widths``
@@ -382,16 +380,25 @@ class FCNExecutor:
         g = self.gripper
         geometry = FingerGeometry.of(g, obs.pixel_size, self.descent_margin)
         heights, _ = pad_for_rotation(obs.heightmap)
-        # Only the starts that turn back into the heightmap can become actions: test those.
-        used = _starts_in_view(obs.shape)
-        free = np.zeros(widths.shape, dtype=bool)
-        flat_free, flat_widths = free.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
-        for k in range(N_ROTATIONS):
-            check = CollisionCheck(rotate_to_bin(heights, k), k, obs.shape, geometry, g, self.descent_margin)
-            inner, outer = geometry.finger_rows(flat_widths[k].take(used[k]))
-            flat_free[k, used[k]] = check.free(inner, outer, used[k])
-        return free
 
+        def free(k: int, inner: np.ndarray, outer: np.ndarray, at: np.ndarray) -> np.ndarray:
+            return CollisionCheck(rotate_to_bin(heights, k), k, obs.shape, geometry, g, self.descent_margin).free(inner, outer, at)
+
+        return _test_starts_in_view(obs.shape, widths, geometry, free)
+
+
+def _test_starts_in_view(shape: tuple[int, int], widths: np.ndarray, geometry: FingerGeometry, test: Any) -> np.ndarray:
+    """(16, P, P) bool in each bin's frame: ``test(k, inner, outer, at)`` at the starts of bin k
+    that turn back into a heightmap of ``shape`` (flat indices ``at``; every other start can
+    never become an action, so it is not tested and stays False), with each start's finger rows
+    at the aperture ``widths`` ((16, P, P) metres) gives there."""
+    used = _starts_in_view(shape)
+    result = np.zeros(widths.shape, dtype=bool)
+    flat_result, flat_widths = result.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
+    for k in range(N_ROTATIONS):
+        inner, outer = geometry.finger_rows(flat_widths[k].take(used[k]))
+        flat_result[k, used[k]] = test(k, inner, outer, used[k])
+    return result
 
 def bins_toward_near_edges(mask: np.ndarray, pixel_size: float, margin: float) -> np.ndarray:
     """(16,) bool: rotation bins whose push direction lies within 60 degrees of the outward

@@ -281,25 +281,22 @@ def decoder_batch(
         bins = [int(d.grasp_bin), *contrast_bins(int(d.grasp_bin), other_bins, rng)] if other_bins else [int(d.grasp_bin)]
         scene, obj, padding = rotated_inputs(obs, d.label, config, bins=bins)
         target = _rotated_pixel(d.grasp_pixel, d.grasp_bin, padding.top, padding.left, padding.size)
-        masks = []
-        if planner is not None:
-            masks.append(feasible_starts(obs, d.label, d.grasp_bin, planner))
-        if collision_mask:
-            free = collision_free_starts(obs, d.grasp_bin, d.grasp_aperture, gripper)
-            free[target] = True
-            masks.append(free)
+        feasible_mask = feasible_starts(obs, d.label, d.grasp_bin, planner) if planner is not None else None
+        free_mask = collision_free_starts(obs, d.grasp_bin, d.grasp_aperture, gripper) if collision_mask else None
+        if free_mask is not None:
+            free_mask[target] = True
         if rng is not None and rng.random() < 0.5:
             scene, obj = scene.flip(-2), obj.flip(-2)
             target = (padding.size - 1 - target[0], target[1])
-            masks = [m[::-1].copy() for m in masks]
+            feasible_mask, free_mask = (None if m is None else m[::-1].copy() for m in (feasible_mask, free_mask))
         scenes.append(scene)
         objects.append(obj)
         targets.append(target)
         apertures.append((d.grasp_aperture - gripper.aperture_min) / (gripper.aperture_max - gripper.aperture_min))
-        if planner is not None:
-            feasible.append(torch.from_numpy(masks.pop(0)))
-        if collision_mask:
-            allowed.append(torch.from_numpy(masks.pop(0)))
+        if feasible_mask is not None:
+            feasible.append(torch.from_numpy(feasible_mask))
+        if free_mask is not None:
+            allowed.append(torch.from_numpy(free_mask))
     masks = torch.stack(feasible) if feasible else torch.zeros(0)
     free_masks = torch.stack(allowed) if allowed else torch.zeros(0)
     return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks, free_masks
