@@ -208,6 +208,24 @@ def train_component(args: argparse.Namespace) -> int:
     return 0
 
 
+def finetune(args: argparse.Namespace) -> int:
+    """PPO fine-tuning of the SRE in the selection MDP (resumable in the same --out folder)."""
+    from unveiler.training.ppo import PPOConfig, train_ppo
+    from unveiler.training.selection_env import MDPConfig
+
+    try:
+        config = PPOConfig(
+            iterations=args.iterations, episodes_per_iteration=args.episodes, epochs=args.epochs, minibatch_size=args.minibatch_size,
+            lr=args.lr, transition=args.transition, executor=args.executor, workers=args.workers, threads=args.threads,
+            seed=args.seed, mdp=MDPConfig(horizon=args.horizon),
+        )
+    except ValueError as exc:
+        raise SystemExit(str(exc)) from None
+    curves = train_ppo(config, args.out, init=args.init, command=args.command_line)
+    print(f"done: {curves['iteration'][-1] if curves['iteration'] else 0} iterations, {curves['env_steps'][-1] if curves['env_steps'] else 0} environment steps; weights in {Path(args.out) / 'sre-compact.safetensors'}")
+    return 0
+
+
 def ship_weights(args: argparse.Namespace) -> int:
     """Copy trained weights into the package with a SHA-256 manifest."""
     from unveiler.nn.shipping import ship
@@ -329,6 +347,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-augment", action="store_true", help="no symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=train_component)
+
+    p = sub.add_parser("ppo", help="PPO fine-tuning of the SRE from its imitation weights (resumable)")
+    p.add_argument("--init", default=None, help="the imitation weights to start from (default: the shipped SRE)")
+    p.add_argument("--iterations", type=int, default=60)
+    p.add_argument("--episodes", type=int, default=48, help="episodes per iteration")
+    p.add_argument("--epochs", type=int, default=4)
+    p.add_argument("--minibatch-size", type=int, default=32)
+    p.add_argument("--lr", type=float, default=1e-5)
+    p.add_argument("--horizon", type=int, default=15, help="H, the episode step limit")
+    p.add_argument("--transition", choices=["ideal", "physical"], default="ideal", help="ideal: the oracle's removal check; physical: the executor's push-grasp")
+    p.add_argument("--executor", default="fcn", help="the physical model's executor")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=finetune)
 
     p = sub.add_parser("ship-weights", help="copy trained weights into the package with a SHA-256 manifest")
     p.add_argument("weights", nargs="+")

@@ -169,6 +169,71 @@ class ClutterEnv(gym.Env):
         reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
         return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
 
+    def step_without_action(self, reason: str | None = None):
+        """Count a step in which nothing was executed (the executor found no push-grasp):
+        outcome ``NO_VALID_ACTION``, the scene unchanged. Returns the five gymnasium values."""
+        if self.case is None:
+            raise RuntimeError("call reset() before step_without_action()")
+        self.steps += 1
+        info = self._info(Outcome.NO_VALID_ACTION, {"reason": reason} if reason else None)
+        return self._gym_obs(), 0.0, False, self.steps >= self.max_steps, info
+
+    def step_ideal(self, mask_index: int, obstacle_fit: bool = False):
+        """The fast ideal-removal transition (for training the selector; no gripper moves).
+
+        The object under mask ``mask_index`` of the current observation is removed when the
+        oracle's check passes (:meth:`Oracle.graspable`), and the scene settles. The target
+        needs the oracle's gripper fit (free, and a collision-free parallel-jaw fit: the
+        oracle's "graspable"); an obstacle needs only to be free, as the oracle's acceptable
+        set assumes (its removals are free objects, fit or not: a push-grasp pushes a wedged
+        object clear before closing), unless ``obstacle_fit``. With ``obstacle_fit`` on 16
+        training scenes (N in [2, 12], every occlusion level) the oracle's own first choice
+        failed the fit in 120 of its 129 steps and the oracle selector retrieved 8 targets
+        within 15 steps: in dense piles hardly any obstacle has a clear fit in place.
+        Outcomes: ``TARGET_RETRIEVED``,
+        ``OBSTACLE_REMOVED`` / ``WRONG_OBJECT_REMOVED`` (as in :meth:`step`), and a failed
+        attempt that changes nothing: ``NO_VALID_ACTION`` (the check failed) or
+        ``MULTI_OBJECT_GRASP`` (the mask covers several bodies). Returns the five gymnasium
+        values; ``info["transition"]`` is ``"ideal"``.
+        """
+        if self.case is None or self._obs is None:
+            raise RuntimeError("call reset() before step_ideal()")
+        if not 0 <= int(mask_index) < self._obs.n_objects:
+            raise ValueError(f"mask_index {mask_index} is not one of the {self._obs.n_objects} visible objects")
+        acceptable_before = set(self._labels.acceptable) if self._labels else set()
+        self.steps += 1
+        extra: dict[str, Any] = {"transition": "ideal"}
+        bodies = self._groups[int(mask_index)]
+        try:
+            if len(bodies) != 1:
+                outcome = Outcome.MULTI_OBJECT_GRASP
+            elif not self.oracle.graspable(self.world, bodies[0], require_fit=obstacle_fit or bodies[0] == self.target_body):
+                outcome = Outcome.NO_VALID_ACTION
+            else:
+                body = bodies[0]
+                if body == self.target_body:
+                    outcome = Outcome.TARGET_RETRIEVED
+                else:
+                    outcome = Outcome.OBSTACLE_REMOVED if body in acceptable_before else Outcome.WRONG_OBJECT_REMOVED
+                self.world.remove_object(body)
+                extra["grasped_body"], extra["grasped_mask"] = body, int(mask_index)
+                if outcome is not Outcome.TARGET_RETRIEVED:
+                    self.world.settle()
+                    self.world.check_state()
+        except (SimulationFault, ArithmeticError) as exc:
+            return self._gym_obs(), 0.0, True, False, self._info(Outcome.SIM_FAULT, {**extra, "error": f"{type(exc).__name__}: {exc}"})
+        terminated = outcome is Outcome.TARGET_RETRIEVED
+        if not terminated and self.world.off_table(self.target_body):
+            outcome, terminated = Outcome.TARGET_LOST, True
+        if not terminated and "grasped_body" in extra:
+            self._observe()
+            if self._obs is None:
+                outcome, terminated = Outcome.SIM_FAULT, True
+                extra["error"] = "no object visible"
+        truncated = not terminated and self.steps >= self.max_steps
+        reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
+        return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
+
     def render(self):
         """The top camera's colour image (H, W, 3) uint8."""
         return self.cameras[0].render(self.world)[1]

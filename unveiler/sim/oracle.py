@@ -139,6 +139,16 @@ class Oracle:
             sets.append(frozenset(hit))
         return sets
 
+    def graspable(self, world: World, body: int, require_fit: bool = True) -> bool:
+        """``body`` is free (nothing rests on it) and, with ``require_fit``, some bin's finger fit
+        hits no other object: the check of the ideal-removal transition model
+        (:meth:`ClutterEnv.step_ideal`)."""
+        if body not in world.objects:
+            raise ValueError(f"body {body} is not in the world")
+        if any(body in lowers for upper, lowers in self.rests_on(world).items() if upper != body):
+            return False
+        return not require_fit or any(not hit for hit in self.blocking_sets(world, body, self._objects(world)))
+
     def label(self, world: World, target: int) -> OracleLabels:
         """Acceptable next removals for retrieving ``target``."""
         if target not in world.objects:
