@@ -46,7 +46,7 @@ from unveiler.core.seeding import split_seed
 from unveiler.core.types import Observation, Outcome
 from unveiler.nn.checkpoints import load_checkpoint, save_checkpoint, sha256
 from unveiler.selectors.sre import KIND as SRE_KIND
-from unveiler.selectors.sre import LEGACY_FIELDS, SRENetwork, default_weights, sre_config, sre_inputs
+from unveiler.selectors.sre import LEGACY_FIELDS, SREConfig, SRENetwork, default_weights, sre_config, sre_inputs
 from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig
 
 CURVE_KEYS = (
@@ -212,13 +212,13 @@ class Episode:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_setup(model: str, transition: str, executor: str, mdp: MDPConfig, reward: RewardConfig) -> None:
+def _worker_setup(sre: SREConfig, transition: str, executor: str, mdp: MDPConfig, reward: RewardConfig) -> None:
     """One simulator and one network per worker process, kept across rounds."""
     from unveiler.training.selection_env import SelectionEnv, make_transition
 
     torch.set_num_threads(1)  # the workers use every core between them
     _WORKER["env"] = SelectionEnv(make_transition(transition, executor), mdp, reward)
-    _WORKER["network"] = SRENetwork(sre_config(model)).eval()
+    _WORKER["network"] = SRENetwork(sre).eval()
 
 
 def _policy_step(network: SRENetwork, obs: Observation, rng: np.random.Generator) -> tuple[int, float, float]:
@@ -305,14 +305,15 @@ def _plot(curves: dict[str, list], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None = None, model: str = "compact", command: str | None = None, progress: bool = True) -> dict[str, list]:
-    """Fine-tune the SRE from ``init`` (default: the shipped imitation weights); resumes from
-    ``out/state.pt`` when it exists. Returns the curves."""
+def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None = None, model: str | SREConfig = "compact", command: str | None = None, progress: bool = True) -> dict[str, list]:
+    """Fine-tune the SRE of configuration ``model`` (a name or an SREConfig) from ``init``
+    (default: the shipped imitation weights); resumes from ``out/state.pt`` when it exists.
+    Returns the curves."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
     torch.set_num_threads(config.threads)
-    sre = sre_config(model)
+    sre = model if isinstance(model, SREConfig) else sre_config(model)
     network = SRENetwork(sre)
     init_path = Path(init) if init is not None else default_weights()
     init_meta = load_checkpoint(init_path, network, SRE_KIND, sre.to_dict(), LEGACY_FIELDS)
@@ -331,12 +332,12 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
         curves, start_iteration, next_episode = state["curves"], state["iteration"], state["next_episode"]
         env_steps = curves["env_steps"][-1] if curves["env_steps"] else 0
         wall_before = curves["wall_s"][-1] if curves["wall_s"] else 0.0
-    record = {"command": command, "ppo": _jsonable(config), "model": model, "init": str(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
+    record = {"command": command, "ppo": _jsonable(config), "model": sre.to_dict(), "init": str(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
     write_text_atomic(out / "ppo_config.json", json.dumps(record, indent=1, default=str))
 
     # Started before the learner's first forward pass, so the forked workers inherit no torch
     # thread pool (the evaluation's worker pool is made the same way).
-    pool = futures.ProcessPoolExecutor(config.workers, initializer=_worker_setup, initargs=(model, config.transition, config.executor, config.mdp, config.reward))
+    pool = futures.ProcessPoolExecutor(config.workers, initializer=_worker_setup, initargs=(sre, config.transition, config.executor, config.mdp, config.reward))
     started = time.perf_counter()
     try:
         for iteration in range(start_iteration, config.iterations):
@@ -412,9 +413,9 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             for key in CURVE_KEYS:
                 curves[key].append(row[key])
             provenance = {"command": command, "transition": config.transition, "iterations": iteration + 1, "env_steps": env_steps, "init_sha256": record["init_sha256"], "ppo": _jsonable(config)}
-            weights_path = save_checkpoint(out / f"sre-{model}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
+            weights_path = save_checkpoint(out / f"sre-{sre.name}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
             if (iteration + 1) % config.snapshot_every == 0:
-                save_checkpoint(out / "snapshots" / f"sre-{model}-iter{iteration + 1:04d}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
+                save_checkpoint(out / "snapshots" / f"sre-{sre.name}-iter{iteration + 1:04d}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
             _save_state(state_path, {"model": network.state_dict(), "optimiser": optimiser.state_dict(), "iteration": iteration + 1, "curves": curves, "next_episode": next_episode})
             write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
             _plot(curves, out / "curves.png")
