@@ -129,3 +129,15 @@ def test_selector_answers_and_refuses_missing_weights(tmp_path):
     assert selector.select(obs).probs.tolist() == selection.probs.tolist()  # eval mode: deterministic
     with pytest.raises(CheckpointError, match="no sre weights at .*unveiler train sre"):
         SRESelector(weights=tmp_path / "none.safetensors", config=TINY)
+
+
+def test_a_bare_file_name_loads_a_file_shipped_beside_the_default(tmp_path, monkeypatch):
+    from unveiler.nn.checkpoints import load_for_inference
+
+    folder = tmp_path / "weights"
+    save_checkpoint(folder / "sre-other.safetensors", SRENetwork(TINY), "sre", TINY.to_dict(), stage="other")
+    monkeypatch.chdir(tmp_path)  # no sre-other.safetensors in the working directory
+    meta = load_for_inference(SRENetwork(TINY), "sre-other.safetensors", folder / "sre-default.safetensors", "sre", TINY.to_dict(), False, "train")
+    assert meta["stage"] == "other"
+    with pytest.raises(CheckpointError, match="no sre weights at sre-missing.safetensors"):
+        load_for_inference(SRENetwork(TINY), "sre-missing.safetensors", folder / "sre-default.safetensors", "sre", TINY.to_dict(), False, "train")

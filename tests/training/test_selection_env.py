@@ -7,6 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from safetensors.torch import load_file
 
 from unveiler.core.types import Outcome
 from unveiler.selectors.sre import SRENetwork, sre_config
@@ -99,6 +100,10 @@ def test_tiny_ppo_run_resumes(tmp_path):
     out = tmp_path / "run"
     first = train_ppo(ppo, out, init=init, model=config, progress=False)
     assert first["iteration"] == [1]
+    # The first round warms the value head up: nothing else may have moved.
+    before, after = load_file(init), load_file(out / "sre-custom.safetensors")
+    moved = {name for name in before if not torch.equal(before[name], after[name])}
+    assert moved and all(name.startswith("value_head.") for name in moved)
     resumed = train_ppo(replace(ppo, iterations=2), out, init=init, model=config, progress=False)
     assert resumed["iteration"] == [1, 2]
     assert resumed["env_steps"][1] > resumed["env_steps"][0]

@@ -90,13 +90,17 @@ def load_for_inference(
     train_command: str,
     legacy: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Load ``weights`` (``default`` when None; hash-checked when listed in a shipped manifest)
-    into ``network`` and put it in eval mode (no dropout, frozen batch statistics). Without a
-    file, ``allow_random`` keeps the random initialisation; otherwise CheckpointError says how
-    to make the weights. ``legacy`` as in :func:`load_checkpoint`."""
+    """Load ``weights`` (``default`` when None; a bare file name that is not a file here names
+    a file shipped beside ``default``, e.g. ``sre-compact-il.safetensors``; hash-checked when
+    listed in a shipped manifest) into ``network`` and put it in eval mode (no dropout, frozen
+    batch statistics). Without a file, ``allow_random`` keeps the random initialisation;
+    otherwise CheckpointError says how to make the weights. ``legacy`` as in
+    :func:`load_checkpoint`."""
     from unveiler.nn.shipping import verified
 
     path = Path(weights) if weights is not None else default
+    if weights is not None and not path.is_file() and path.name == str(weights) and (default.parent / path.name).is_file():
+        path = default.parent / path.name
     if path.is_file():
         metadata = load_checkpoint(verified(path), network, kind, config, legacy)
     elif allow_random:

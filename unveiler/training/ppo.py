@@ -379,16 +379,16 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
                     new_log_prob = log_probs.gather(1, actions[idx_t, None]).squeeze(1)
                     loss, stats = ppo_loss(
                         new_log_prob, old_log_probs[idx_t], norm_adv[idx_t], new_values, returns_t[idx_t], masked_entropy(log_probs),
-                        config.clip, config.value_coef, 0.0 if warmup else config.entropy_coef,
+                        config.clip, config.value_coef, config.entropy_coef,
                     )
-                    if warmup:
-                        loss = config.value_coef * ((new_values - returns_t[idx_t]) ** 2).mean()
                     optimiser.zero_grad()
-                    loss.backward()
-                    if warmup:
-                        for p in network.parameters():
-                            if id(p) not in value_ids:
-                                p.grad = None
+                    if warmup:  # the value loss alone, into the value head alone
+                        value_loss = ((new_values - returns_t[idx_t]) ** 2).mean()
+                        grads = torch.autograd.grad(config.value_coef * value_loss, _value_parameters(network))
+                        for parameter, grad in zip(_value_parameters(network), grads):
+                            parameter.grad = grad
+                    else:
+                        loss.backward()
                     torch.nn.utils.clip_grad_norm_(network.parameters(), config.max_grad_norm)
                     optimiser.step()
                     for k, v in stats.items():
