@@ -75,3 +75,19 @@ def test_make_cases_passes_the_named_conditions(monkeypatch, tmp_path, capsys):
     assert main(["make-cases", "--out", str(tmp_path), "--split", "val", "--object-set", "seen"]) == 0 and calls == ["val"]
     with pytest.raises(ValueError, match="named like '9-12-full'"):
         main(["make-cases", "--out", str(tmp_path), "--conditions", "dense"])
+
+
+def test_ppo_passes_its_options_and_names_unknown_ones(monkeypatch, tmp_path, capsys):
+    import unveiler.training.ppo as ppo
+
+    seen = []
+    monkeypatch.setattr(ppo, "train_ppo", lambda config, out, init=None, command=None: seen.append(config) or {"iteration": [1], "env_steps": [10]})
+    args = ["ppo", "--out", str(tmp_path), "--iterations", "3", "--transition", "physical", "--reward-opt", "step_penalty=-0.1", "--ppo-opt", "gae_lambda=0.8"]
+    assert main(args) == 0
+    config = seen[0]
+    assert (config.iterations, config.transition, config.reward.step_penalty, config.gae_lambda) == (3, "physical", -0.1, 0.8)
+    assert "1 iterations, 10 environment steps" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="unknown RewardConfig field.*'gamma_bonus'"):
+        main(["ppo", "--out", str(tmp_path), "--reward-opt", "gamma_bonus=1"])
+    with pytest.raises(SystemExit, match="step_penalty must be negative"):
+        main(["ppo", "--out", str(tmp_path), "--reward-opt", "step_penalty=0.1"])

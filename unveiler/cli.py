@@ -210,16 +210,27 @@ def train_component(args: argparse.Namespace) -> int:
 
 def finetune(args: argparse.Namespace) -> int:
     """PPO fine-tuning of the SRE in the selection MDP (resumable in the same --out folder)."""
+    from dataclasses import fields
+
     from unveiler.training.ppo import PPOConfig, train_ppo
-    from unveiler.training.selection_env import MDPConfig
+    from unveiler.training.selection_env import MDPConfig, RewardConfig
+
+    def options(pairs, flag, config_type):
+        given = _parse_config(pairs, flag)
+        known = sorted(f.name for f in fields(config_type) if f.name not in ("mdp", "reward"))
+        unknown = sorted(set(given) - set(known))
+        if unknown:
+            raise SystemExit(f"{flag}: unknown {config_type.__name__} field(s) {unknown}; known: {known}")
+        return given
 
     try:
         config = PPOConfig(
             iterations=args.iterations, episodes_per_iteration=args.episodes, epochs=args.epochs, minibatch_size=args.minibatch_size,
             lr=args.lr, transition=args.transition, executor=args.executor, workers=args.workers, threads=args.threads,
-            seed=args.seed, mdp=MDPConfig(horizon=args.horizon),
+            seed=args.seed, mdp=MDPConfig(horizon=args.horizon), reward=RewardConfig(**options(args.reward_opt, "--reward-opt", RewardConfig)),
+            **options(args.ppo_opt, "--ppo-opt", PPOConfig),
         )
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:
         raise SystemExit(str(exc)) from None
     curves = train_ppo(config, args.out, init=args.init, command=args.command_line)
     print(f"done: {curves['iteration'][-1] if curves['iteration'] else 0} iterations, {curves['env_steps'][-1] if curves['env_steps'] else 0} environment steps; weights in {Path(args.out) / 'sre-compact.safetensors'}")
@@ -361,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--reward-opt", action="append", default=[], metavar="KEY=VALUE", help="a RewardConfig constant of Eq. 2, e.g. step_penalty=-0.1")
+    p.add_argument("--ppo-opt", action="append", default=[], metavar="KEY=VALUE", help="another PPOConfig field, e.g. gae_lambda=0.8")
     p.add_argument("--out", required=True)
     p.set_defaults(func=finetune)
 
