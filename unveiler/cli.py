@@ -237,6 +237,30 @@ def finetune(args: argparse.Namespace) -> int:
     return 0
 
 
+def mdp_eval(args: argparse.Namespace) -> int:
+    """Greedy SRE episodes in the selection MDP (validation-split scenes), one row per weights file."""
+    from unveiler import make_selector
+    from unveiler.core.records import write_text_atomic
+    from unveiler.core.seeding import split_seed
+    from unveiler.training.ppo import greedy_returns
+    from unveiler.training.selection_env import MDPConfig, SelectionEnv, make_transition
+
+    env = SelectionEnv(make_transition(args.transition, args.executor), MDPConfig(n_objects=tuple(args.n_objects), occlusions=tuple(args.occlusions), horizon=args.horizon))
+    seeds = [split_seed("val", args.first_episode + k) for k in range(args.episodes)]
+    rows = {}
+    for weights in args.weights:
+        result = greedy_returns(make_selector("sre", weights=weights, threads=args.threads), env, seeds)
+        rows[weights] = result
+        print(
+            f"{weights}: return {result['mean_return']:.3f}, success {result['success']:.2f}, length {result['mean_length']:.2f}, "
+            f"failed attempts {result['failed_attempts']}, first pick a premature target {result['premature_first_target']}"
+        )
+    if args.out:
+        write_text_atomic(args.out, json.dumps({"command": args.command_line, "transition": env.transition.name, "mdp": env.config(), "rows": rows}, indent=1))
+    env.close()
+    return 0
+
+
 def ship_weights(args: argparse.Namespace) -> int:
     """Copy trained weights into the package with a SHA-256 manifest."""
     from unveiler.nn.shipping import ship
@@ -376,6 +400,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ppo-opt", action="append", default=[], metavar="KEY=VALUE", help="another PPOConfig field, e.g. gae_lambda=0.8")
     p.add_argument("--out", required=True)
     p.set_defaults(func=finetune)
+
+    p = sub.add_parser("mdp-eval", help="greedy SRE episodes in the selection MDP, to compare weights under one transition model")
+    p.add_argument("weights", nargs="+", help="SRE checkpoints (a bare name is a shipped file)")
+    p.add_argument("--transition", choices=["ideal", "physical"], default="ideal")
+    p.add_argument("--executor", default="fcn")
+    p.add_argument("--episodes", type=int, default=30)
+    p.add_argument("--first-episode", type=int, default=500_000, help="first validation-split episode index")
+    p.add_argument("--n-objects", type=int, nargs=2, default=[9, 12], metavar=("LO", "HI"))
+    p.add_argument("--occlusions", nargs="+", default=["partial", "full"])
+    p.add_argument("--horizon", type=int, default=15)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+    p.set_defaults(func=mdp_eval)
 
     p = sub.add_parser("ship-weights", help="copy trained weights into the package with a SHA-256 manifest")
     p.add_argument("weights", nargs="+")

@@ -110,3 +110,16 @@ def test_tiny_ppo_run_resumes(tmp_path):
     assert json.loads((out / "curves.json").read_text())["iteration"] == [1, 2]
     meta = read_metadata(out / "sre-custom.safetensors")
     assert meta["transition"] == "ideal" and meta["iterations"] == 2
+
+
+def test_greedy_returns_sum_the_rewards_of_each_episode():
+    from unveiler import make_selector
+    from unveiler.training.ppo import greedy_returns
+
+    env = SelectionEnv(IdealRemoval(), MDPConfig(n_objects=(3, 4), object_set="procedural-seen", horizon=3))
+    result = greedy_returns(make_selector("heuristic"), env, [21, 22])
+    assert result["episodes"] == 2 and all(1 <= n <= 3 for n in result["lengths"])
+    assert result["mean_return"] == pytest.approx(np.mean(result["returns"]))
+    assert result["mean_length"] == pytest.approx(np.mean(result["lengths"]))
+    assert result == greedy_returns(make_selector("heuristic"), env, [21, 22])  # deterministic
+    env.close()

@@ -261,6 +261,31 @@ def _play(env, network: SRENetwork, seed: int) -> Episode:
             return episode
 
 
+def greedy_returns(selector, env, seeds: Sequence[int]) -> dict[str, Any]:
+    """A selector acting greedily (its ``Selection.index``) in a SelectionEnv, one episode per
+    seed: how a policy does in the MDP itself, e.g. before and after fine-tuning under the same
+    transition model. Returns per-episode returns, successes, lengths and the failed attempts
+    (``NO_VALID_ACTION`` steps), with their means."""
+    returns, successes, lengths, failed, first_target_failed = [], [], [], 0, 0
+    for seed in seeds:
+        _, info = env.reset(seed=seed)
+        total, steps = 0.0, 0
+        while True:
+            _, reward, terminated, truncated, info = env.step(selector.select(info["observation"]).index)
+            total, steps = total + reward, steps + 1
+            failed += info["outcome"] is Outcome.NO_VALID_ACTION
+            first_target_failed += steps == 1 and info["reward_terms"]["access"] < 0
+            if terminated or truncated:
+                break
+        returns.append(total)
+        successes.append(info["outcome"] is Outcome.TARGET_RETRIEVED)
+        lengths.append(steps)
+    return {
+        "episodes": len(returns), "mean_return": float(np.mean(returns)), "success": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
+        "failed_attempts": int(failed), "premature_first_target": int(first_target_failed), "returns": returns, "lengths": lengths,
+    }
+
+
 # -- the learner -----------------------------------------------------------------------------------
 
 
