@@ -52,3 +52,13 @@ def test_conditions():
     assert Condition.parse("9-12-full") == Condition((9, 12), "full")
     with pytest.raises(ValueError, match="named like"):
         Condition.parse("dense")
+
+
+def test_mean_interval_is_the_student_t_interval():
+    from unveiler.eval.metrics import mean_interval
+
+    low, high = mean_interval([1.0, 2.0, 3.0, 4.0])
+    # mean 2.5, sd 1.29099, sem 0.645497, t(0.975, 3) = 3.182446
+    assert low == pytest.approx(2.5 - 3.182446 * 0.645497, abs=1e-5) and high == pytest.approx(2.5 + 3.182446 * 0.645497, abs=1e-5)
+    assert mean_interval([3.0, 3.0]) == (3.0, 3.0)
+    assert all(math.isnan(v) for v in mean_interval([1.0]))

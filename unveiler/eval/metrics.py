@@ -8,6 +8,7 @@ from typing import Sequence
 
 import numpy as np
 from scipy.stats import binomtest
+from scipy.stats import t as t_distribution
 
 from unveiler.core.records import EpisodeRecord
 
@@ -43,6 +44,7 @@ class Summary:
         episodes: how many.
         completion: fraction that retrieved the target, with its 95% Wilson interval.
         mean_steps: steps per episode (the final grasp counts), all episodes.
+        steps_ci: the 95% Student-t interval of ``mean_steps``.
         mean_steps_success: the same over successful episodes (NaN when none).
         outcomes: step outcome -> count.
         faults: episodes that ended with an error.
@@ -61,6 +63,7 @@ class Summary:
     completion_ci: tuple[float, float]
     mean_steps: float
     mean_steps_success: float
+    steps_ci: tuple[float, float]
     outcomes: dict[str, int]
     faults: int
     mean_decision_ms: float
@@ -69,6 +72,17 @@ class Summary:
     selection_error: Rate
     selector_ms: float
     executor_ms: float
+
+
+def mean_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
+    """Student-t interval of a mean (scipy); (NaN, NaN) with fewer than two values."""
+    if len(values) < 2:
+        return (float("nan"), float("nan"))
+    mean, sem = float(np.mean(values)), float(np.std(values, ddof=1)) / np.sqrt(len(values))
+    if sem == 0:
+        return (mean, mean)
+    low, high = t_distribution.interval(confidence, len(values) - 1, loc=mean, scale=sem)
+    return (float(low), float(high))
 
 
 def _median_ms(values: list[float]) -> float:
@@ -92,6 +106,7 @@ def summarise(records: Sequence[EpisodeRecord]) -> Summary:
         completion_ci=wilson_interval(successes, n),
         mean_steps=sum(steps) / n if n else float("nan"),
         mean_steps_success=sum(good) / len(good) if good else float("nan"),
+        steps_ci=mean_interval(steps),
         outcomes=dict(sorted(outcomes.items())),
         faults=sum(r.error is not None for r in records),
         mean_decision_ms=1000 * sum(timings) / len(timings) if timings else float("nan"),

@@ -58,7 +58,7 @@ def main_table(result: EvalResult) -> str:
 
 def metrics_table(result: EvalResult, policies: Sequence[PolicySpec]) -> str:
     lines = [
-        "| policy | condition | episodes | completion % | 95% CI | steps (all) | steps (success) | first attempt % | grasp success % | eps_sel % | selector ms | executor ms | faults | outcomes |",
+        "| policy | condition | episodes | completion % | 95% CI | steps (all, 95% CI) | steps (success) | first attempt % | grasp success % | eps_sel % | selector ms | executor ms | faults | outcomes |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for p in policies:
@@ -66,7 +66,7 @@ def metrics_table(result: EvalResult, policies: Sequence[PolicySpec]) -> str:
             s = result.summaries[(p.label, condition.name)]
             outcomes = ", ".join(f"{OUTCOME_SHORT.get(k, k)} {v}" for k, v in s.outcomes.items())
             lines.append(
-                f"| {p.label} | {condition.name} | {s.episodes} | {_fmt(s.completion, 1, 100)} | {_pct_ci(s.completion_ci)} | {_fmt(s.mean_steps, 2)} "
+                f"| {p.label} | {condition.name} | {s.episodes} | {_fmt(s.completion, 1, 100)} | {_pct_ci(s.completion_ci)} | {_fmt(s.mean_steps, 2)} ({_fmt(s.steps_ci[0], 2)}-{_fmt(s.steps_ci[1], 2)}) "
                 f"| {_fmt(s.mean_steps_success, 2)} | {_fmt(s.first_attempt.value, 1, 100)} | {_fmt(s.grasp_success.value, 1, 100)} "
                 f"| {_fmt(s.selection_error.value, 1, 100)} | {_fmt(s.selector_ms)} | {_fmt(s.executor_ms)} | {s.faults} | {outcomes} |"
             )
@@ -343,7 +343,7 @@ def write_report(result: EvalResult, out: str | Path, command: str, cases_note: 
         "First attempt: episodes whose first executed push-grasp lifted the object it was planned for, alone. "
         "Grasp success: the same over all executed push-grasps. eps_sel: steps whose selector pick (before the "
         "executor fallback) is outside the oracle's acceptable set. Times are medians per step, measured in the "
-        "evaluation's worker processes (one torch thread each, all workers busy).\n",
+        "evaluation's worker processes (one torch thread each, all workers busy). Steps carry the 95% Student-t interval of their mean.\n",
         metrics_table(result, plan.policies),
         "## Methods by density (layout of the paper's Table III)\n",
         ablation_table(result),
