@@ -142,3 +142,15 @@ def test_target_visible_fraction():
     hidden = observe(*random_scene(np.random.default_rng(2), n_objects=6, hidden_target=True))
     assert target_visible_fraction(hidden) == 0.0
     assert target_visible_fraction(None) == 0.0
+
+
+def test_shipped_fine_tuned_weights_load_by_name_and_say_how_they_were_made():
+    from unveiler import make_selector
+    from unveiler.nn.checkpoints import read_metadata
+    from unveiler.nn.shipping import weights_folder
+
+    meta = read_metadata(weights_folder() / "sre-compact-ppo.safetensors")
+    assert meta["transition"] in ("ideal", "physical") and meta["env_steps"] > 0 and meta["command"].startswith("unveiler ppo")
+    selector = make_selector("sre", weights="sre-compact-ppo.safetensors")
+    obs = observe(*random_scene(np.random.default_rng(4), n_objects=8))
+    assert np.isclose(selector.select(obs).probs.sum(), 1.0)
