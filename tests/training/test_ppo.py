@@ -154,3 +154,14 @@ def test_shipped_fine_tuned_weights_load_by_name_and_say_how_they_were_made():
     selector = make_selector("sre", weights="sre-compact-ppo.safetensors")
     obs = observe(*random_scene(np.random.default_rng(4), n_objects=8))
     assert np.isclose(selector.select(obs).probs.sum(), 1.0)
+
+
+def test_masked_kl_by_hand():
+    from unveiler.training.ppo import masked_kl
+
+    p = torch.tensor([[0.25, 0.75, 0.0]])
+    q = torch.tensor([[0.5, 0.5, 0.0]])
+    log_p, log_q = p.log(), q.log()  # log 0 = -inf on the padded slot
+    expected = 0.25 * math.log(0.25 / 0.5) + 0.75 * math.log(0.75 / 0.5)
+    assert float(masked_kl(log_p, log_q)) == pytest.approx(expected)
+    assert float(masked_kl(log_p, log_p)) == pytest.approx(0.0)

@@ -5,7 +5,8 @@ worker processes play episodes of :class:`~unveiler.training.selection_env.Selec
 the current policy (each worker owns one simulator and one copy of the network), the learner
 computes GAE advantages per episode, then runs a few epochs of the clipped PPO objective over
 minibatches, stopping early when the approximate KL to the rollout policy passes
-``target_kl``; then it logs the curves and writes a checkpoint.
+``target_kl`` (optionally penalising the exact KL to the initial imitation policy,
+``reference_kl_coef``); then it logs the curves and writes a checkpoint.
 
 The action space is the variable-size masked categorical over the visible objects: the SRE's
 logits are -inf on padded slots, so a padded minibatch gives every real object exactly the
@@ -13,7 +14,7 @@ probability it had alone (padding changes nothing in the policy). No RL library 
 stable-baselines3's MaskablePPO (sb3-contrib) wants a fixed Discrete(n) space with flat array
 observations, and torchrl's masked categoricals need a TensorDict pipeline around the simulator;
 either would need the SRE's variable-length object sets padded into fixed tensors before the
-policy, which is what this module does inside the network instead, in ~300 readable lines.
+policy, which is what this module does inside the network instead.
 
 The network stays in eval mode throughout (dropout off, batch-norm statistics frozen), so the
 policy that sampled an action and the one the loss evaluates are the same function of the weights.
@@ -51,7 +52,7 @@ from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig
 
 CURVE_KEYS = (
     "iteration", "env_steps", "episodes", "wall_s", "return", "success", "episode_length", "entropy", "approx_kl",
-    "clip_fraction", "policy_loss", "value_loss", "explained_variance", "epochs_run", "scene_errors",
+    "clip_fraction", "policy_loss", "value_loss", "explained_variance", "epochs_run", "scene_errors", "reference_kl",
 )
 
 
@@ -68,6 +69,10 @@ class PPOConfig:
         gae_lambda: GAE's lambda (gamma is the MDP's).
         clip: the ratio clip epsilon; value_coef, entropy_coef: loss weights.
         target_kl: stop a round's epochs once the approximate KL passes this.
+        reference_kl_coef: weight of a penalty KL(pi || pi_init), the exact KL between the
+            current and the initial (imitation) policy on each visited state, which keeps noisy
+            advantages from dragging the policy away from the imitation solution (0: plain
+            PPO; the KL is logged either way as ``reference_kl``).
         value_warmup_iterations: first rounds in which only the value head learns.
         transition: ``"ideal"`` or ``"physical"`` (:mod:`unveiler.training.selection_env`).
         executor: the executor of the physical model.
@@ -90,6 +95,7 @@ class PPOConfig:
     value_coef: float = 0.5
     entropy_coef: float = 0.01
     target_kl: float = 0.03
+    reference_kl_coef: float = 0.0
     value_warmup_iterations: int = 2
     transition: str = "ideal"
     executor: str = "fcn"
@@ -107,6 +113,8 @@ class PPOConfig:
         for name in ("iterations", "episodes_per_iteration", "epochs", "minibatch_size", "workers", "threads", "snapshot_every"):
             if getattr(self, name) < 1:
                 raise ValueError(f"PPOConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.reference_kl_coef < 0:
+            raise ValueError(f"PPOConfig.reference_kl_coef must be non-negative, got {self.reference_kl_coef}")
         if not 0 < self.clip < 1 or not 0 <= self.gae_lambda <= 1 or self.lr <= 0 or self.value_lr <= 0:
             raise ValueError(f"PPOConfig: clip must be in (0, 1), gae_lambda in [0, 1], lr and value_lr > 0 (got {self.clip}, {self.gae_lambda}, {self.lr}, {self.value_lr})")
 
@@ -150,6 +158,14 @@ def masked_entropy(log_probs: torch.Tensor) -> torch.Tensor:
     # behind a torch.where.
     finite = torch.where(torch.isfinite(log_probs), log_probs, torch.zeros_like(log_probs))
     return -(log_probs.exp() * finite).sum(-1)
+
+
+def masked_kl(log_p: torch.Tensor, log_q: torch.Tensor) -> torch.Tensor:
+    """(B, N) masked log-probabilities of p and q (-inf on the same invalid slots) -> (B,)
+    KL(p || q) = sum_a p(a) (log p(a) - log q(a)) over the valid slots."""
+    valid = torch.isfinite(log_p)
+    difference = torch.where(valid, log_p - torch.where(valid, log_q, torch.zeros_like(log_q)), torch.zeros_like(log_p))
+    return (log_p.exp() * difference).sum(-1)
 
 
 def ppo_loss(
@@ -343,6 +359,9 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
     init_path = Path(init) if init is not None else default_weights()
     init_meta = load_checkpoint(init_path, network, SRE_KIND, sre.to_dict(), LEGACY_FIELDS)
     network.eval()
+    reference = SRENetwork(sre)  # the initial policy, for reference_kl
+    reference.load_state_dict(network.state_dict())
+    reference.eval().requires_grad_(False)
     value_ids = set(map(id, _value_parameters(network)))
     optimiser = torch.optim.Adam(
         [{"params": [p for p in network.parameters() if id(p) not in value_ids], "lr": config.lr}, {"params": _value_parameters(network), "lr": config.value_lr}]
@@ -355,6 +374,8 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
         network.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         curves, start_iteration, next_episode = state["curves"], state["iteration"], state["next_episode"]
+        for key in CURVE_KEYS:  # a run started before a curve existed
+            curves.setdefault(key, [float("nan")] * len(curves["iteration"]))
         env_steps = curves["env_steps"][-1] if curves["env_steps"] else 0
         wall_before = curves["wall_s"][-1] if curves["wall_s"] else 0.0
     record = {"command": command, "ppo": _jsonable(config), "model": sre.to_dict(), "init": str(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
@@ -388,6 +409,12 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             norm_adv = torch.tensor((advantages - advantages.mean()) / (advantages.std() + 1e-8), dtype=torch.float32)
             returns_t = torch.tensor(returns, dtype=torch.float32)
             inputs = [sre_inputs(o, sre) for o in observations]
+            with torch.no_grad():
+                reference_log_probs = [
+                    row[: inputs[i][2].shape[1]]
+                    for chunk in np.array_split(np.arange(len(inputs)), max(1, len(inputs) // config.minibatch_size))
+                    for i, row in zip(chunk, masked_log_probs(reference(*_batch([inputs[j] for j in chunk], sre))[0]))
+                ]
 
             # 3. PPO epochs over minibatches (value head alone while warming up).
             warmup = iteration < config.value_warmup_iterations
@@ -406,6 +433,12 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
                         new_log_prob, old_log_probs[idx_t], norm_adv[idx_t], new_values, returns_t[idx_t], masked_entropy(log_probs),
                         config.clip, config.value_coef, config.entropy_coef,
                     )
+                    reference_rows = torch.full_like(log_probs, float("-inf"))
+                    for row, i in enumerate(idx):
+                        reference_rows[row, : len(reference_log_probs[i])] = reference_log_probs[i]
+                    reference_kl = masked_kl(log_probs, reference_rows).mean()
+                    loss = loss + config.reference_kl_coef * reference_kl
+                    stats["reference_kl"] = float(reference_kl.detach())
                     optimiser.zero_grad()
                     if warmup:  # the value loss alone, into the value head alone
                         value_loss = ((new_values - returns_t[idx_t]) ** 2).mean()
