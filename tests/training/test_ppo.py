@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs
+from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs, stack_inputs
 from unveiler.synthetic import observe, random_scene
-from unveiler.training.ppo import PPOConfig, _batch, explained_variance, gae, masked_entropy, masked_log_probs, ppo_loss
+from unveiler.training.ppo import PPOConfig, explained_variance, gae, masked_entropy, masked_log_probs, ppo_loss
 from unveiler.training.selection_env import MDPConfig, RewardConfig, StepFacts, step_reward, target_visible_fraction
 
 
@@ -89,7 +89,7 @@ def test_padding_does_not_change_the_policy():
     inputs = [sre_inputs(small, config), sre_inputs(large, config)]
     with torch.no_grad():
         alone = masked_log_probs(network(*inputs[0], torch.ones(1, small.n_objects, dtype=torch.bool))[0])[0]
-        padded_logits, _ = network(*_batch(inputs, config))
+        padded_logits, _ = network(*stack_inputs(inputs, config))
     padded = masked_log_probs(padded_logits)[0]
     np.testing.assert_allclose(padded[: small.n_objects].numpy(), alone.numpy(), atol=1e-5)
     assert torch.isinf(padded[small.n_objects :]).all()

@@ -192,6 +192,20 @@ def sre_inputs(obs: Observation, config: SREConfig) -> tuple[torch.Tensor, torch
     return to_tensor(scene)[None], to_tensor(target)[None], to_tensor(objects)[None]
 
 
+def stack_inputs(inputs: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], config: SREConfig) -> tuple[torch.Tensor, ...]:
+    """A batch from per-observation :func:`sre_inputs`: scene, target (B, 3, S, S), objects
+    (B, N, 3, S, S) zero-padded to the largest N, valid (B, N). Padded slots get -inf logits in
+    :class:`SRENetwork`, so every real object keeps the probability it has alone."""
+    n = max(x[2].shape[1] for x in inputs)
+    size = config.input_size
+    objects = torch.zeros(len(inputs), n, 3, size, size)
+    valid = torch.zeros(len(inputs), n, dtype=torch.bool)
+    for i, (_, _, obj) in enumerate(inputs):
+        objects[i, : obj.shape[1]] = obj[0]
+        valid[i, : obj.shape[1]] = True
+    return torch.cat([x[0] for x in inputs]), torch.cat([x[1] for x in inputs]), objects, valid
+
+
 def default_weights() -> Path:
     """Where the shipped compact SRE weights live inside the package."""
     return Path(str(resources.files("unveiler.assets") / "weights" / "sre-compact.safetensors"))

@@ -44,7 +44,7 @@ from unveiler.executors.footprints import CollisionCheck, FingerGeometry
 from unveiler.perception import pad_for_rotation, rotate_to_bin
 from unveiler.nn.checkpoints import save_checkpoint
 from unveiler.selectors.sre import KIND as SRE_KIND
-from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs
+from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs, stack_inputs
 from unveiler.training.demonstrations import Demonstration, load_demonstrations
 
 COMPONENTS = ("sre", "decoder")
@@ -180,18 +180,10 @@ def sre_batch(demos: Sequence[Demonstration], config, rng: np.random.Generator |
     labels (B,), acceptable (B, N) float. With ``rng``, each scene is a random symmetric view."""
     if rng is not None:
         demos = [symmetric_view(d, int(rng.integers(4)), bool(rng.integers(2))) for d in demos]
-    inputs = [sre_inputs(as_observation(d), config) for d in demos]
-    n = max(x[2].shape[1] for x in inputs)
-    b, size = len(demos), config.input_size
-    objects = torch.zeros(b, n, 3, size, size)
-    valid = torch.zeros(b, n, dtype=torch.bool)
-    acceptable = torch.zeros(b, n)
-    for i, ((_, _, obj), d) in enumerate(zip(inputs, demos)):
-        objects[i, : obj.shape[1]] = obj[0]
-        valid[i, : obj.shape[1]] = True
+    scene, target, objects, valid = stack_inputs([sre_inputs(as_observation(d), config) for d in demos], config)
+    acceptable = torch.zeros(valid.shape)
+    for i, d in enumerate(demos):
         acceptable[i, d.acceptable] = 1.0
-    scene = torch.cat([x[0] for x in inputs])
-    target = torch.cat([x[1] for x in inputs])
     labels = torch.tensor([d.label for d in demos])
     return scene, target, objects, valid, labels, acceptable
 

@@ -47,7 +47,7 @@ from unveiler.core.seeding import split_seed
 from unveiler.core.types import Observation, Outcome
 from unveiler.nn.checkpoints import load_checkpoint, save_checkpoint, sha256
 from unveiler.selectors.sre import KIND as SRE_KIND
-from unveiler.selectors.sre import LEGACY_FIELDS, SREConfig, SRENetwork, default_weights, sre_config, sre_inputs
+from unveiler.selectors.sre import LEGACY_FIELDS, SREConfig, SRENetwork, default_weights, sre_config, sre_inputs, stack_inputs
 from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig
 
 CURVE_KEYS = (
@@ -305,18 +305,6 @@ def greedy_returns(selector, env, seeds: Sequence[int]) -> dict[str, Any]:
 # -- the learner -----------------------------------------------------------------------------------
 
 
-def _batch(inputs: Sequence[tuple[torch.Tensor, torch.Tensor, torch.Tensor]], config) -> tuple[torch.Tensor, ...]:
-    """Stack per-step SRE inputs, padding object slots (padded slots are masked out of the policy)."""
-    n = max(x[2].shape[1] for x in inputs)
-    size = config.input_size
-    objects = torch.zeros(len(inputs), n, 3, size, size)
-    valid = torch.zeros(len(inputs), n, dtype=torch.bool)
-    for i, (_, _, obj) in enumerate(inputs):
-        objects[i, : obj.shape[1]] = obj[0]
-        valid[i, : obj.shape[1]] = True
-    return torch.cat([x[0] for x in inputs]), torch.cat([x[1] for x in inputs]), objects, valid
-
-
 def _value_parameters(network: SRENetwork) -> list[torch.nn.Parameter]:
     return list(network.value_head.parameters())
 
@@ -413,7 +401,7 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
                 reference_log_probs = [
                     row[: inputs[i][2].shape[1]]
                     for chunk in np.array_split(np.arange(len(inputs)), max(1, len(inputs) // config.minibatch_size))
-                    for i, row in zip(chunk, masked_log_probs(reference(*_batch([inputs[j] for j in chunk], sre))[0]))
+                    for i, row in zip(chunk, masked_log_probs(reference(*stack_inputs([inputs[j] for j in chunk], sre))[0]))
                 ]
 
             # 3. PPO epochs over minibatches (value head alone while warming up).
@@ -424,7 +412,7 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             for epoch in range(config.epochs):
                 epoch_kl, epoch_batches = 0.0, 0
                 for idx in np.array_split(rng.permutation(len(inputs)), max(1, len(inputs) // config.minibatch_size)):
-                    scene, target, objects, valid = _batch([inputs[i] for i in idx], sre)
+                    scene, target, objects, valid = stack_inputs([inputs[i] for i in idx], sre)
                     logits, new_values = network(scene, target, objects, valid)
                     log_probs = masked_log_probs(logits)
                     idx_t = torch.as_tensor(idx)
