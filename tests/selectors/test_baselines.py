@@ -35,3 +35,16 @@ def test_random_is_uniform_seeded_and_order_free():
     assert np.allclose(first.select(obs).probs, 0.25)
     by_seed = {make_selector("random", seed=s).select(obs).index for s in range(40)}
     assert by_seed == {0, 1, 2, 3}
+
+
+def test_target_selector_goes_for_the_target_or_what_covers_it():
+    # The "No SRE" ablation: the target whenever it is visible, however crowded.
+    obs = observation_from_boxes([square(A), square(T), square(C)], target=1)
+    sel = make_selector("target").select(obs)
+    assert sel.index == 1 and sel.probs.tolist() == [0.0, 1.0, 0.0] and sel.info["rule"] == "target"
+    # Hidden: the mask under the prior; with none there, the mask nearest to it (C is 9 px up).
+    covered = observation_from_boxes([square(B), square(A)], target=None, prior=(50.0, 58.0))
+    assert make_selector("target").select(covered).index == 1
+    beside = observation_from_boxes([square(B), square(C)], target=None, prior=(50.0, 50.0))
+    sel = make_selector("target").select(beside)
+    assert sel.index == 1 and sel.info["rule"] == "nearest_to_hidden_target"
