@@ -157,17 +157,7 @@ class ClutterEnv(gym.Env):
         extra["moved"] = {str(b): round(d, 4) for b, d in result.moved.items()}
         if result.contact_bodies:
             extra["contact_bodies"] = list(result.contact_bodies)
-        terminated = outcome is Outcome.TARGET_RETRIEVED
-        if not terminated and self.world.off_table(self.target_body):
-            outcome, terminated = Outcome.TARGET_LOST, True
-        if not terminated:
-            self._observe()
-            if self._obs is None:
-                outcome, terminated = Outcome.SIM_FAULT, True
-                extra["error"] = "no object visible"
-        truncated = not terminated and self.steps >= self.max_steps
-        reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
-        return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
+        return self._finish_step(outcome, extra, observe=True)
 
     def step_without_action(self, reason: str | None = None):
         """Count a step in which nothing was executed (the executor found no push-grasp):
@@ -222,10 +212,16 @@ class ClutterEnv(gym.Env):
                     self.world.check_state()
         except (SimulationFault, ArithmeticError) as exc:
             return self._gym_obs(), 0.0, True, False, self._info(Outcome.SIM_FAULT, {**extra, "error": f"{type(exc).__name__}: {exc}"})
+        return self._finish_step(outcome, extra, observe="grasped_body" in extra)
+
+    def _finish_step(self, outcome: Outcome, extra: dict[str, Any], observe: bool):
+        """The end of every step: the episode ends on retrieval or a lost target; otherwise the
+        next observation is taken (when ``observe``: the scene changed) and the step count checked
+        against ``max_steps``. Returns the five gymnasium values."""
         terminated = outcome is Outcome.TARGET_RETRIEVED
         if not terminated and self.world.off_table(self.target_body):
             outcome, terminated = Outcome.TARGET_LOST, True
-        if not terminated and "grasped_body" in extra:
+        if not terminated and observe:
             self._observe()
             if self._obs is None:
                 outcome, terminated = Outcome.SIM_FAULT, True

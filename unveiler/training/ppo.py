@@ -366,7 +366,7 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             curves.setdefault(key, [float("nan")] * len(curves["iteration"]))
         env_steps = curves["env_steps"][-1] if curves["env_steps"] else 0
         wall_before = curves["wall_s"][-1] if curves["wall_s"] else 0.0
-    record = {"command": command, "ppo": _jsonable(config), "model": sre.to_dict(), "init": str(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
+    record = {"command": command, "ppo": asdict(config), "model": sre.to_dict(), "init": str(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
     write_text_atomic(out / "ppo_config.json", json.dumps(record, indent=1, default=str))
 
     # Started before the learner's first forward pass, so the forked workers inherit no torch
@@ -397,10 +397,11 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             norm_adv = torch.tensor((advantages - advantages.mean()) / (advantages.std() + 1e-8), dtype=torch.float32)
             returns_t = torch.tensor(returns, dtype=torch.float32)
             inputs = [sre_inputs(o, sre) for o in observations]
+            n_minibatches = max(1, len(inputs) // config.minibatch_size)
             with torch.no_grad():
                 reference_log_probs = [
                     row[: inputs[i][2].shape[1]]
-                    for chunk in np.array_split(np.arange(len(inputs)), max(1, len(inputs) // config.minibatch_size))
+                    for chunk in np.array_split(np.arange(len(inputs)), n_minibatches)
                     for i, row in zip(chunk, masked_log_probs(reference(*stack_inputs([inputs[j] for j in chunk], sre))[0]))
                 ]
 
@@ -411,7 +412,7 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             batches, epochs_run = 0, 0
             for epoch in range(config.epochs):
                 epoch_kl, epoch_batches = 0.0, 0
-                for idx in np.array_split(rng.permutation(len(inputs)), max(1, len(inputs) // config.minibatch_size)):
+                for idx in np.array_split(rng.permutation(len(inputs)), n_minibatches):
                     scene, target, objects, valid = stack_inputs([inputs[i] for i in idx], sre)
                     logits, new_values = network(scene, target, objects, valid)
                     log_probs = masked_log_probs(logits)
@@ -458,7 +459,7 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             }
             for key in CURVE_KEYS:
                 curves[key].append(row[key])
-            provenance = {"command": command, "transition": config.transition, "iterations": iteration + 1, "env_steps": env_steps, "init_sha256": record["init_sha256"], "ppo": _jsonable(config)}
+            provenance = {"command": command, "transition": config.transition, "iterations": iteration + 1, "env_steps": env_steps, "init_sha256": record["init_sha256"], "ppo": asdict(config)}
             weights_path = save_checkpoint(out / f"sre-{sre.name}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
             if (iteration + 1) % config.snapshot_every == 0:
                 save_checkpoint(out / "snapshots" / f"sre-{sre.name}-iter{iteration + 1:04d}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
@@ -475,10 +476,3 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
     finally:
         pool.shutdown(cancel_futures=True)
     return curves
-
-
-def _jsonable(config: PPOConfig) -> dict[str, Any]:
-    data = asdict(config)
-    data["mdp"]["n_objects"] = list(config.mdp.n_objects)
-    data["mdp"]["occlusions"] = list(config.mdp.occlusions)
-    return data
