@@ -9,12 +9,13 @@ STAMP := $(VENV)/.installed
 install: $(STAMP)
 
 # torch==2.13.0 goes first: the package's looser torch range would otherwise pull a CUDA build.
-# The ray extra is installed so that the tests cover `unveiler eval --backend ray`.
+# The ray, clip and vlm extras are installed so that the tests cover `unveiler eval --backend ray`
+# and the clip and vlm selectors.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[dev,ray]'
+	$(BIN)/python -m pip install --quiet -e '.[dev,ray,clip,vlm]'
 	touch $(STAMP)
 
 demo: $(STAMP)

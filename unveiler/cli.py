@@ -175,6 +175,54 @@ def evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def experiment(args: argparse.Namespace) -> int:
+    """Run one experiment spec (``baselines/*.toml``): every method on its conditions, the usual
+    report and ``table.md`` with the methods' display names."""
+    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.experiments import ExperimentError, experiment_table, load_experiment
+    from unveiler.eval.protocol import EvalPlan, evaluate as run_evaluation
+    from unveiler.eval.report import write_report
+
+    try:
+        spec = load_experiment(args.spec)
+    except ExperimentError as exc:
+        raise SystemExit(str(exc)) from None
+    for requirement in spec.missing():
+        if not args.prepare:
+            raise SystemExit(f"{spec.source}: {requirement.path} is missing; make it with `{requirement.command}` (or rerun with --prepare)")
+        words = shlex.split(requirement.command)
+        if words[:1] != ["unveiler"]:
+            raise SystemExit(f"{spec.source}: --prepare runs only unveiler commands, not {requirement.command!r}")
+        print(f"preparing {requirement.path}: {requirement.command}")
+        main(words[1:])
+    episodes = args.episodes or spec.episodes
+    out = Path(args.out or spec.out)
+    plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, spec.max_steps, Path(args.cases), decomposition=False)
+    print(f"{spec.title}: {len(plan.jobs(out))} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {spec.max_steps}")
+    result = run_evaluation(plan, out, workers=args.workers)
+    cases = "the shipped unseen-object cases (unveiler/assets/cases)" if Path(args.cases) == shipped_cases() else f"the cases in {args.cases}"
+    report = write_report(result, out, args.command_line, cases, overlays=False)
+    efficiency = json.loads((out / "results.json").read_text())["efficiency"]
+    table = experiment_table(spec, result, efficiency)
+    header = (
+        f"# {spec.title}\n\nProduced by `{args.command_line}` from `{spec.source}` on {cases}: {episodes} episodes per "
+        f"condition, step cap {spec.max_steps}, the same cases for every method. Every figure, with intervals: `report.md`.\n\n"
+    )
+    write_text_atomic(out / "table.md", header + table)
+    print(table)
+    print(f"Table: {out / 'table.md'}; report: {report} ({result.wall_s:.0f} s)")
+    return 0
+
+
+def tiny_clip(args: argparse.Namespace) -> int:
+    """Write a tiny randomly initialised CLIP model for offline runs of the clip selector."""
+    from unveiler.selectors.clip import build_tiny_clip
+
+    path = build_tiny_clip(args.out, seed=args.seed)
+    print(f"tiny random CLIP (no grounding ability: for tests and offline demos) in {path}; use clip[model_dir={path}]")
+    return 0
+
+
 def collect(args: argparse.Namespace) -> int:
     """Collect teacher demonstrations (resumable)."""
     from unveiler.training.demonstrations import DemoConfig, collect as run_collection
@@ -200,7 +248,7 @@ def train_component(args: argparse.Namespace) -> int:
     config = TrainConfig(
         component=args.component, model=args.config, epochs=args.epochs, batch_size=args.batch_size, lr=args.lr,
         seed=args.seed, threads=args.threads, feasibility=args.feasibility, collision_mask=args.collision_mask, lr_schedule=args.lr_schedule,
-        augment=not args.no_augment, other_bins=args.other_bins,
+        augment=not args.no_augment, other_bins=args.other_bins, model_options=_parse_config(args.model_opt, "--model-opt"),
     )
     command = args.command_line
     curves = train(config, args.data, args.out, command=command)
@@ -354,6 +402,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/eval")
     p.set_defaults(func=evaluate)
 
+    p = sub.add_parser("experiment", help="run an experiment spec (baselines/*.toml): one table of the paper, every method side by side")
+    p.add_argument("spec", help="a TOML spec, e.g. baselines/main_results.toml")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--episodes", type=int, default=None, help="override the spec's episodes per condition (e.g. a quick check)")
+    p.add_argument("--prepare", action="store_true", help="run the spec's [[requires]] commands for what is missing (training can take tens of minutes)")
+    p.add_argument("--cases", default=str(shipped_cases()))
+    p.add_argument("--out", default=None, help="default: the spec's out")
+    p.set_defaults(func=experiment)
+
+    p = sub.add_parser("tiny-clip", help="write a tiny random CLIP model (offline tests and demos of the clip selector)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=tiny_clip)
+
     p = sub.add_parser("collect", help="collect teacher demonstrations for imitation learning (resumable)")
     p.add_argument("--teacher", choices=["heuristic", "oracle"], default="heuristic")
     p.add_argument("--split", choices=["train", "val"], default="train")
@@ -380,6 +442,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--collision-mask", action="store_true", help="decoder: rank only the starts the executor's collision check lets through")
     p.add_argument("--other-bins", type=int, default=0, help="decoder: rotations besides the demonstrated one in each cross-entropy (0: per-rotation loss)")
     p.add_argument("--no-augment", action="store_true", help="no symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)")
+    p.add_argument("--model-opt", action="append", default=[], metavar="KEY=VALUE", help="a field of the model config, e.g. binary_masks=true (SRE ablation) or condition=target (PPG decoder)")
     p.add_argument("--out", required=True)
     p.set_defaults(func=train_component)
 

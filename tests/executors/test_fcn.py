@@ -199,3 +199,33 @@ def test_upsampling_made_while_planning_can_train_afterwards():
     maps = torch.ones(1, 1, 6, 6, requires_grad=True)
     upsample(maps, (24, 24), "bicubic").sum().backward()
     assert maps.grad is not None and torch.isfinite(maps.grad).all()
+
+
+def test_the_target_conditioned_decoder_sees_the_target_whatever_the_index(tmp_path):
+    from dataclasses import replace
+
+    from unveiler.executors.fcn import rotated_inputs
+
+    obs = observe(*random_scene(np.random.default_rng(3), 6))
+    t = obs.target_index
+    other = (t + 1) % obs.n_objects
+    target_config = replace(TINY, condition="target")
+    _, seen_for_other, _ = rotated_inputs(obs, other, target_config, bins=[0, 5])
+    _, seen_for_target, _ = rotated_inputs(obs, t, TINY, bins=[0, 5])
+    assert np.array_equal(seen_for_other.numpy(), seen_for_target.numpy())
+    ppg = make_executor("ppg", weights=tmp_path / "none.safetensors", config=TINY, allow_random=True, edge_margin=0.0, avoid_repeats=False)
+    assert np.array_equal(ppg.plan(obs, other).score_maps, ppg.plan(obs, t).score_maps)
+    with pytest.raises(ValueError, match="target-conditioned"):
+        make_executor("ppg", condition="object", allow_random=True)
+
+
+def test_a_hidden_target_is_seen_as_its_reference_at_the_prior():
+    from unveiler.executors.fcn import conditioning_heights
+
+    obs = observe(*random_scene(np.random.default_rng(4), 6, hidden_target=True))
+    assert obs.target_index is None
+    seen = conditioning_heights(obs, 0, "target")
+    r, c = (int(round(v)) for v in obs.target_prior_px)
+    assert seen.shape == obs.shape and seen[r, c] > 0
+    assert seen.sum() == pytest.approx(float(obs.target_reference.sum()), rel=0.05)  # the whole reference, unless it leaves the frame
+    assert np.array_equal(conditioning_heights(obs, 0, "object"), np.where(obs.masks[0], obs.heightmap, 0.0))

@@ -163,3 +163,21 @@ def test_other_rotations_join_the_decoder_cross_entropy(demo_folder):
     config = imitation.TrainConfig(component="decoder", epochs=1, batch_size=4, threads=1, other_bins=2)
     curves = imitation.train(config, [demo_folder], demo_folder.parent / "contrast", progress=False)
     assert "val_rotation_accuracy" in curves
+
+
+def test_model_options_reach_the_model_config_and_unknown_ones_are_named(demo_folder, tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from unveiler.executors.ppg import PPGExecutor
+
+    monkeypatch.setitem(imitation.__dict__, "fcn_config", lambda name, **kw: replace(TINY_FCN, **kw))
+    config = imitation.TrainConfig(component="decoder", epochs=1, batch_size=4, threads=1, model_options={"condition": "target"})
+    imitation.train(config, [demo_folder], tmp_path / "ppg", progress=False)
+    weights = tmp_path / "ppg" / imitation.weights_name(config)
+    assert PPGExecutor(weights=weights, config=TINY_FCN).config.condition == "target"
+    with pytest.raises(Exception, match="condition='target' \\(model 'object'\\)"):
+        FCNExecutor(weights=weights, config=TINY_FCN)
+    with pytest.raises(ValueError, match="unknown FCNConfig field\\(s\\) \\['bogus'\\]"):
+        imitation.model_config_of(imitation.TrainConfig(component="decoder", model_options={"bogus": 1}))
+    with pytest.raises(ValueError, match="model_options must be a dict"):
+        imitation.TrainConfig(model_options=[("binary_masks", True)])

@@ -26,7 +26,7 @@ _LAZY = {
         "noisy": "unveiler.sim.noisy_selector:NoisySelector",
         "sre": "unveiler.selectors.sre:SRESelector",
     },
-    "executor": {"fcn": "unveiler.executors.fcn:FCNExecutor"},
+    "executor": {"fcn": "unveiler.executors.fcn:FCNExecutor", "ppg": "unveiler.executors.ppg:PPGExecutor"},
 }
 """Components that import heavy packages (the simulator, torch): loaded only when asked for by name."""
 

@@ -60,13 +60,14 @@ from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.executors.footprints import CollisionCheck, FingerGeometry, finger_sweep_hits
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import load_for_inference, resolve_config
-from unveiler.perception import normalise_heightmap
+from unveiler.perception import normalise_heightmap, paste_reference
 from unveiler.perception.rotation import pad_for_rotation, rotate_from_bin, rotate_to_bin, unrotate_score_maps
 
 KIND = "fcn"
 UPSAMPLE_MODES = ("bicubic", "bilinear")
-# Checkpoints written before ``upsample`` existed were trained with bilinear upsampling.
-LEGACY_FIELDS = {"upsample": "bilinear"}
+CONDITIONS = ("object", "target")
+# Fields newer than some checkpoints, with the value those checkpoints were trained with.
+LEGACY_FIELDS = {"upsample": "bilinear", "condition": "object"}
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,11 @@ class FCNConfig:
             (heuristic + analytic 96 / 98 %). Its chosen start is one the analytic planner
             finds feasible on 57.5 % of 200 validation decisions (bilinear 53 %), within a
             pixel of one on 83 % (75 %).
+        condition: what the second stream sees. ``"object"`` (the paper's decoder): the
+            selected object's heights alone. ``"target"`` (the target-conditioned push-grasp
+            baseline after Kiatos et al., ``baselines/ppg``): the target's visible heights, or
+            when it is hidden its reference pasted at ``target_prior_px``, whichever object the
+            selector named; the network itself must learn what to push-grasp to reach it.
     """
 
     name: str = "compact"
@@ -110,10 +116,13 @@ class FCNConfig:
     dropout: float = 0.1
     max_height: float = 0.30
     upsample: str = "bicubic"
+    condition: str = "object"
 
     def __post_init__(self) -> None:
         if self.upsample not in UPSAMPLE_MODES:
             raise ValueError(f"FCNConfig.upsample must be one of {UPSAMPLE_MODES}, got {self.upsample!r}")
+        if self.condition not in CONDITIONS:
+            raise ValueError(f"FCNConfig.condition must be one of {CONDITIONS}, got {self.condition!r}")
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -236,11 +245,21 @@ def upsample(maps: torch.Tensor, size: tuple[int, int], mode: str) -> torch.Tens
     return rows @ maps @ cols.T
 
 
+def conditioning_heights(obs: Observation, index: int, condition: str) -> np.ndarray:
+    """(H, W) float32 heights in metres the second stream sees (``FCNConfig.condition``):
+    object ``index`` alone, or the target (its visible cells, else its reference at the prior)."""
+    if condition == "object":
+        return np.where(obs.masks[index], obs.heightmap, 0.0).astype(np.float32)
+    if obs.target_index is not None:
+        return np.where(obs.masks[obs.target_index], obs.heightmap, 0.0).astype(np.float32)
+    return paste_reference(obs.target_reference, obs.shape, obs.target_prior_px)
+
+
 def rotated_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, torch.Tensor, Any]:
-    """Scene and object inputs (len(bins), 1, P, P) in each bin's frame, and the padding."""
+    """Scene and conditioning inputs (len(bins), 1, P, P) in each bin's frame, and the padding."""
     heights = normalise_heightmap(obs.heightmap, config.max_height)
     scene, padding = pad_for_rotation(heights)
-    obj, _ = pad_for_rotation(np.where(obs.masks[index], heights, 0.0).astype(np.float32))
+    obj, _ = pad_for_rotation(normalise_heightmap(conditioning_heights(obs, index, config.condition), config.max_height))
     scenes = np.stack([rotate_to_bin(scene, k, "linear") for k in bins])[:, None]
     objects = np.stack([rotate_to_bin(obj, k, "linear") for k in bins])[:, None]
     return torch.from_numpy(scenes), torch.from_numpy(objects), padding

@@ -4,7 +4,7 @@ Numpy and OpenCV only; never imports a simulator, so a real camera and the simul
 """
 
 from unveiler.perception.camera import CameraIntrinsics, PerceptionError, depth_to_points, look_at_pose
-from unveiler.perception.crops import DEFAULT_CROP_SIZE, object_crops, placed_target, target_crop
+from unveiler.perception.crops import DEFAULT_CROP_SIZE, object_crops, paste_reference, placed_target, target_crop
 from unveiler.perception.heightmap import (
     NO_LABEL,
     CameraView,
@@ -38,6 +38,6 @@ __all__ = [
     "PerceptionError", "boundary_distance", "depth_to_points", "dilate_mask", "fuse_views",
     "heightmap_from_points", "look_at_pose", "mask_areas", "mask_bboxes", "mask_centroids",
     "mask_contours", "masks_from_labels", "normalise_heightmap", "object_crops", "pad_for_rotation",
-    "padded_size", "placed_target", "rotate_all_bins", "rotate_from_bin", "rotate_to_bin", "target_crop",
+    "padded_size", "paste_reference", "placed_target", "rotate_all_bins", "rotate_from_bin", "rotate_to_bin", "target_crop",
     "to_network_input", "unrotate_score_maps",
 ]

@@ -114,6 +114,13 @@ def placed_target(reference: np.ndarray, shape: tuple[int, int], centre_px: tupl
     Returns:
         (size, size) float32 heights in metres.
     """
+    return _frame(paste_reference(reference, shape, centre_px)[None], size)[0]
+
+
+def paste_reference(reference: np.ndarray, shape: tuple[int, int], centre_px: tuple[float, float]) -> np.ndarray:
+    """The target reference ((h, w) heights in metres) pasted into an empty (H, W) = ``shape``
+    heightmap frame centred at ``centre_px`` (row, col); what falls outside is dropped.
+    Returns (H, W) float32 heights in metres."""
     reference = np.asarray(reference, dtype=np.float32)
     if reference.ndim != 2 or reference.size == 0:
         raise PerceptionError(f"target reference must be a non-empty (h, w) depth crop, got {reference.shape}")
@@ -127,4 +134,4 @@ def placed_target(reference: np.ndarray, shape: tuple[int, int], centre_px: tupl
     r1, c1 = min(shape[0], top + h), min(shape[1], left + w)
     if r1 > r0 and c1 > c0:
         frame[r0:r1, c0:c1] = reference[r0 - top : r1 - top, c0 - left : c1 - left]
-    return _frame(frame[None], size)[0]
+    return frame

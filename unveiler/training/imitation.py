@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -39,12 +39,12 @@ from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.records import write_text_atomic
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
-from unveiler.executors.fcn import FCNNetwork, fcn_config, rotated_inputs
+from unveiler.executors.fcn import FCNConfig, FCNNetwork, fcn_config, rotated_inputs
 from unveiler.executors.footprints import CollisionCheck, FingerGeometry
 from unveiler.perception import pad_for_rotation, rotate_to_bin
 from unveiler.nn.checkpoints import save_checkpoint
 from unveiler.selectors.sre import KIND as SRE_KIND
-from unveiler.selectors.sre import SRENetwork, sre_config, sre_inputs, stack_inputs
+from unveiler.selectors.sre import SREConfig, SRENetwork, sre_config, sre_inputs, stack_inputs
 from unveiler.training.demonstrations import Demonstration, load_demonstrations
 
 COMPONENTS = ("sre", "decoder")
@@ -59,6 +59,9 @@ class TrainConfig:
         component: ``"sre"`` or ``"decoder"``.
         model: the component's named configuration (``"compact"`` or ``"paper"``).
         epochs, batch_size, lr, weight_decay: optimisation (Adam).
+        model_options: fields of the component's config changed from the named one, e.g.
+            ``{"binary_masks": True}`` for the SRE's binary-mask ablation or
+            ``{"condition": "target"}`` for the target-conditioned decoder (PPG).
         other_bins: (decoder) rotations besides the demonstrated one that each demonstration
             runs through in training, its cross-entropy taken over the starts of all of them.
             With 0 (the authors' loss) each rotation's map is normalised on its own, so nothing
@@ -123,6 +126,7 @@ class TrainConfig:
     collision_mask: bool = False
     lr_schedule: str = "constant"
     other_bins: int = 0
+    model_options: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
@@ -131,8 +135,21 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if not 0 <= self.other_bins < N_ROTATIONS:
             raise ValueError(f"TrainConfig.other_bins must be in [0, {N_ROTATIONS - 1}], got {self.other_bins}")
+        if not isinstance(self.model_options, dict):
+            raise ValueError(f"TrainConfig.model_options must be a dict of config fields, got {type(self.model_options).__name__}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"TrainConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
+
+
+def model_config_of(config: TrainConfig):
+    """The component's model config: the named one with ``config.model_options`` applied; an
+    unknown field is a ValueError that lists the known ones."""
+    make, config_type = (sre_config, SREConfig) if config.component == "sre" else (fcn_config, FCNConfig)
+    known = {f.name for f in fields(config_type)} - {"name"}
+    unknown = sorted(set(config.model_options) - known)
+    if unknown:
+        raise ValueError(f"TrainConfig.model_options: unknown {config_type.__name__} field(s) {unknown}; known: {sorted(known)}")
+    return make(config.model, **config.model_options)
 
 
 def learning_rate(config: TrainConfig, progress_epochs: float) -> float:
@@ -364,13 +381,13 @@ def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str 
         raise ValueError(f"need demonstrations from several episodes to split by scene; got {len(demos)} from {len({d.seed for d in demos})}")
     gripper = GripperSpec()
     if config.component == "sre":
-        model_config = sre_config(config.model)
+        model_config = model_config_of(config)
         torch.manual_seed(config.seed)
         network: torch.nn.Module = SRENetwork(model_config)
         make_batch = lambda ds, rng=None: sre_batch(ds, model_config, rng)  # noqa: E731
         loss_fn, kind = sre_loss, SRE_KIND
     else:
-        model_config = fcn_config(config.model)
+        model_config = model_config_of(config)
         torch.manual_seed(config.seed)
         network = FCNNetwork(model_config)
         from unveiler.executors.analytic import AnalyticExecutor
