@@ -91,3 +91,12 @@ def test_ppo_passes_its_options_and_names_unknown_ones(monkeypatch, tmp_path, ca
         main(["ppo", "--out", str(tmp_path), "--reward-opt", "gamma_bonus=1"])
     with pytest.raises(SystemExit, match="step_penalty must be negative"):
         main(["ppo", "--out", str(tmp_path), "--reward-opt", "step_penalty=0.1"])
+
+
+def test_tiny_clip_writes_a_model_the_clip_selector_loads(tmp_path, capsys):
+    pytest.importorskip("transformers")
+    from unveiler import make_selector
+
+    assert main(["tiny-clip", "--out", str(tmp_path / "clip")]) == 0
+    assert "no grounding ability" in capsys.readouterr().out
+    assert make_selector("clip", model_dir=str(tmp_path / "clip")).network.config.projection_dim == 16

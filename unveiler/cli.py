@@ -196,9 +196,10 @@ def experiment(args: argparse.Namespace) -> int:
         print(f"preparing {requirement.path}: {requirement.command}")
         main(words[1:])
     episodes = args.episodes or spec.episodes
+    max_steps = args.max_steps or spec.max_steps
     out = Path(args.out or spec.out)
-    plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, spec.max_steps, Path(args.cases), decomposition=False)
-    print(f"{spec.title}: {len(plan.jobs(out))} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {spec.max_steps}")
+    plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(args.cases), decomposition=False)
+    print(f"{spec.title}: {len(plan.jobs(out))} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {max_steps}")
     result = run_evaluation(plan, out, workers=args.workers)
     cases = "the shipped unseen-object cases (unveiler/assets/cases)" if Path(args.cases) == shipped_cases() else f"the cases in {args.cases}"
     report = write_report(result, out, args.command_line, cases, overlays=False)
@@ -206,7 +207,7 @@ def experiment(args: argparse.Namespace) -> int:
     table = experiment_table(spec, result, efficiency)
     header = (
         f"# {spec.title}\n\nProduced by `{args.command_line}` from `{spec.source}` on {cases}: {episodes} episodes per "
-        f"condition, step cap {spec.max_steps}, the same cases for every method. Every figure, with intervals: `report.md`.\n\n"
+        f"condition, step cap {max_steps}, the same cases for every method. Every figure, with intervals: `report.md`.\n\n"
     )
     write_text_atomic(out / "table.md", header + table)
     print(table)
@@ -406,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("spec", help="a TOML spec, e.g. baselines/main_results.toml")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--episodes", type=int, default=None, help="override the spec's episodes per condition (e.g. a quick check)")
+    p.add_argument("--max-steps", type=int, default=None, help="override the spec's step cap (e.g. 6, the paper's tighter budget)")
     p.add_argument("--prepare", action="store_true", help="run the spec's [[requires]] commands for what is missing (training can take tens of minutes)")
     p.add_argument("--cases", default=str(shipped_cases()))
     p.add_argument("--out", default=None, help="default: the spec's out")

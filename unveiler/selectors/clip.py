@@ -106,6 +106,10 @@ class ClipSelector:
         window_px: side of each object's view in heightmap pixels (48 = 0.24 m at 5 mm).
         max_height: metres shown as white in the depth views.
         threads: torch intra-op threads (None leaves torch's setting).
+
+    Attributes:
+        network: the CLIP model (named like the learned selectors' networks, which is what the
+            reports count parameters of).
     """
 
     def __init__(self, model_dir: str | os.PathLike[str] | None = None, prompt: str | None = None, window_px: int = 48, max_height: float = 0.30, threads: int | None = None) -> None:
@@ -132,10 +136,10 @@ class ClipSelector:
             torch.set_num_threads(int(threads))
         self._torch = torch
         transformers.utils.logging.disable_progress_bar()
-        self.model = transformers.CLIPModel.from_pretrained(path, local_files_only=True).eval()
+        self.network = transformers.CLIPModel.from_pretrained(path, local_files_only=True).eval()
         with _pil_backend_quietly(transformers) as processor_class:
             self.processor = processor_class.from_pretrained(path, local_files_only=True)
-        self.logit_scale = float(self.model.logit_scale.detach().exp())
+        self.logit_scale = float(self.network.logit_scale.detach().exp())
         self.model_dir, self.prompt = str(path), prompt
         self.window_px, self.max_height = int(window_px), float(max_height)
         self._text_features = None
@@ -147,7 +151,7 @@ class ClipSelector:
             tokenizer = transformers.AutoTokenizer.from_pretrained(path, local_files_only=True)
             tokens = tokenizer([prompt], padding=True, return_tensors="pt")
             with torch.inference_mode():
-                self._text_features = self._normalised(self.model.get_text_features(**tokens))
+                self._text_features = self._normalised(self.network.get_text_features(**tokens))
 
     def _normalised(self, output: Any):
         # transformers 5 returns a model output with the projection in pooler_output; 4.x a tensor.
@@ -157,7 +161,7 @@ class ClipSelector:
     def _embed(self, images: list[np.ndarray]):
         pixels = self.processor(images=images, return_tensors="pt")["pixel_values"]
         with self._torch.inference_mode():
-            return self._normalised(self.model.get_image_features(pixel_values=pixels))
+            return self._normalised(self.network.get_image_features(pixel_values=pixels))
 
     def _colour_views(self, obs: Observation) -> list[np.ndarray]:
         channels = [object_crops(obs.color[..., ch].astype(np.float32), obs.masks, size=self.window_px, mode="centred", window_px=self.window_px) for ch in range(3)]
