@@ -29,8 +29,9 @@ def completion(content=None, refusal=None, finish="stop"):
 
 
 class FakeEndpoint:
-    """Serves scripted replies in order on 127.0.0.1: ("json", body), ("status", code) or
-    ("hang", None), which holds the request until the test ends (the client's timeout fires)."""
+    """Serves scripted replies in order on 127.0.0.1: ("json", body), ("status", code),
+    ("echo", None), a 400 whose body repeats the Authorization header, or ("hang", None), which
+    holds the request until the test ends (the client's timeout fires)."""
 
     def __init__(self, script):
         self.script, self.requests = list(script), []
@@ -48,7 +49,11 @@ class FakeEndpoint:
                 if kind == "hang":
                     endpoint.release.wait(10)
                     return
-                payload = json.dumps(value).encode() if kind == "json" else b'{"error": "scripted"}'
+                if kind == "echo":
+                    kind, value = "status", 400
+                    payload = json.dumps({"error": f"bad request with {self.headers.get('Authorization')}"}).encode()
+                else:
+                    payload = json.dumps(value).encode() if kind == "json" else b'{"error": "scripted"}'
                 self.send_response(200 if kind == "json" else value)
                 self.send_header("Content-Type", "application/json")
                 self.send_header("Content-Length", str(len(payload)))
@@ -129,9 +134,10 @@ def test_an_unauthorised_key_is_not_retried(endpoint):
 
 
 def test_the_key_never_appears_in_records_or_repr(endpoint, monkeypatch):
-    e = endpoint(("status", 500), ("status", 500), ("status", 500))
+    e = endpoint(("status", 500), ("echo", None))
     selector = vlm(e.base_url)
     sel = selector.select(obs4())
+    assert [a["outcome"] for a in sel.info["attempts"]] == ["http_500", "http_400"] and "Bearer ***" in sel.info["attempts"][1]["detail"]
     assert KEY not in json.dumps(to_jsonable(sel.info)) and KEY not in repr(selector)
     for variable in KEY_VARIABLES:
         monkeypatch.delenv(variable, raising=False)

@@ -109,9 +109,14 @@ class HTTPChatClient:
         self.model, self.max_tokens = model, int(max_tokens)
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self._client = httpx.Client(timeout=timeout, headers=headers)
+        self._key = api_key
 
     def __repr__(self) -> str:
         return f"HTTPChatClient(url={self.url!r}, model={self.model!r})"
+
+    def _scrub(self, text: str) -> str:
+        """``text`` with the key masked: an error page may echo the request's headers."""
+        return text.replace(self._key, "***") if self._key else text
 
     def complete(self, messages: list[dict[str, Any]], obs: Observation) -> ChatReply:
         httpx = self._httpx
@@ -123,7 +128,7 @@ class HTTPChatClient:
         except httpx.HTTPError as exc:
             raise AttemptFailed("transport", type(exc).__name__) from None
         if response.status_code >= 400:
-            raise AttemptFailed(f"http_{response.status_code}", response.text[:200], retryable=response.status_code in RETRYABLE_STATUS)
+            raise AttemptFailed(f"http_{response.status_code}", self._scrub(response.text[:200]), retryable=response.status_code in RETRYABLE_STATUS)
         try:
             data = response.json()
             choice = data["choices"][0]
