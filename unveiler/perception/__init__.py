@@ -23,6 +23,7 @@ from unveiler.perception.masks import (
     mask_contours,
     masks_from_labels,
 )
+from unveiler.perception.rgbd import TableCalibration, calibrate_table, depth_in_metres, heightmap_from_rgbd
 from unveiler.perception.rotation import (
     Padding,
     pad_for_rotation,
@@ -35,8 +36,8 @@ from unveiler.perception.rotation import (
 
 __all__ = [
     "DEFAULT_CROP_SIZE", "NO_LABEL", "CameraIntrinsics", "CameraView", "FusedHeightmap", "Padding",
-    "PerceptionError", "boundary_distance", "depth_to_points", "dilate_mask", "fuse_views",
-    "heightmap_from_points", "look_at_pose", "mask_areas", "mask_bboxes", "mask_centroids",
+    "PerceptionError", "TableCalibration", "boundary_distance", "calibrate_table", "depth_in_metres", "depth_to_points", "dilate_mask", "fuse_views",
+    "heightmap_from_points", "heightmap_from_rgbd", "look_at_pose", "mask_areas", "mask_bboxes", "mask_centroids",
     "mask_contours", "masks_from_labels", "normalise_heightmap", "object_crops", "pad_for_rotation",
     "padded_size", "paste_reference", "placed_target", "rotate_all_bins", "rotate_from_bin", "rotate_to_bin", "target_crop",
     "to_network_input", "unrotate_score_maps",
