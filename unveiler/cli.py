@@ -215,6 +215,30 @@ def experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def segmentation_report(args: argparse.Namespace) -> int:
+    """Mask precision and recall of the depth segmenter on the shipped rendered scenes."""
+    from dataclasses import asdict
+
+    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.conditions import GRID, Condition
+    from unveiler.eval.segmentation import markdown, segmentation_accuracy
+    from unveiler.perception.segmentation import DepthSegmenter
+
+    try:
+        segmenter = DepthSegmenter(**_parse_config(args.segmenter_opt, "--segmenter-opt"))
+        conditions = tuple(Condition.parse(c) for c in args.conditions) if args.conditions else GRID
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"segmentation-report: {exc}") from None
+    results = segmentation_accuracy(segmenter, Path(args.cases), conditions, args.scenes, args.iou)
+    table = markdown(results)
+    out = Path(args.out)
+    write_text_atomic(out / "segmentation.md", f"# Segmentation without learned weights\n\nProduced by `{args.command_line}`: `DepthSegmenter` {asdict(segmenter)} on the heightmap of each case's first observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks; a predicted mask counts when its one-to-one (Hungarian) match reaches IoU {args.iou}.\n\n{table}")
+    write_text_atomic(out / "segmentation.json", json.dumps({"command": args.command_line, "segmenter": asdict(segmenter), "iou_threshold": args.iou, "results": results}, indent=1))
+    print(table)
+    print(f"Report: {out / 'segmentation.md'}")
+    return 0
+
+
 def tiny_clip(args: argparse.Namespace) -> int:
     """Write a tiny randomly initialised CLIP model for offline runs of the clip selector."""
     from unveiler.selectors.clip import build_tiny_clip
@@ -412,6 +436,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default=str(shipped_cases()))
     p.add_argument("--out", default=None, help="default: the spec's out")
     p.set_defaults(func=experiment)
+
+    p = sub.add_parser("segmentation-report", help="mask precision and recall of the depth segmenter on rendered scenes")
+    p.add_argument("--scenes", type=int, default=30, help="case files per condition (default 30)")
+    p.add_argument("--conditions", nargs="*", help="e.g. 9-12-full (default: the whole grid)")
+    p.add_argument("--iou", type=float, default=0.5, help="IoU a match needs (default 0.5)")
+    p.add_argument("--segmenter-opt", action="append", default=[], metavar="KEY=VALUE", help="a DepthSegmenter field, e.g. edge_step=0.015")
+    p.add_argument("--cases", default=str(shipped_cases()))
+    p.add_argument("--out", default="reports/perception")
+    p.set_defaults(func=segmentation_report)
 
     p = sub.add_parser("tiny-clip", help="write a tiny random CLIP model (offline tests and demos of the clip selector)")
     p.add_argument("--out", required=True)
