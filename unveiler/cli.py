@@ -232,7 +232,7 @@ def segmentation_report(args: argparse.Namespace) -> int:
     results = segmentation_accuracy(segmenter, Path(args.cases), conditions, args.scenes, args.iou)
     table = markdown(results)
     out = Path(args.out)
-    write_text_atomic(out / "segmentation.md", f"# Segmentation without learned weights\n\nProduced by `{args.command_line}`: `DepthSegmenter` {asdict(segmenter)} on the heightmap of each case's first observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks; a predicted mask counts when its one-to-one (Hungarian) match reaches IoU {args.iou}.\n\n{table}")
+    write_text_atomic(out / "segmentation.md", f"# Segmentation without learned weights\n\nProduced by `{args.command_line}`: `DepthSegmenter` {asdict(segmenter)} on the heightmap of each case's first observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks; a predicted mask counts when its one-to-one (Hungarian) match reaches IoU {args.iou}. Target matched: the share of scenes where `TargetMatcher` (defaults) names the target's mask (on the segmented masks: one overlapping the true target's by that IoU), or none while it is hidden.\n\n{table}")
     write_text_atomic(out / "segmentation.json", json.dumps({"command": args.command_line, "segmenter": asdict(segmenter), "iou_threshold": args.iou, "results": results}, indent=1))
     print(table)
     print(f"Report: {out / 'segmentation.md'}")

@@ -9,13 +9,25 @@ from typing import Any, Sequence
 import numpy as np
 
 from unveiler.eval.conditions import Condition
-from unveiler.perception.segmentation import Segmenter, mask_precision_recall
+from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall
+from unveiler.perception.target_matching import TargetMatcher
 
 
-def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequence[Condition], scenes: int, iou_threshold: float = 0.5) -> dict[str, dict[str, Any]]:
+def _target_correct(found: int | None, masks: np.ndarray, true_masks: np.ndarray, true_index: int | None, iou_threshold: float) -> bool:
+    """A match is right when it names a mask that overlaps the true target's by the IoU
+    threshold, or names none while the target is hidden."""
+    if true_index is None or found is None:
+        return found is None and true_index is None
+    return bool(mask_iou(masks[found : found + 1], true_masks[true_index : true_index + 1])[0, 0] >= iou_threshold)
+
+
+def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequence[Condition], scenes: int, iou_threshold: float = 0.5, matcher: TargetMatcher | None = None) -> dict[str, dict[str, Any]]:
     """Per condition: the first ``scenes`` case files' initial observations, segmented from the
     heightmap (and colour) alone and matched against the simulator's masks. Pooled precision
-    = matched / predicted masks over all scenes, recall = matched / true masks."""
+    = matched / predicted masks over all scenes, recall = matched / true masks. Target
+    matching (:class:`TargetMatcher`) is scored on the simulator's masks and on the
+    segmenter's: the share of scenes where it names the target, or nothing when it is hidden."""
+    matcher = matcher or TargetMatcher()
     from unveiler.sim.env import ClutterEnv
 
     env = ClutterEnv()
@@ -25,17 +37,22 @@ def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequenc
             files = sorted((cases / condition.name).glob("*.json"))[:scenes]
             if not files:
                 raise FileNotFoundError(f"no case files in {cases / condition.name}")
-            rows = []
+            rows, on_true, on_segmented = [], [], []
             for case in files:
                 _, info = env.reset(options={"case": case})
                 obs = info["observation"]
-                rows.append(mask_precision_recall(segmenter.segment(obs.heightmap, obs.color), obs.masks, iou_threshold))
+                masks = segmenter.segment(obs.heightmap, obs.color)
+                rows.append(mask_precision_recall(masks, obs.masks, iou_threshold))
+                args = (obs.target_reference, obs.target_prior_px)
+                on_true.append(matcher.match(obs.heightmap, obs.masks, *args) == obs.target_index)
+                on_segmented.append(_target_correct(matcher.match(obs.heightmap, masks, *args) if len(masks) else None, masks, obs.masks, obs.target_index, iou_threshold))
             tp, predicted, true = (sum(r[k] for r in rows) for k in ("true_positives", "predicted", "true"))
             ious = [r["mean_iou"] for r in rows if r["true_positives"]]
             results[condition.name] = {
                 "scenes": len(rows), "true_masks": true, "predicted_masks": predicted, "matched": tp,
                 "precision": tp / predicted if predicted else float("nan"), "recall": tp / true if true else float("nan"),
                 "mean_iou_of_matches": float(np.mean(ious)) if ious else float("nan"),
+                "target_matching_true_masks": float(np.mean(on_true)), "target_matching_segmented": float(np.mean(on_segmented)),
             }
     finally:
         env.close()
@@ -43,7 +60,13 @@ def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequenc
 
 
 def markdown(results: dict[str, dict[str, Any]]) -> str:
-    lines = ["| condition | scenes | true masks | predicted | matched | precision | recall | mean IoU of matches |", "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| condition | scenes | true masks | predicted | matched | precision | recall | mean IoU of matches | target matched (true masks) | target matched (segmented) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for name, r in results.items():
-        lines.append(f"| {name} | {r['scenes']} | {r['true_masks']} | {r['predicted_masks']} | {r['matched']} | {r['precision']:.3f} | {r['recall']:.3f} | {r['mean_iou_of_matches']:.3f} |")
+        lines.append(
+            f"| {name} | {r['scenes']} | {r['true_masks']} | {r['predicted_masks']} | {r['matched']} | {r['precision']:.3f} | {r['recall']:.3f} "
+            f"| {r['mean_iou_of_matches']:.3f} | {100 * r['target_matching_true_masks']:.1f} % | {100 * r['target_matching_segmented']:.1f} % |"
+        )
     return "\n".join(lines) + "\n"
