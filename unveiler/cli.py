@@ -239,6 +239,54 @@ def segmentation_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def export_scenes(args: argparse.Namespace) -> int:
+    """Write simulated scenes as labelled RGB-D scene folders through the sensor model."""
+    from unveiler.eval.conditions import GRID, Condition
+    from unveiler.sim.export import export_scenes as export
+
+    conditions = tuple(Condition.parse(c) for c in args.conditions) if args.conditions else GRID
+    cases = []
+    for condition in conditions:
+        files = sorted((Path(args.cases) / condition.name).glob("*.json"))[: args.per_condition]
+        if not files:
+            raise SystemExit(f"no case files in {Path(args.cases) / condition.name}")
+        cases += files
+    folders = export(cases, args.out, seed=args.seed)
+    print(f"{len(folders)} scene folders under {args.out}")
+    return 0
+
+
+def eval_selection(args: argparse.Namespace) -> int:
+    """Selection accuracy of selectors on labelled RGB-D scenes, by visible objects (Table IV)."""
+    from unveiler import make_selector
+    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.rollouts import parse_component
+    from unveiler.eval.scene_selection import markdown, scene_folders, selection_on_scenes
+
+    try:
+        folders = scene_folders(args.scenes)
+        selectors = {}
+        for text in args.selector:
+            name, config = parse_component(text, text)
+            selectors[text] = make_selector(name, **config)
+    except (FileNotFoundError, ValueError, TypeError, KeyError) as exc:
+        raise SystemExit(f"eval-selection: {exc}") from None
+    summary = selection_on_scenes(selectors, folders)
+    table = markdown(summary)
+    out = Path(args.out)
+    note = (
+        f"# Selection accuracy on labelled RGB-D scenes (layout of the paper's Table IV)\n\nProduced by `{args.command_line}`: "
+        f"{summary['scenes']} scenes under `{args.scenes}`, {summary['usable']} usable (the rest: no object segmented or no label on a mask; "
+        "reasons in selection.json). Each scene goes through the real-camera path: depth to heightmap, `DepthSegmenter`, `TargetMatcher`; "
+        "a pick is correct when its mask holds a labelled next removal. Rows by the number of segmented objects.\n\n"
+    )
+    write_text_atomic(out / "selection.md", note + table)
+    write_text_atomic(out / "selection.json", json.dumps({"command": args.command_line, **summary}, indent=1))
+    print(table)
+    print(f"Report: {out / 'selection.md'}")
+    return 0
+
+
 def tiny_clip(args: argparse.Namespace) -> int:
     """Write a tiny randomly initialised CLIP model for offline runs of the clip selector."""
     from unveiler.selectors.clip import build_tiny_clip
@@ -445,6 +493,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cases", default=str(shipped_cases()))
     p.add_argument("--out", default="reports/perception")
     p.set_defaults(func=segmentation_report)
+
+    p = sub.add_parser("export-scenes", help="write simulated scenes as labelled RGB-D scene folders (a realistic sensor model)")
+    p.add_argument("--per-condition", type=int, default=10)
+    p.add_argument("--conditions", nargs="*", help="e.g. 2-6-partial (default: the whole grid)")
+    p.add_argument("--seed", type=int, default=0, help="the sensor noise's seed")
+    p.add_argument("--cases", default=str(shipped_cases()))
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=export_scenes)
+
+    p = sub.add_parser("eval-selection", help="selection accuracy on labelled RGB-D scenes (the paper's Table IV)")
+    p.add_argument("--scenes", required=True, help="a folder of scene folders (each with a scene.json)")
+    p.add_argument("--selector", nargs="+", default=["sre", "heuristic"], help="selectors, options in brackets, e.g. 'clip[model_dir=DIR]'")
+    p.add_argument("--out", default="reports/real-path")
+    p.set_defaults(func=eval_selection)
 
     p = sub.add_parser("tiny-clip", help="write a tiny random CLIP model (offline tests and demos of the clip selector)")
     p.add_argument("--out", required=True)

@@ -38,7 +38,7 @@ def _parse_value(text: str) -> Any:
     return text
 
 
-def _parse_component(text: str, whole: str) -> tuple[str, dict[str, Any]]:
+def parse_component(text: str, whole: str) -> tuple[str, dict[str, Any]]:
     """``name`` or ``name[key=value,...]`` -> (name, options)."""
     name, bracket, rest = text.partition("[")
     if not bracket:
@@ -87,8 +87,8 @@ class PolicySpec:
         selector, sep, executor = text.partition("+")
         if not sep or not selector or not executor:
             raise ValueError(f"a policy is named selector+executor, e.g. 'heuristic+analytic', got {text!r}")
-        selector, selector_config = _parse_component(selector, text)
-        executor, executor_config = _parse_component(executor, text)
+        selector, selector_config = parse_component(selector, text)
+        executor, executor_config = parse_component(executor, text)
         return cls(selector, executor, selector_config, executor_config, fallback=fallback)
 
     def build(self, env) -> FactorisedPolicy:

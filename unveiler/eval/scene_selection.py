@@ -1,0 +1,62 @@
+"""Selection accuracy on labelled RGB-D scenes (the paper's Table IV): each scene goes through the
+real-robot path (:func:`unveiler.perception.scenes.observation_from_scene`) and a selector's
+pick counts as correct when it is one of the labelled next removals."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+from unveiler.core.protocols import Selector, reset_component
+from unveiler.eval.metrics import wilson_interval
+from unveiler.perception.camera import PerceptionError
+from unveiler.perception.scenes import load_scene, observation_from_scene
+
+DENSITY_BINS = ((2, 4), (5, 8), (9, 99))
+"""Visible (segmented) object counts of the rows: the paper's 2-4 and 5-8, and 9 or more."""
+
+
+def scene_folders(root: str | Path) -> list[Path]:
+    """Every scene folder (one with a scene.json) under ``root``, sorted."""
+    folders = sorted(p.parent for p in Path(root).rglob("scene.json"))
+    if not folders:
+        raise FileNotFoundError(f"no scene folders (with a scene.json) under {root}")
+    return folders
+
+
+def selection_on_scenes(selectors: dict[str, Selector], folders: Sequence[Path]) -> dict[str, Any]:
+    """Per selector and density bin: scenes, correct picks, accuracy and its 95% Wilson
+    interval. Scenes the perception path cannot use (nothing segmented, no label on a mask)
+    are counted, with their reasons, and left out of every selector's accuracy alike."""
+    usable, skipped = [], []
+    for folder in folders:
+        try:
+            usable.append(observation_from_scene(load_scene(folder)))
+        except PerceptionError as exc:
+            skipped.append({"scene": str(folder), "reason": str(exc)})
+    rows: dict[str, dict[str, Any]] = {}
+    for name, selector in selectors.items():
+        per_bin: dict[str, dict[str, Any]] = {}
+        for lo, hi in DENSITY_BINS:
+            picks = []
+            for obs, correct in usable:
+                if lo <= obs.n_objects <= hi:
+                    reset_component(selector)
+                    picks.append(selector.select(obs).index in correct)
+            if picks:
+                hits = sum(picks)
+                per_bin[f"{lo}-{hi}" if hi < 99 else f"{lo}+"] = {"scenes": len(picks), "correct": hits, "accuracy": hits / len(picks), "ci": wilson_interval(hits, len(picks))}
+        rows[name] = per_bin
+    return {"scenes": len(folders), "usable": len(usable), "skipped": skipped, "results": rows}
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    bins = sorted({b for r in summary["results"].values() for b in r}, key=lambda b: int(b.split("-")[0].rstrip("+")))
+    lines = ["| selector | " + " | ".join(f"{b} objects: % (95% CI), scenes" for b in bins) + " |", "|---|" + "---|" * len(bins)]
+    for name, per_bin in summary["results"].items():
+        cells = []
+        for b in bins:
+            r = per_bin.get(b)
+            cells.append(f"{100 * r['accuracy']:.1f} ({100 * r['ci'][0]:.1f}-{100 * r['ci'][1]:.1f}), {r['scenes']}" if r else "-")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
