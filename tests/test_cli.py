@@ -109,3 +109,12 @@ def test_segmentation_report_scores_the_depth_segmenter_on_rendered_scenes(tmp_p
     assert result["scenes"] == 2 and 0 <= result["precision"] <= 1 and result["true_masks"] >= 4
     with pytest.raises(SystemExit, match="edge_stp"):
         main(["segmentation-report", "--segmenter-opt", "edge_stp=0.1", "--out", str(tmp_path)])
+
+
+def test_readme_rgbd_example_runs_as_written():
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    rgbd = [b for b in blocks if "RGBDPlanner" in b]
+    assert rgbd, "the README has an RGB-D planner example"
+    result = subprocess.run([sys.executable, "-c", rgbd[0]], capture_output=True, text=True, cwd=README.parent)
+    assert result.returncode == 0, result.stderr
+    assert "remove object" in result.stdout
