@@ -39,3 +39,13 @@ def test_importing_the_library_loads_no_simulator():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"  # neither the simulator nor torch is pulled in by the foundation
+
+
+def test_the_rgbd_planner_and_scene_loading_load_no_simulator():
+    assert "pybullet" not in imported_modules(PACKAGE / "planner.py")
+    code = (
+        "import sys, unveiler.planner, unveiler.perception.scenes, unveiler.eval.scene_selection;"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pybullet', 'pybullet_data')))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "[]"
