@@ -39,8 +39,9 @@ class Segmenter(Protocol):
     def segment(self, heightmap: np.ndarray, color: np.ndarray | None = None) -> np.ndarray: ...
 
 
-def _height_jumps(heightmap: np.ndarray) -> np.ndarray:
-    """(H, W) largest absolute height difference to a 4-neighbour, metres."""
+def height_jumps(heightmap: np.ndarray) -> np.ndarray:
+    """(H, W) largest absolute difference to a 4-neighbour (edge cells compare with
+    themselves), in the image's units: metres for a heightmap or a depth image."""
     padded = np.pad(heightmap, 1, mode="edge")
     centre = padded[1:-1, 1:-1]
     return np.max([np.abs(centre - padded[:-2, 1:-1]), np.abs(centre - padded[2:, 1:-1]), np.abs(centre - padded[1:-1, :-2]), np.abs(centre - padded[1:-1, 2:])], axis=0)
@@ -90,7 +91,7 @@ class DepthSegmenter:
         if not np.all(np.isfinite(heights)):
             raise PerceptionError("heightmap has NaN or infinite cells")
         foreground = heights > self.min_height
-        seeds = foreground & (_height_jumps(heights) < self.edge_step)
+        seeds = foreground & (height_jumps(heights) < self.edge_step)
         if color is not None and self.color_edges:
             color = np.asarray(color)
             if color.shape != (*heights.shape, 3) or color.dtype != np.uint8:

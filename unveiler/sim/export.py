@@ -28,6 +28,7 @@ import numpy as np
 
 from unveiler.core.records import write_bytes_atomic, write_text_atomic
 from unveiler.perception.scenes import SCHEMA
+from unveiler.perception.segmentation import height_jumps
 from unveiler.sim.cameras import SimCamera
 
 
@@ -51,8 +52,7 @@ class SensorModel:
         """(H, W) float metres (0 = missing) -> (H, W) uint16 millimetres with the sensor's errors."""
         valid = depth > 0
         noisy = depth + rng.normal(0.0, 1.0, depth.shape) * self.noise_at_1m * depth**2
-        padded = np.pad(depth, 1, mode="edge")
-        jump = np.max([np.abs(depth - padded[:-2, 1:-1]), np.abs(depth - padded[2:, 1:-1]), np.abs(depth - padded[1:-1, :-2]), np.abs(depth - padded[1:-1, 2:])], axis=0)
+        jump = height_jumps(depth)
         missing = (rng.random(depth.shape) < self.dropout) | ((jump > self.edge_jump) & (rng.random(depth.shape) < self.edge_dropout))
         millimetres = np.rint(np.where(valid & ~missing, noisy, 0.0) * 1000.0)
         return np.clip(millimetres, 0, np.iinfo(np.uint16).max).astype(np.uint16)
@@ -99,10 +99,10 @@ def export_scenes(cases: Sequence[Path], out: str | Path, sensor: SensorModel | 
             with open(buffer, "wb") as f:
                 np.save(f, obs.target_reference.astype(np.float32))
             buffer.replace(folder / "reference.npy")
-            k_ = camera.intrinsics
+            intrinsics = camera.intrinsics
             spec = {
                 "schema": SCHEMA,
-                "intrinsics": {"fx": k_.fx, "fy": k_.fy, "cx": k_.cx, "cy": k_.cy, "width": k_.width, "height": k_.height},
+                "intrinsics": {"fx": intrinsics.fx, "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy, "width": intrinsics.width, "height": intrinsics.height},
                 "camera_pose": camera.pose.tolist(),
                 "depth_units": "mm",
                 "workspace": {"bounds": ws.bounds.tolist(), "pixel_size": ws.pixel_size},
