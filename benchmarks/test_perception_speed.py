@@ -1,4 +1,5 @@
-"""Perception benchmarks: fusing two RGB-D views into the heightmap, and the 16 rotations."""
+"""Perception benchmarks: fusing two RGB-D views into the heightmap, the 16 rotations, the depth
+segmenter, and the RGB-D planner from one frame to a removal."""
 
 import numpy as np
 import pytest
@@ -33,3 +34,38 @@ def test_rotate_heightmap_to_16_bins(benchmark):
 def test_unrotate_16_score_maps(benchmark):
     maps = np.random.default_rng(0).random((16, 144, 144), dtype=np.float32)
     assert benchmark(unrotate_score_maps, maps).shape == (16, 144, 144)
+
+
+@pytest.fixture(scope="module")
+def example_scene():
+    from pathlib import Path
+
+    from unveiler.perception.scenes import load_scene
+
+    return load_scene(Path(__file__).resolve().parents[1] / "examples" / "scenes" / "case-2000050000")
+
+
+def test_depth_segmenter_on_an_exported_heightmap(benchmark, example_scene):
+    from unveiler.perception.rgbd import heightmap_from_rgbd
+    from unveiler.perception.segmentation import DepthSegmenter
+
+    s = example_scene
+    fused = heightmap_from_rgbd(s.depth, s.intrinsics, s.camera_pose, s.workspace)
+    masks = benchmark(DepthSegmenter().segment, fused.heightmap)
+    assert len(masks) >= 5
+
+
+def test_rgbd_planner_frame_to_removal(benchmark, example_scene):
+    """One 640 x 480 frame to a removal: heightmap, segmentation, target matching, shipped SRE + decoder (2 threads)."""
+    import torch
+
+    from unveiler.planner import RGBDPlanner
+
+    torch.set_num_threads(2)
+    s = example_scene
+    planner = RGBDPlanner(workspace=s.workspace, executor_config={"avoid_repeats": False})
+
+    def plan():
+        return planner.plan(s.depth, s.intrinsics, s.camera_pose, s.reference, tuple(s.prior_world), s.color)
+
+    assert benchmark(plan).grasp is not None
