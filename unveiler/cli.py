@@ -260,7 +260,7 @@ def eval_selection(args: argparse.Namespace) -> int:
     """Selection accuracy of selectors on labelled RGB-D scenes, by visible objects (Table IV)."""
     from unveiler import make_selector
     from unveiler.core.records import write_text_atomic
-    from unveiler.eval.rollouts import parse_component
+    from unveiler.core.options import parse_component
     from unveiler.eval.scene_selection import markdown, scene_folders, selection_on_scenes
 
     try:

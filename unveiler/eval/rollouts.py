@@ -16,6 +16,7 @@ from typing import Any, Callable, Sequence
 
 from tqdm import tqdm
 
+from unveiler.core.options import format_component, parse_component
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.records import EpisodeRecord, RecordError
 from unveiler.core.registry import make_executor, make_selector
@@ -24,40 +25,6 @@ from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
 
 PRIVILEGED_SELECTORS = ("oracle", "noisy")
 """Selectors built with the environment (they read the simulator's ground truth)."""
-
-
-def _parse_value(text: str) -> Any:
-    lowered = text.lower()
-    if lowered in ("true", "false"):
-        return lowered == "true"
-    for kind in (int, float):
-        try:
-            return kind(text)
-        except ValueError:
-            pass
-    return text
-
-
-def parse_component(text: str, whole: str) -> tuple[str, dict[str, Any]]:
-    """``name`` or ``name[key=value,...]`` -> (name, options)."""
-    name, bracket, rest = text.partition("[")
-    if not bracket:
-        return text, {}
-    if not rest.endswith("]") or not name:
-        raise ValueError(f"component options go in brackets after the name, e.g. 'sre+fcn[collision_check=false]', got {whole!r}")
-    options: dict[str, Any] = {}
-    for item in filter(None, rest[:-1].split(",")):
-        key, eq, value = item.partition("=")
-        if not eq or not key.strip():
-            raise ValueError(f"component option {item!r} in {whole!r} is not key=value")
-        options[key.strip()] = _parse_value(value.strip())
-    return name, options
-
-
-def _format_options(options: dict[str, Any]) -> str:
-    if not options:
-        return ""
-    return "[" + ",".join(f"{k}={str(v).lower() if isinstance(v, bool) else v}" for k, v in sorted(options.items())) + "]"
 
 
 @dataclass(frozen=True)
@@ -77,7 +44,7 @@ class PolicySpec:
 
     @property
     def label(self) -> str:
-        return f"{self.selector}{_format_options(self.selector_config)}+{self.executor}{_format_options(self.executor_config)}"
+        return f"{format_component(self.selector, self.selector_config)}+{format_component(self.executor, self.executor_config)}"
 
     @classmethod
     def parse(cls, text: str, fallback: bool = True) -> "PolicySpec":

@@ -1,0 +1,97 @@
+"""One syntax for naming a component with options, used everywhere a user names one.
+
+``name`` or ``name[key=value,key=value]``: policy labels (``sre+fcn[collision_check=false]``),
+``unveiler eval --selector``, experiment specs, model and segmenter options on the command
+line (``--model-opt binary_masks=true`` is the bracket body without the brackets). Values read
+as ``true`` / ``false`` (any case), integers, floats, JSON lists (``channels=[8,16,32]``), else
+as text. :func:`format_component` writes the canonical form (keys sorted) that
+:func:`parse_component` reads back unchanged, so a label can be parsed again.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+
+class OptionsError(ValueError):
+    """A component name or its options do not follow ``name[key=value,...]``."""
+
+
+def parse_value(text: str) -> Any:
+    """An option value: bool, int, float, a JSON list, else the text itself (stripped)."""
+    text = text.strip()
+    lowered = text.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    if text.startswith("["):
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError:
+            raise OptionsError(f"option value {text!r} starts like a list but is not one (write it as JSON, e.g. [8,16,32])") from None
+    return text
+
+
+def _split_top_level(body: str) -> list[str]:
+    """``body`` split at the commas outside brackets (a list value keeps its commas)."""
+    items, depth, start = [], 0, 0
+    for i, char in enumerate(body):
+        if char == "[":
+            depth += 1
+        elif char == "]":
+            depth -= 1
+        elif char == "," and depth == 0:
+            items.append(body[start:i])
+            start = i + 1
+    items.append(body[start:])
+    return [item for item in items if item.strip()]
+
+
+def parse_options(body: str, where: str | None = None) -> dict[str, Any]:
+    """``key=value,key=value`` -> {key: value}; ``where`` names the text in error messages."""
+    options: dict[str, Any] = {}
+    for item in _split_top_level(body):
+        key, eq, value = item.partition("=")
+        key = key.strip()
+        if not eq or not key:
+            raise OptionsError(f"option {item.strip()!r} in {where or body!r} is not key=value")
+        if key in options:
+            raise OptionsError(f"option {key!r} is given twice in {where or body!r}")
+        options[key] = parse_value(value)
+    return options
+
+
+def parse_component(text: str, where: str | None = None) -> tuple[str, dict[str, Any]]:
+    """``name`` or ``name[key=value,...]`` -> (name, options). ``where`` (the whole text the
+    component came from, e.g. a policy label) names it in error messages."""
+    where = where or text
+    name, bracket, rest = text.strip().partition("[")
+    name = name.strip()
+    if not name:
+        raise OptionsError(f"a component needs a name before its options, e.g. 'heuristic[temperature=0.25]', got {where!r}")
+    if not bracket:
+        return name, {}
+    if not rest.endswith("]"):
+        raise OptionsError(f"component options go in brackets after the name, e.g. 'sre+fcn[collision_check=false]', got {where!r}")
+    return name, parse_options(rest[:-1], where)
+
+
+def format_value(value: Any) -> str:
+    """The text :func:`parse_value` reads back as ``value``."""
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (list, tuple)):
+        return json.dumps(list(value), separators=(",", ":"))
+    return str(value)
+
+
+def format_component(name: str, options: dict[str, Any]) -> str:
+    """``name[key=value,...]`` with the keys sorted (just ``name`` without options)."""
+    if not options:
+        return name
+    return name + "[" + ",".join(f"{k}={format_value(v)}" for k, v in sorted(options.items())) + "]"
