@@ -73,3 +73,20 @@ def test_broken_and_missing_meshes_name_the_file(tmp_path):
         ObjectSet.from_folder(tmp_path).check()
     with pytest.raises(ObjectSetError, match="not found"):
         ObjectSet.from_folder(tmp_path / "nowhere")
+
+
+@pytest.mark.sim
+def test_env_builds_scenes_of_a_folder_set_named_only_in_the_spec(tmp_path):
+    """The documented way to use one's own meshes: the spec's set alone resolves their names at reset."""
+    from unveiler.sim import ClutterEnv, SceneSpec
+
+    for i, size in enumerate([(0.06, 0.05, 0.05), (0.07, 0.04, 0.06), (0.05, 0.05, 0.07)]):
+        trimesh.creation.box(size).export(tmp_path / f"block{i}.stl")
+    own = ObjectSet.from_folder(tmp_path)
+    env = ClutterEnv(scene=SceneSpec(n_objects=(3, 3), occlusion="none", object_set=own))
+    try:
+        _, info = env.reset(seed=0)
+        assert info["observation"].n_objects >= 1
+        assert {placed.name for placed in env.case.objects} <= set(own.names)
+    finally:
+        env.close()

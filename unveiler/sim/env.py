@@ -30,6 +30,7 @@ from unveiler.core.types import Observation, Outcome, PushGrasp
 from unveiler.perception import target_crop
 from unveiler.sim.cameras import SimCamera, default_cameras
 from unveiler.sim.gripper import Gripper
+from unveiler.sim.objects import ObjectSet
 from unveiler.sim.observe import MaskDegradation, observation_from_world, render_heightmap
 from unveiler.sim.oracle import Oracle, OracleLabels
 from unveiler.sim.primitive import execute_push_grasp
@@ -117,14 +118,16 @@ class ClutterEnv(gym.Env):
         case = options.get("case")
         if isinstance(case, (str, os.PathLike)):
             case = SceneCase.load(case)
+        spec = options.get("scene", self.scene_spec)
         if case is None:
-            spec = options.get("scene", self.scene_spec)
             scene_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
             case = generate_scene(spec, scene_seed, self.workspace, self.cameras)
         self.case = case
         self.world.reset()
         self.gripper = Gripper(self.world)
-        self.bodies = instantiate(self.world, case, self.object_set)
+        # A spec built on one's own meshes names them in its cases: the spec's set resolves them.
+        object_set = self.object_set if self.object_set is not None else (spec.object_set if isinstance(spec.object_set, ObjectSet) else None)
+        self.bodies = instantiate(self.world, case, object_set)
         self.target_body = self.bodies[case.target]
         self.steps = 0
         self._mask_rng = np.random.default_rng([case.seed or 0, 99])
