@@ -7,6 +7,11 @@ importing first, ``gymnasium.make("unveiler.sim:unveiler/ClutterRetrieval-v0")``
 
 import gymnasium
 
+from unveiler.sim.native_output import silenced_native_output
+
+with silenced_native_output():
+    import pybullet  # noqa: F401 - imported here first, where its build-time banner is silenced
+
 from unveiler.sim.env import ClutterEnv
 from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError
 from unveiler.sim.observe import MaskDegradation

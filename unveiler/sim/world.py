@@ -14,6 +14,7 @@ import pybullet
 from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
+from unveiler.sim.native_output import silenced_native_output
 from unveiler.sim.objects import ObjectModel
 
 TIME_STEP = 1.0 / 240.0
@@ -43,7 +44,8 @@ class World:
     """
 
     def __init__(self, gui: bool = False, solver_iterations: int = 50) -> None:
-        self.client = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        with silenced_native_output():  # connecting prints 'argv[0]=' from C
+            self.client = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self.solver_iterations = solver_iterations
         self._build()
 
