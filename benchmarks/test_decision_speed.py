@@ -29,19 +29,24 @@ def test_decision_heuristic_analytic_12_objects(benchmark, scene12):
 
 def test_decision_heuristic_analytic_hidden_target(benchmark, hidden12):
     policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
-    benchmark(policy.act, hidden12)
+    decision = benchmark(policy.act, hidden12)
+    assert not hidden12.target_visible
+    assert decision.plan.is_valid and decision.selection.index in range(hidden12.n_objects)
 
 
 def test_selector_heuristic(benchmark, scene12):
-    benchmark(make_selector("heuristic").select, scene12)
+    selection = benchmark(make_selector("heuristic").select, scene12)
+    assert selection.probs.shape == (scene12.n_objects,) and np.isclose(selection.probs.sum(), 1.0)
 
 
 def test_selector_proximity(benchmark, scene12):
-    benchmark(make_selector("proximity").select, scene12)
+    selection = benchmark(make_selector("proximity").select, scene12)
+    assert selection.probs.shape == (scene12.n_objects,) and np.isclose(selection.probs.sum(), 1.0)
 
 
 def test_executor_analytic_sample(benchmark, scene12):
-    benchmark(make_executor("analytic", variant="sample").plan, scene12, 0)
+    plan = benchmark(make_executor("analytic", variant="sample").plan, scene12, 0)
+    assert plan.is_valid
 
 
 def test_action_distribution_12_objects(benchmark, scene12):

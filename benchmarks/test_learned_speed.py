@@ -41,22 +41,26 @@ def test_decision_sre_fcn_compact_12_objects(benchmark, scene12, collision_check
 
 @pytest.mark.parametrize("size,width", [(144, 16), (96, 16), (96, 8)])
 def test_sre_input_size_and_width(benchmark, scene12, size, width):
-    benchmark(_sre(sre_config("compact", input_size=size, resnet_width=width)).select, scene12)
+    selection = benchmark(_sre(sre_config("compact", input_size=size, resnet_width=width)).select, scene12)
+    assert selection.probs.shape == (scene12.n_objects,) and np.isclose(selection.probs.sum(), 1.0)
 
 
 @pytest.mark.parametrize("channels,stride", [((16, 32, 64), 2), ((16, 32, 64), 4), ((12, 24, 48), 4)])
 def test_fcn_channels_and_stem(benchmark, scene12, channels, stride):
     """The network's sizes (the collision check off: it costs the same for every size)."""
-    benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride), collision_check=False).plan, scene12, 0)
+    plan = benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride), collision_check=False).plan, scene12, 0)
+    assert plan.is_valid and plan.score_maps.shape == (16, *scene12.shape)
 
 
 @pytest.mark.parametrize("upsample", ["bicubic", "bilinear"])
 def test_fcn_upsampling(benchmark, scene12, upsample):
     """Cubic against bilinear upsampling of the compact decoder's output maps (network alone)."""
-    benchmark(_fcn(fcn_config("compact", upsample=upsample), collision_check=False).plan, scene12, 0)
+    plan = benchmark(_fcn(fcn_config("compact", upsample=upsample), collision_check=False).plan, scene12, 0)
+    assert plan.is_valid and plan.score_maps.shape == (16, *scene12.shape)
 
 
 def test_decision_paper_configuration(benchmark, scene12):
     """The paper's sizes on this CPU, for the efficiency comparison (not a budget)."""
     policy = FactorisedPolicy(_sre(sre_config("paper")), _fcn(fcn_config("paper")))
-    benchmark.pedantic(policy.act, args=(scene12,), rounds=3, iterations=1)
+    decision = benchmark.pedantic(policy.act, args=(scene12,), rounds=3, iterations=1)
+    assert decision.plan.is_valid

@@ -3,7 +3,7 @@
 
 import pytest
 
-from unveiler import make_executor
+from unveiler import Outcome, make_executor
 from unveiler.sim import ClutterEnv, SceneSpec, generate_scene
 from unveiler.sim.cameras import default_cameras
 from unveiler.sim.observe import render_heightmap
@@ -35,14 +35,17 @@ def test_push_grasp_step_12_objects(benchmark, env, case12):
         plan = make_executor("analytic").plan(obs, 0)
         return (plan.grasp,), {}
 
-    result = benchmark.pedantic(env.step, setup=setup, rounds=8, iterations=1)
-    assert "outcome" in result[4]
+    _, _, _, _, info = benchmark.pedantic(env.step, setup=setup, rounds=8, iterations=1)
+    assert isinstance(info["outcome"], Outcome) and info["outcome"] not in (Outcome.SIM_FAULT, Outcome.NO_VALID_ACTION)
+    assert info["observation"].heightmap.shape == (100, 100)
 
 
 def test_observation_12_objects(benchmark, env, case12):
     """Two renders + fusion + masks + oracle, without physics."""
     env.reset(options={"case": case12})
     benchmark(env._observe)
+    obs = env.current_observation
+    assert obs is not None and obs.heightmap.shape == (100, 100) and obs.n_objects >= 8
 
 
 @pytest.mark.parametrize("size,focal", [(128, 115.0), (256, 230.0), (384, 345.0)])
