@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install demo test bench clean
+.PHONY: install demo test lint bench clean
 
 install: $(STAMP)
 
@@ -23,6 +23,13 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The gate .ci/run applies before the tests: ruff (lint and format) and mypy (strict for core/ and
+# perception/, checked elsewhere), configured in pyproject.toml.
+lint: $(STAMP)
+	$(BIN)/ruff check unveiler tests benchmarks baselines examples
+	$(BIN)/ruff format --check unveiler tests benchmarks baselines examples
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/python -m pytest -q benchmarks --benchmark-only --benchmark-columns=min,median,mean,max,rounds

@@ -112,7 +112,8 @@ class RGBDPlanner:
         if len(masks) == 0:
             raise PerceptionError("the segmenter found no object on the table")
         if prior_world is not None:
-            prior_px = tuple(float(v) for v in self.workspace.world_to_pixel(np.asarray(prior_world, dtype=np.float64)[None])[0])
+            prior_row, prior_col = self.workspace.world_to_pixel(np.asarray(prior_world, dtype=np.float64)[None])[0]
+            prior_px = (float(prior_row), float(prior_col))
             self.tracker = TargetTracker(prior_px, self.matcher)
         if self.tracker is None:
             raise PerceptionError("the first plan of a task needs prior_world: roughly where the target is, world (x, y) metres")

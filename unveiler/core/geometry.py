@@ -130,10 +130,11 @@ class Workspace:
     def contains_point(self, points: np.ndarray | tuple[float, float]) -> np.ndarray:
         """Bool (...) whether each world (x, y) lies inside the workspace rectangle (edges included)."""
         pts = np.asarray(points, dtype=np.float64)
-        return (
+        inside: np.ndarray = (
             (pts[..., 0] >= self.bounds[0, 0]) & (pts[..., 0] <= self.bounds[0, 1])
             & (pts[..., 1] >= self.bounds[1, 0]) & (pts[..., 1] <= self.bounds[1, 1])
         )
+        return inside
 
 
 @dataclass(frozen=True)

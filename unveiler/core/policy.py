@@ -24,7 +24,8 @@ def softmax_score_maps(score_maps: np.ndarray) -> np.ndarray:
     if not np.isfinite(peak):
         return np.zeros_like(logits)
     weights = np.exp(logits - peak)
-    return weights / weights.sum()
+    normalised: np.ndarray = weights / weights.sum()
+    return normalised
 
 
 class FactorisedPolicy:
@@ -115,4 +116,5 @@ class FactorisedPolicy:
         total = mixture.sum()
         if total <= 0:
             raise NoScoreMapsError("no selected object has a feasible action")
-        return mixture / total
+        distribution: np.ndarray = mixture / total
+        return distribution

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
 class PerceptionError(ValueError):
@@ -111,7 +112,7 @@ def depth_to_points(depth: np.ndarray, intrinsics: CameraIntrinsics, camera_pose
     return world, valid
 
 
-def look_at_pose(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+def look_at_pose(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """(4, 4) camera-to-world pose of a camera at ``eye`` looking at ``target`` (OpenCV axes:
     z toward the target, x to the right of the image, y down the image)."""
     eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))

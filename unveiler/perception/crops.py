@@ -114,7 +114,8 @@ def placed_target(reference: np.ndarray, shape: tuple[int, int], centre_px: tupl
     Returns:
         (size, size) float32 heights in metres.
     """
-    return _frame(paste_reference(reference, shape, centre_px)[None], size)[0]
+    framed: np.ndarray = _frame(paste_reference(reference, shape, centre_px)[None], size)[0]
+    return framed
 
 
 def paste_reference(reference: np.ndarray, shape: tuple[int, int], centre_px: tuple[float, float]) -> np.ndarray:

@@ -161,7 +161,8 @@ def normalise_heightmap(heightmap: np.ndarray, max_height: float = 0.30) -> np.n
     """
     if not max_height > 0:
         raise PerceptionError(f"max_height must be positive, got {max_height}")
-    return np.clip(np.asarray(heightmap, dtype=np.float32) / np.float32(max_height), 0.0, 1.0)
+    normalised: np.ndarray = np.clip(np.asarray(heightmap, dtype=np.float32) / np.float32(max_height), 0.0, 1.0)
+    return normalised
 
 
 def to_network_input(heightmap: np.ndarray, max_height: float = 0.30) -> np.ndarray:

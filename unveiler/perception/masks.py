@@ -47,7 +47,8 @@ def masks_from_labels(label_map: np.ndarray, min_area: int = 1) -> tuple[np.ndar
 def mask_areas(masks: np.ndarray) -> np.ndarray:
     """(N,) int64 pixel count of each mask."""
     masks = _check_masks(masks)
-    return masks.reshape(masks.shape[0], -1).sum(axis=1)
+    areas: np.ndarray = masks.reshape(masks.shape[0], -1).sum(axis=1)
+    return areas
 
 
 def mask_centroids(masks: np.ndarray) -> np.ndarray:
@@ -65,8 +66,8 @@ def mask_bboxes(masks: np.ndarray) -> np.ndarray:
     """(N, 4) int64 boxes (row_min, col_min, row_max, col_max), max exclusive; -1 for an empty mask."""
     masks = _check_masks(masks)
     boxes = np.full((masks.shape[0], 4), -1, dtype=np.int64)
-    any_row = masks.any(axis=2)
-    any_col = masks.any(axis=1)
+    any_row = np.asarray(masks.any(axis=2))
+    any_col = np.asarray(masks.any(axis=1))
     for i in range(masks.shape[0]):
         r = np.flatnonzero(any_row[i])
         c = np.flatnonzero(any_col[i])

@@ -57,7 +57,7 @@ class LabelledScene:
     meta: dict[str, Any]
 
 
-def _need(data: dict, key: str, where: Path) -> Any:
+def _need(data: dict[str, Any], key: str, where: Path) -> Any:
     if key not in data:
         raise PerceptionError(f"{where}: missing {key!r}")
     return data[key]
@@ -126,11 +126,12 @@ def observation_from_scene(scene: LabelledScene, segmenter: Segmenter | None = N
     if len(masks) == 0:
         raise PerceptionError(f"{scene.path}: the segmenter found no object")
     ws = scene.workspace
-    prior_px = tuple(float(v) for v in ws.world_to_pixel(scene.prior_world[None])[0])
+    prior_row, prior_col = ws.world_to_pixel(scene.prior_world[None])[0]
+    prior_px = (float(prior_row), float(prior_col))
     target = matcher.match(fused.heightmap, masks, scene.reference, prior_px)
     h, w = ws.shape
     cells = np.clip(ws.world_to_pixel(scene.correct_next_world), 0, [h - 1, w - 1])
-    correct = sorted({i for r, c in cells for i in np.flatnonzero(masks[:, r, c])})
+    correct = sorted({int(i) for r, c in cells for i in np.flatnonzero(masks[:, r, c])})
     if not correct:
         raise PerceptionError(f"{scene.path}: no labelled point falls on a segmented object")
     obs = Observation(

@@ -44,7 +44,8 @@ def height_jumps(heightmap: np.ndarray) -> np.ndarray:
     themselves), in the image's units: metres for a heightmap or a depth image."""
     padded = np.pad(heightmap, 1, mode="edge")
     centre = padded[1:-1, 1:-1]
-    return np.max([np.abs(centre - padded[:-2, 1:-1]), np.abs(centre - padded[2:, 1:-1]), np.abs(centre - padded[1:-1, :-2]), np.abs(centre - padded[1:-1, 2:])], axis=0)
+    jumps: np.ndarray = np.max([np.abs(centre - padded[:-2, 1:-1]), np.abs(centre - padded[2:, 1:-1]), np.abs(centre - padded[1:-1, :-2]), np.abs(centre - padded[1:-1, 2:])], axis=0)
+    return jumps
 
 
 @dataclass(frozen=True)
@@ -113,7 +114,8 @@ class DepthSegmenter:
         grown = cv2.dilate(np.where(labels > 1, labels, 0).astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int32)
         labels = np.where((labels == -1) & foreground, grown, labels)
         masks = np.stack([(labels == k) & foreground for k in range(2, count + 1)])
-        return masks[masks.sum(axis=(1, 2)) >= max(self.min_area_px, 1)]
+        kept: np.ndarray = masks[masks.sum(axis=(1, 2)) >= max(self.min_area_px, 1)]
+        return kept
 
 
 def mask_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -122,7 +124,8 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     b = np.asarray(b, bool).reshape(len(b), -1).astype(np.float32)
     inter = a @ b.T
     union = a.sum(1)[:, None] + b.sum(1)[None, :] - inter
-    return np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    iou: np.ndarray = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    return iou
 
 
 def mask_precision_recall(predicted: np.ndarray, truth: np.ndarray, iou_threshold: float = 0.5) -> dict[str, float]:

@@ -164,6 +164,8 @@ class ClipSelector:
             return self._normalised(self.network.get_image_features(pixel_values=pixels))
 
     def _colour_views(self, obs: Observation) -> list[np.ndarray]:
+        if obs.color is None:
+            raise ValueError("the clip selector's colour views need an observation with a colour image")
         channels = [object_crops(obs.color[..., ch].astype(np.float32), obs.masks, size=self.window_px, mode="centred", window_px=self.window_px) for ch in range(3)]
         return list(np.stack(channels, axis=-1).clip(0, 255).astype(np.uint8))
 

@@ -84,7 +84,7 @@ class HeuristicSelector:
         d_edge = boundary_distance(centroids, obs.shape)
         t = obs.target_index
         rule = self._direct_rule(obs, d_edge)
-        if rule is not None:
+        if rule is not None and t is not None:  # a direct rule applies only to a visible target
             probs = one_hot(n, t)
             scores = np.full(n, np.inf)
             scores[t] = 0.0

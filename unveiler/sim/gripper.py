@@ -90,7 +90,7 @@ class Gripper:
             self.body, list(self.fingers), pybullet.POSITION_CONTROL, targetPositions=[half, half], forces=[self.finger_force] * 2
         )
 
-    def move_to(self, palm_position, speed: float, abort_on_contact: bool = False, ignore: set[int] = frozenset()) -> set[int]:
+    def move_to(self, palm_position, speed: float, abort_on_contact: bool = False, ignore: frozenset[int] | set[int] = frozenset()) -> set[int]:
         """Move the palm in a straight line at ``speed`` m/s, stepping the world.
 
         Returns the bodies touched on the way (other than ``ignore``); with

@@ -146,9 +146,10 @@ def load_mesh_file(path: Path) -> trimesh.Trimesh:
         element = root.find(".//collision/geometry/mesh")
         if element is None:  # (an Element with no children is falsy, so no `or` here)
             element = root.find(".//visual/geometry/mesh")
-        if element is None or not element.get("filename"):
+        filename = None if element is None else element.get("filename")
+        if element is None or not filename:
             raise ObjectSetError(f"{path}: the URDF names no mesh file")
-        mesh = load_mesh_file(path.parent / element.get("filename").replace("package://", ""))
+        mesh = load_mesh_file(path.parent / filename.replace("package://", ""))
         scale = [float(s) for s in element.get("scale", "1 1 1").split()]
         mesh.apply_scale(scale if len(scale) == 3 else scale[0])
         return mesh
@@ -240,8 +241,9 @@ class ObjectSet:
         for urdf in (f for f in files if f.suffix.lower() == ".urdf"):
             try:
                 for mesh in ET.parse(urdf).getroot().iter("mesh"):
-                    if mesh.get("filename"):
-                        referenced.add((urdf.parent / mesh.get("filename")).resolve())
+                    filename = mesh.get("filename")
+                    if filename:
+                        referenced.add((urdf.parent / filename).resolve())
             except ET.ParseError:
                 pass  # reported when the file loads
         files = [f for f in files if f.resolve() not in referenced]

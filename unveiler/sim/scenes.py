@@ -102,6 +102,13 @@ class PlacedObject:
     position: tuple[float, float, float]
     orientation: tuple[float, float, float, float]
 
+    @classmethod
+    def of(cls, name: str, position: Any, orientation: Any) -> PlacedObject:
+        """From any sequences of 3 and 4 numbers (JSON lists, numpy arrays, pybullet tuples)."""
+        x, y, z = (float(v) for v in position)
+        qx, qy, qz, qw = (float(v) for v in orientation)
+        return cls(str(name), (x, y, z), (qx, qy, qz, qw))
+
 
 @dataclass(frozen=True, eq=False)
 class SceneCase:
@@ -143,7 +150,7 @@ class SceneCase:
         try:
             if data.get("schema") != CASE_SCHEMA:
                 raise SceneError(f"{where}: case schema {data.get('schema')!r} is not {CASE_SCHEMA}")
-            objects = tuple(PlacedObject(o["name"], tuple(map(float, o["position"])), tuple(map(float, o["orientation"]))) for o in data["objects"])
+            objects = tuple(PlacedObject.of(o["name"], o["position"], o["orientation"]) for o in data["objects"])
             target = int(data["target"])
             if not 0 <= target < len(objects):
                 raise SceneError(f"{where}: target {target} is not one of the {len(objects)} objects")
@@ -262,7 +269,7 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
     others = [i for i in range(n) if i != target_i]
     occluders: list[int] = []
     if spec.occlusion == "full":
-        occluders = [cover_i]
+        occluders = [] if cover_i is None else [cover_i]
     elif spec.occlusion == "partial":
         occluders = others[: int(rng.integers(1, min(2, len(others)) + 1))]
     # The packed neighbours go first, so that occluders dropped afterwards rest across the target
@@ -303,13 +310,13 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
     v = visible_fraction(fused.labels, target_body, footprint_px)
     if not occlusion_holds(spec.occlusion, v):
         return f"visible_fraction_{'high' if v > 0.5 else 'low'}"
-    objects = []
+    objects: list[PlacedObject] = []
     target_index = 0
     for body, info in world.objects.items():
         position, orientation = world.pose(body)
         if body == target_body:
             target_index = len(objects)
-        objects.append(PlacedObject(info.model.name, tuple(map(float, position)), tuple(map(float, orientation))))
+        objects.append(PlacedObject.of(info.model.name, position, orientation))
     return SceneCase(tuple(objects), target_index, reference, v)
 
 
