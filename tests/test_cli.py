@@ -8,6 +8,7 @@ import cv2
 import pytest
 
 from unveiler.cli import main
+from unveiler.core.episode_store import EpisodeStore
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
@@ -22,9 +23,16 @@ def test_decide_prints_a_decision(capsys, tmp_path):
 
 
 def test_decide_with_hidden_target_and_options(capsys):
-    assert main(["decide", "--hidden", "--seed", "2", "--selector", "proximity", "--executor", "analytic", "--executor-opt", "variant=sample"]) == 0
+    assert main(["decide", "--hidden", "--seed", "2", "--selector", "proximity", "--executor", "analytic[variant=sample]"]) == 0
     out = capsys.readouterr().out
-    assert "target hidden" in out and "Selector 'proximity'" in out
+    assert "target hidden" in out and "Selector 'proximity'" in out and "Executor 'analytic[variant=sample]'" in out
+
+
+def test_decide_reads_component_options_in_brackets(capsys):
+    assert main(["decide", "--seed", "1", "--selector", "heuristic[temperature=0.25]"]) == 0
+    assert "Selector 'heuristic[temperature=0.25]'" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="not key=value"):
+        main(["decide", "--selector", "heuristic[temperature]"])
 
 
 def test_components_lists_the_registry(capsys):
@@ -52,14 +60,15 @@ def test_demo_runs_simulated_episodes(capsys, tmp_path):
     assert main(["demo", "--episodes", "2", "--max-steps", "4", "--selector", "heuristic", "--executor", "analytic", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "episode 0 [2-6-partial" in out and "| heuristic+analytic | 2-6-full |" in out
-    assert (tmp_path / "episode-0.json").exists() and list((tmp_path / "episode-0").glob("step-*.png"))
+    records = EpisodeStore(tmp_path / "episodes.jsonl.gz").read()
+    assert [r.info["condition"] for r in records] == ["2-6-partial", "2-6-full"] and list((tmp_path / "episode-0").glob("step-*.png"))
 
 
 @pytest.mark.sim
 def test_demo_defaults_to_the_shipped_learned_models(capsys, tmp_path):
     assert main(["demo", "--episodes", "1", "--max-steps", "2", "--out", str(tmp_path)]) == 0
     assert "| sre+fcn | 2-6-partial |" in capsys.readouterr().out
-    record = json.loads((tmp_path / "episode-0.json").read_text())
+    (record,) = (r.to_dict() for r in EpisodeStore(tmp_path / "episodes.jsonl.gz").read())
     assert record["steps"][0]["plan"]["info"]["executor"] == "fcn" and record["steps"][0]["plan"]["info"]["collision_check"]
 
 
@@ -82,15 +91,17 @@ def test_ppo_passes_its_options_and_names_unknown_ones(monkeypatch, tmp_path, ca
 
     seen = []
     monkeypatch.setattr(ppo, "train_ppo", lambda config, out, init=None, command=None: seen.append(config) or {"iteration": [1], "env_steps": [10]})
-    args = ["ppo", "--out", str(tmp_path), "--iterations", "3", "--transition", "physical", "--reward-opt", "step_penalty=-0.1", "--ppo-opt", "gae_lambda=0.8"]
-    assert main(args) == 0
+    args = "ppo --iterations 3 --transition physical --step-penalty -0.1 --gae-lambda 0.8 --episodes 40 --horizon 6 --out".split()
+    assert main([*args, str(tmp_path)]) == 0
     config = seen[0]
     assert (config.iterations, config.transition, config.reward.step_penalty, config.gae_lambda) == (3, "physical", -0.1, 0.8)
+    assert (config.episodes_per_iteration, config.mdp.horizon, config.mdp.n_objects, config.reward.alpha) == (40, 6, (2, 12), 1.0)
     assert "1 iterations, 10 environment steps" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="unknown RewardConfig field.*'gamma_bonus'"):
-        main(["ppo", "--out", str(tmp_path), "--reward-opt", "gamma_bonus=1"])
+    with pytest.raises(SystemExit):
+        main(["ppo", "--out", str(tmp_path), "--gamma-bonus", "1"])
+    assert "unrecognized arguments: --gamma-bonus" in capsys.readouterr().err
     with pytest.raises(SystemExit, match="step_penalty must be negative"):
-        main(["ppo", "--out", str(tmp_path), "--reward-opt", "step_penalty=0.1"])
+        main(["ppo", "--out", str(tmp_path), "--step-penalty", "0.1"])
 
 
 def test_tiny_clip_writes_a_model_the_clip_selector_loads(tmp_path, capsys):

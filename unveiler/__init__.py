@@ -8,6 +8,10 @@ remove it): pi(a | s) = sum_i pi_sel(i | s, t) * pi_exec(a | s, i). Build both b
     decision = policy.act(observation)
 """
 
+# The component packages register the built-in selectors and executors (the heavy ones by name
+# only), so that every built-in name resolves after ``import unveiler``; core names none of them.
+import unveiler.executors  # noqa: F401
+import unveiler.selectors  # noqa: F401
 from unveiler.core import (
     Decision,
     EpisodeRecord,

@@ -4,11 +4,14 @@
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from unveiler.core.geometry import GripperSpec
+from unveiler.core.records import write_bytes_atomic
 from unveiler.core.types import Decision, Observation
 from unveiler.perception.masks import mask_centroids
 
@@ -48,3 +51,12 @@ def decision_overlay(obs: Observation, decision: Decision, scale: int = 6, gripp
             ox, oy = -dy * half * side, dx * half * side
             cv2.line(image, (int(sx + ox), int(sy + oy)), (int(sx + ox + dx * length), int(sy + oy + dy * length)), (255, 120, 0), 1)
     return image
+
+
+def write_overlay(path: str | os.PathLike[str], obs: Observation, decision: Decision, scale: int = 6, gripper: GripperSpec | None = None) -> Path:
+    """Write :func:`decision_overlay` of ``decision`` on ``obs`` as a PNG at ``path`` (atomically,
+    creating the folder); returns the path."""
+    ok, encoded = cv2.imencode(".png", decision_overlay(obs, decision, scale, gripper))
+    if not ok:
+        raise RuntimeError(f"could not encode the overlay PNG for {path}")
+    return write_bytes_atomic(path, encoded.tobytes())

@@ -6,7 +6,7 @@ from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord
 from unveiler.core.types import ExecutionPlan, Outcome, Selection, Timings
 from unveiler.eval.conditions import GRID, Condition
 from unveiler.eval.metrics import summarise, wilson_interval
-from unveiler.eval.tables import markdown_table
+from unveiler.eval.tables import summary_table
 
 
 def episode(outcomes, error=None):
@@ -38,7 +38,7 @@ def test_summary_of_hand_built_episodes():
     assert s.mean_steps == (2 + 4 + 1 + 0) / 4 and s.mean_steps_success == 1.5
     assert s.outcomes == {"grasp_missed": 4, "obstacle_removed": 1, "target_retrieved": 2}
     assert math.isclose(s.mean_decision_ms, 30.0)
-    table = markdown_table([("heuristic+analytic", "2-6-partial", s)])
+    table = summary_table([("heuristic+analytic", "2-6-partial", s)])
     assert "| heuristic+analytic | 2-6-partial | 4 | 50.0 |" in table and "| 1 | miss 4" in table
 
 

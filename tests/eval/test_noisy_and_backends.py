@@ -12,8 +12,10 @@ import pytest
 
 from tests.fakes import observation_from_boxes, square
 from unveiler import make_selector
-from unveiler.cli import shipped_cases
-from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_jobs
+from unveiler.core.episode_store import EpisodeStore
+from unveiler.core.policy_spec import PolicySpec
+from unveiler.eval.cases import shipped_cases
+from unveiler.eval.rollouts import Job, case_files, run_jobs
 
 OBS = observation_from_boxes([square((20, 20)), square((50, 50)), square((70, 70)), square((80, 20))], target=0)
 
@@ -53,17 +55,18 @@ def _eval_command(out, episodes):
 @pytest.mark.sim
 def test_a_killed_evaluation_resumes_losing_nothing(tmp_path):
     process = subprocess.Popen(_eval_command(tmp_path, 4), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    folder = tmp_path / "episodes" / "heuristic+analytic" / "2-6-partial"
+    store = EpisodeStore(tmp_path / "episodes" / "heuristic+analytic.jsonl.gz")
     deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list(folder.glob("*.json"))) < 2 and process.poll() is None:
+    while time.monotonic() < deadline and len(store.read()) < 2 and process.poll() is None:
         time.sleep(0.1)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
-    finished = {p.name: p.read_bytes() for p in folder.glob("*.json")}
-    assert finished and not list(folder.glob(".*.tmp"))  # every record on disk is whole
+    finished = {r.episode_id: r.to_dict() for r in store.read()}
+    assert finished and not list(store.path.parent.glob(".*.tmp"))  # every record in the store is whole
     assert subprocess.run(_eval_command(tmp_path, 4), capture_output=True).returncode == 0
-    assert len(list(folder.glob("*.json"))) == 4
-    assert all((folder / name).read_bytes() == data for name, data in finished.items())  # not re-run
+    records = store.read()
+    assert len(records) == 4 and store.scan().members == 1  # complete, and compacted
+    assert all(r.to_dict() == finished[r.episode_id] for r in records if r.episode_id in finished)  # not re-run
     rows = json.loads((tmp_path / "results.json").read_text())["rows"]
     assert rows[0]["episodes"] == 4
 
@@ -96,9 +99,9 @@ def test_ray_backend_gives_the_local_results(tmp_path):
     pytest.importorskip("ray")
     policy = PolicySpec.parse("heuristic+analytic")
     cases = case_files(shipped_cases() / "6-9-full")[:2]
-    local = run_jobs([Job(policy, c, tmp_path / "local" / c.name, 3) for c in cases], workers=1, progress=False)
-    remote = run_jobs([Job(policy, c, tmp_path / "ray" / c.name, 3) for c in cases], workers=2, progress=False, backend="ray")
+    local = run_jobs([Job(policy, c, tmp_path / "local.jsonl.gz", 3) for c in cases], workers=1, progress=False)
+    remote = run_jobs([Job(policy, c, tmp_path / "ray.jsonl.gz", 3) for c in cases], workers=2, progress=False, backend="ray")
     assert [_comparable(r) for r in local] == [_comparable(r) for r in remote]
-    assert all((tmp_path / "ray" / c.name).exists() for c in cases)
+    assert [_comparable(r) for r in EpisodeStore(tmp_path / "ray.jsonl.gz").read()] == [_comparable(r) for r in remote]  # the driver wrote them
     with pytest.raises(ValueError, match="backend"):
         run_jobs([], backend="dask")

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from tests.fakes import observation_from_boxes, square
-from unveiler.cli import shipped_cases
+from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord
 from unveiler.core.types import ExecutionPlan, Outcome, PushGrasp, Selection, Timings
+from unveiler.eval.cases import shipped_cases
 from unveiler.eval.conditions import Condition
 from unveiler.eval.decomposition import check_bound, estimate_delta
 from unveiler.eval.metrics import Rate, summarise
 from unveiler.eval.protocol import EvalPlan, analyse, noisy_policy, oracle_policy
-from unveiler.eval.rollouts import PolicySpec
 
 OBS = observation_from_boxes([square((20, 20)), square((50, 50)), square((70, 70))], target=0)
 GRASP = PushGrasp((0.0, 0.0), 0.0, 0.05, pixel=(50, 50), rotation_bin=0)
@@ -116,7 +116,9 @@ def test_plan_adds_the_decomposition_runs_once_per_executor():
     labels = [p.label for p in plan.all_policies()]
     assert labels == ["heuristic+analytic", "random+analytic", "sre+fcn", "oracle+analytic", "noisy[base=oracle,rate=0.5,seed=0]+analytic", "oracle+fcn", "noisy[base=oracle,rate=0.5,seed=0]+fcn"]
     jobs = plan.jobs(shipped_cases().parent / "unused")
-    assert len(jobs) == 7 * 2 and jobs[0].output.parts[-3:] == ("heuristic+analytic", "2-6-partial", "case-2000000000.json")
+    assert len(jobs) == 7 * 2 and jobs[0].store.parts[-2:] == ("episodes", "heuristic+analytic.jsonl.gz")
+    assert (jobs[0].case.name, jobs[0].info["condition"]) == ("case-2000000000.json", "2-6-partial")
+    assert len({j.store for j in jobs}) == 7 and len({j.key for j in jobs}) == 14  # one store per policy, every condition in it
     with pytest.raises(ValueError, match="fewer than"):
         EvalPlan(policies, (Condition.parse("2-6-partial"),), 10_000, 15, shipped_cases()).jobs(shipped_cases())
     with pytest.raises(ValueError, match="delta rates"):
@@ -124,6 +126,7 @@ def test_plan_adds_the_decomposition_runs_once_per_executor():
 
 
 def test_report_from_hand_built_records(tmp_path):
+    from unveiler.eval.efficiency import count_parameters
     from unveiler.eval.report import SCHEMA, write_report
 
     policy = PolicySpec.parse("heuristic+analytic")
@@ -136,7 +139,7 @@ def test_report_from_hand_built_records(tmp_path):
     result = analyse(plan, records)
     bound = result.bounds[(policy.label, condition.name)]
     assert bound.delta.value == pytest.approx(0.1) and bound.gap == 0.0 and bound.eps_exec == pytest.approx(0.1)
-    report = write_report(result, tmp_path, "unveiler eval --test", "hand-built records", overlays=False).read_text()
+    report = write_report(result, tmp_path, "unveiler eval --test", "hand-built records", parameters=count_parameters(plan.policies)).read_text()
     for section in ("Table II", "Every metric", "Table III", "bound check", "Delta", "Table I", "## Scenes", "step cap (max steps) 15"):
         assert section in report, section
     data = json.loads((tmp_path / "results.json").read_text())
@@ -150,10 +153,11 @@ def test_rate_of_nothing():
 
 
 def test_eval_names_policies_one_way_only():
-    from unveiler.cli import _eval_policies, build_parser
+    from unveiler.cli import build_parser
+    from unveiler.cli.evaluate import eval_policies
 
     def policies(*argv):
-        return [p.label for p in _eval_policies(build_parser().parse_args(["eval", *argv]))]
+        return [p.label for p in eval_policies(build_parser().parse_args(["eval", *argv]))]
 
     assert policies("--grid", "--selectors", "heuristic", "sre", "--executors", "analytic", "fcn[collision_check=false]") == [
         "heuristic+analytic", "heuristic+fcn[collision_check=false]", "sre+analytic", "sre+fcn[collision_check=false]"]

@@ -1,10 +1,12 @@
 import json
+import os
 
 import pytest
 
-from unveiler.cli import shipped_cases
-from unveiler.core.records import EpisodeRecord
-from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_jobs
+from unveiler.core.episode_store import EpisodeStore
+from unveiler.core.policy_spec import PolicySpec
+from unveiler.eval.cases import shipped_cases
+from unveiler.eval.rollouts import Job, _failed, case_files, load_finished, run_jobs, store_path
 from unveiler.sim.scenes import SceneCase
 
 pytestmark = pytest.mark.sim
@@ -25,30 +27,62 @@ def test_runs_resume_and_keep_faults_local(tmp_path):
     bad_case = tmp_path / "case-999.json"
     bad_case.write_text(json.dumps({"schema": 1, "objects": [], "target": 0}))
     policy = PolicySpec.parse("heuristic+analytic")
-    jobs = [Job(policy, c, tmp_path / "out" / f"{c.stem}.json", max_steps=4) for c in [*cases, bad_case]]
+    store = store_path(tmp_path / "episodes", policy)
+    jobs = [Job(policy, c, store, max_steps=4, info={"condition": "2-6-partial"}) for c in [*cases, bad_case]]
     records = run_jobs(jobs, workers=1, progress=False)
     assert len(records) == 3
     assert records[2].error is not None and "reset" in records[2].error  # the broken case fails alone
     assert all(r.error is None for r in records[:2])
-    # Remove one record: a second run reruns that episode only and gets the same result.
-    first = EpisodeRecord.load(jobs[0].output).to_dict()
-    jobs[0].output.unlink()
-    stamp = jobs[1].output.stat().st_mtime_ns
+    contents = EpisodeStore(store).scan()  # complete: compacted to one member, in job order
+    assert contents.members == 1 and [r.episode_id for r in contents.records] == [j.episode_id for j in jobs]
+    # A run killed while appending the first case's record, after the second's was written: the
+    # store ends in a cut-off member. A rerun (in worker processes) runs the missing episodes only.
+    store.unlink()
+    EpisodeStore(store).append([records[1]])
+    intact = store.read_bytes()
+    EpisodeStore(store).append([records[0]])
+    store.write_bytes(store.read_bytes()[: len(intact) + 40])
     again = run_jobs(jobs, workers=2, progress=False)
-    assert jobs[1].output.stat().st_mtime_ns == stamp
-    rerun = again[0].to_dict()["steps"]
-    assert [(s["outcome"], s["selection"]["index"], s["plan"]["grasp"]) for s in rerun] == [
-        (s["outcome"], s["selection"]["index"], s["plan"]["grasp"]) for s in first["steps"]
+    assert again[1].to_dict() == records[1].to_dict()  # taken from the store, timings and all
+    assert [(s["outcome"], s["selection"]["index"], s["plan"]["grasp"]) for s in again[0].to_dict()["steps"]] == [
+        (s["outcome"], s["selection"]["index"], s["plan"]["grasp"]) for s in records[0].to_dict()["steps"]
     ]  # the same episode replays exactly (timings aside)
+    assert again[0].steps[0].timings != records[0].steps[0].timings  # ... and it was run again
+    contents = EpisodeStore(store).scan()
+    assert contents.members == 1 and contents.dropped_bytes == 0 and len(contents.records) == 3
+    assert [r.to_dict() for r in run_jobs(jobs, progress=False)] == [r.to_dict() for r in again]  # nothing left to run
 
 
-def test_policy_names_carry_component_options():
-    spec = PolicySpec.parse("sre+fcn[collision_check=false,descent_margin=0.01,config=compact]")
-    assert (spec.selector, spec.executor, spec.selector_config) == ("sre", "fcn", {})
-    assert spec.executor_config == {"collision_check": False, "descent_margin": 0.01, "config": "compact"}
-    assert spec.label == "sre+fcn[collision_check=false,config=compact,descent_margin=0.01]"
-    assert PolicySpec.parse(spec.label) == spec
-    assert PolicySpec.parse("random[seed=3]+analytic").selector_config == {"seed": 3}
-    for bad in ("sre+fcn[collision_check]", "sre+fcn[x=1", "sre", "+fcn"):
-        with pytest.raises(ValueError):
-            PolicySpec.parse(bad)
+def test_a_record_counts_only_for_its_own_case_condition_and_cap(tmp_path):
+    policy = PolicySpec.parse("heuristic+analytic")
+    cases = case_files(shipped_cases() / "2-6-partial")[:2]
+    store = store_path(tmp_path, policy)
+    job = Job(policy, cases[0], store, 4, {"condition": "2-6-partial"})
+    assert load_finished(job) is None  # no store yet
+    others = [
+        Job(policy, cases[1], store, 4, {"condition": "2-6-partial"}),  # another case
+        Job(policy, cases[0], store, 6, {"condition": "2-6-partial"}),  # another step cap
+        Job(policy, cases[0], store, 4, {"condition": "2-6-full"}),  # the same file name in another condition
+        Job(PolicySpec.parse("random+analytic"), cases[0], store, 4, {"condition": "2-6-partial"}),  # another policy
+    ]
+    EpisodeStore(store).append([_failed(other, "stand-in") for other in others])
+    assert load_finished(job) is None
+    EpisodeStore(store).append([_failed(job, "stand-in")])
+    assert load_finished(job).episode_id == job.episode_id and load_finished(job).error == "stand-in"
+
+
+class ExitingSelector:
+    """A selector whose process dies when asked to select (a crash in native code, say)."""
+
+    def select(self, obs):
+        os._exit(7)
+
+
+def test_a_job_that_kills_its_worker_costs_that_job_only(tmp_path):
+    cases = case_files(shipped_cases() / "2-6-partial")[:2]
+    good = PolicySpec.parse("heuristic+analytic")
+    dying = PolicySpec.parse(f"{__name__}:ExitingSelector+analytic")
+    jobs = [Job(policy, case, store_path(tmp_path, policy), 2) for policy, case in [(good, cases[0]), (dying, cases[0]), (good, cases[1])]]
+    records = run_jobs(jobs, workers=2, progress=False)
+    assert records[1].error is not None and "died" in records[1].error and "exit code 7" in records[1].error
+    assert records[0].error is None and records[2].error is None and records[0].n_steps >= 1

@@ -4,7 +4,8 @@ from unveiler import FactorisedPolicy, make_executor, make_selector
 from unveiler.core.types import Outcome, Selection
 from unveiler.eval.selection import density_of, markdown, selection_accuracy
 from unveiler.synthetic import observe, random_scene
-from unveiler.training.demonstrations import Demonstration, _pack_step
+from unveiler.training.data import Demonstration
+from unveiler.training.demonstrations import _pack_step
 
 
 class First:

@@ -229,3 +229,22 @@ def test_a_hidden_target_is_seen_as_its_reference_at_the_prior():
     assert seen.shape == obs.shape and seen[r, c] > 0
     assert seen.sum() == pytest.approx(float(obs.target_reference.sum()), rel=0.05)  # the whole reference, unless it leaves the frame
     assert np.array_equal(conditioning_heights(obs, 0, "object"), np.where(obs.masks[0], obs.heightmap, 0.0))
+
+
+def test_building_the_decoder_leaves_torchs_random_state_and_threads_alone(tmp_path):
+    import torch
+
+    from unveiler.executors.fcn import FCNExecutor
+
+    threads = torch.get_num_threads()
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    first = FCNExecutor(config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", seed=5)
+    assert torch.equal(torch.rand(3), expected) and torch.get_num_threads() == threads
+    again = FCNExecutor(config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", seed=5)
+    other = FCNExecutor(config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", seed=6)
+    weights = [next(e.network.parameters()).detach() for e in (first, again, other)]
+    assert torch.equal(weights[0], weights[1]) and not torch.equal(weights[0], weights[2])  # the seed decides
+    with pytest.raises(ValueError, match="unknown decoder option"):
+        FCNExecutor(config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", threads=2)  # threads are the caller's

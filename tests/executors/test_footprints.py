@@ -100,3 +100,30 @@ def test_finger_sweep_hits_count_the_cells_under_the_fingers_path():
         assert hits[r, c] == 0, (r, c)
     at = np.array([(70 - inner - 1) * 144 + 80 - hi, 70 * 144 + 80], dtype=np.int32)
     assert finger_sweep_hits(cells, geometry, np.full(2, inner), np.full(2, outer), at).tolist() == [1, 0]
+
+
+@pytest.mark.parametrize("k, band", [(0, (0, 5)), (3, (60, 64)), (8, (130, 144)), (11, (70, 70))])
+def test_a_band_of_rows_gives_those_rows_of_the_whole_maps_sums(scene, k, band):
+    """The analytic planner tests only the rows that can capture the object: the sums over a
+    band of anchor rows are the whole map's on those rows, with and without ``at``."""
+    from unveiler.executors.footprints import BoxSums
+
+    padded, _ = scene
+    geometry = FingerGeometry.of(SPEC, PIXEL, 0.005)
+    rot_heights = rotate_to_bin(padded, k)
+    whole = CollisionCheck(rot_heights, k, (100, 100), geometry, SPEC, 0.005)
+    part = CollisionCheck(rot_heights, k, (100, 100), geometry, SPEC, 0.005, anchor_rows=band)
+    first, stop = band
+    inner, outer = geometry.finger_rows(0.06)
+    assert np.array_equal(part.descent_hits(inner, outer), whole.descent_hits(inner, outer)[first:stop])
+    assert np.array_equal(part.fingers_inside(inner, outer), whole.fingers_inside(inner, outer)[first:stop])
+    at = np.arange(first * 144, stop * 144)[::7]
+    assert np.array_equal(part.free(inner, outer, at), whole.free(inner, outer, at))
+    occupied = rot_heights > SPEC.grasp_height
+    for rows, cols in [((-inner, inner), geometry.end_cols), ((inner + 1, outer), geometry.swept_cols)]:
+        assert np.array_equal(BoxSums(occupied, geometry.margin, band).box(rows, cols), BoxSums(occupied, geometry.margin).box(rows, cols)[first:stop])
+        assert np.array_equal(BoxSums(occupied, geometry.margin).box(rows, cols, band), BoxSums(occupied, geometry.margin).box(rows, cols)[first:stop])
+    with pytest.raises(ValueError, match="outside the rows"):
+        part.free(inner, outer, np.array([(stop + 1) * 144]))
+    with pytest.raises(ValueError, match="not a range of rows"):
+        BoxSums(occupied, geometry.margin, (10, 5))

@@ -12,7 +12,7 @@ from unveiler.perception.scenes import load_scene, observation_from_scene
 
 @pytest.fixture(scope="module")
 def exported(tmp_path_factory):
-    from unveiler.cli import shipped_cases
+    from unveiler.eval.cases import shipped_cases
     from unveiler.sim.export import export_scenes
 
     cases = sorted((shipped_cases() / "2-6-partial").glob("*.json"))[:2]
@@ -32,7 +32,7 @@ def test_an_exported_scene_goes_through_the_real_camera_path(exported):
 
 @pytest.mark.sim
 def test_exporting_again_keeps_what_is_there(exported):
-    from unveiler.cli import shipped_cases
+    from unveiler.eval.cases import shipped_cases
     from unveiler.sim.export import export_scenes
 
     before = (exported[0] / "depth.png").stat().st_mtime_ns

@@ -3,9 +3,9 @@ import pytest
 import torch
 
 from unveiler import make_selector
-from unveiler.nn.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
+from unveiler.nn.checkpoints import CheckpointError, load_checkpoint, save_checkpoint, verified
 from unveiler.nn.resnet import ResNet18, load_torchvision_weights
-from unveiler.nn.shipping import ship, verified
+from unveiler.nn.shipping import ship
 from unveiler.selectors.sre import SRENetwork, SRESelector, sre_config, sre_inputs
 from unveiler.synthetic import observe, random_scene
 
@@ -141,3 +141,14 @@ def test_a_bare_file_name_loads_a_file_shipped_beside_the_default(tmp_path, monk
     assert meta["stage"] == "other"
     with pytest.raises(CheckpointError, match="no sre weights at sre-missing.safetensors"):
         load_for_inference(SRENetwork(TINY), "sre-missing.safetensors", folder / "sre-default.safetensors", "sre", TINY.to_dict(), False, "train")
+
+
+def test_building_the_selector_leaves_torchs_random_state_and_threads_alone(tmp_path):
+    threads = torch.get_num_threads()
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    first = SRESelector(weights=tmp_path / "none.safetensors", config=TINY, allow_random=True, seed=5)
+    assert torch.equal(torch.rand(3), expected) and torch.get_num_threads() == threads
+    again = SRESelector(weights=tmp_path / "none.safetensors", config=TINY, allow_random=True, seed=5)
+    assert all(torch.equal(a, b) for a, b in zip(first.network.state_dict().values(), again.network.state_dict().values()))

@@ -22,13 +22,15 @@ def test_collect_keeps_successful_attempts_and_resumes(tmp_path):
         assert d.label in d.acceptable  # the oracle teaches from its own acceptable set
         assert d.outcome in ("target_retrieved", "obstacle_removed", "wrong_object_removed")
         assert 0 <= d.grasp_bin < 16 and 0.02 <= d.grasp_aperture <= 0.10
-    # A missing shard is collected again on resume; the others are left alone.
+    # Missing shards are collected again on resume (here by two worker processes, each with its
+    # own simulator); the others are left alone.
     shards = sorted(tmp_path.glob("episode-*.npz"))
     stamp = shards[1].stat().st_mtime_ns
     shards[0].unlink()
-    again = collect(config, tmp_path, workers=1, progress=False)
-    assert again["kept"] == manifest["kept"] and shards[1].stat().st_mtime_ns == stamp
-    assert again["throughput"]["episodes_this_run"] == 1
+    shards[2].unlink()
+    again = collect(config, tmp_path, workers=2, progress=False)
+    assert again["kept"] == manifest["kept"] and shards[1].stat().st_mtime_ns == stamp and again["errors"] == 0
+    assert again["throughput"]["episodes_this_run"] == 2
     assert shard_meta(shards[0])["seed"] == config.seeds()[0]
     assert json.loads((tmp_path / "manifest.json").read_text())["config"]["teacher"] == "oracle"
 

@@ -181,3 +181,23 @@ def test_model_options_reach_the_model_config_and_unknown_ones_are_named(demo_fo
         imitation.model_config_of(imitation.TrainConfig(component="decoder", model_options={"bogus": 1}))
     with pytest.raises(ValueError, match="model_options must be a dict"):
         imitation.TrainConfig(model_options=[("binary_masks", True)])
+
+
+def test_training_runs_on_its_threads_and_seed_and_leaves_torchs_settings_as_they_were(demo_folder, tmp_path, monkeypatch):
+    threads = torch.get_num_threads()
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    config = imitation.TrainConfig(component="sre", epochs=1, batch_size=8, threads=threads + 1)
+    seen = []
+    original = imitation.sre_loss
+
+    def loss(network, batch):
+        seen.append(torch.get_num_threads())
+        return original(network, batch)
+
+    monkeypatch.setitem(imitation.__dict__, "sre_loss", loss)
+    first = imitation.train(config, [demo_folder], tmp_path / "a", progress=False)
+    assert set(seen) == {threads + 1}  # the run's own threads
+    assert torch.get_num_threads() == threads and torch.equal(torch.rand(3), expected)  # the caller's, as they were
+    assert imitation.train(config, [demo_folder], tmp_path / "b", progress=False)["train_loss"] == first["train_loss"]  # the seed decides

@@ -337,7 +337,21 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     return path
 
 
+_PACKAGE_PARENT = Path(__file__).resolve().parents[2]  # the folder holding the unveiler package
+
+
+def portable_path(path: str | os.PathLike[str]) -> str:
+    """``path`` as a file meant to be shared (a committed report, a run's config) should name it:
+    relative to the folder that holds the ``unveiler`` package when it lies there (the shipped
+    ``unveiler/assets/cases``; in a source checkout, any path of the repository), else relative to
+    the working directory when it lies under it, else as given (a path outside both)."""
+    resolved = Path(path).resolve()
+    for root in (_PACKAGE_PARENT, Path.cwd().resolve()):
+        if resolved.is_relative_to(root):
+            return resolved.relative_to(root).as_posix() or "."
+    return str(path)
+
+
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     """:func:`write_bytes_atomic` of UTF-8 text."""
     return write_bytes_atomic(path, text.encode("utf-8"))
-

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import random
 import zlib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
@@ -65,6 +67,28 @@ def seed_everything(seed: int) -> None:
     except ImportError:
         return
     torch.manual_seed(seed)
+
+
+@contextmanager
+def torch_state_kept(threads: int | None = None) -> Iterator[None]:
+    """A block that may seed torch's global random generator (weight initialisation, dropout)
+    and, with ``threads``, runs torch on that many intra-op threads; on leaving it both are as
+    they were. Library code that builds or trains networks runs inside one, so that what it
+    draws depends on its own seed and the process's torch settings stay the caller's."""
+    import torch
+
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    previous = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        if threads is None:
+            yield
+            return
+        torch.set_num_threads(threads)
+        try:
+            yield
+        finally:
+            torch.set_num_threads(previous)
 
 
 def observation_rng(seed: int, obs: "Observation", *extra: int) -> np.random.Generator:

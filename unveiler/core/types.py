@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import enum
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -23,6 +24,8 @@ from unveiler.core.geometry import (
     angle_bin,
     angle_difference,
 )
+
+_T = TypeVar("_T")
 
 
 class ObservationError(ValueError):
@@ -110,6 +113,9 @@ class Observation:
         color: optional (H, W, 3) uint8 colour map aligned with the heightmap.
         pixel_size: metres per heightmap cell.
         bounds: (3, 2) workspace bounds in metres; ``heightmap`` must cover them exactly.
+
+    Values derived from the observation alone that several components need at one decision
+    (perception's rotated heightmap) are computed once and kept with it: :meth:`memo`.
     """
 
     heightmap: np.ndarray
@@ -120,6 +126,9 @@ class Observation:
     color: np.ndarray | None = None
     pixel_size: float = DEFAULT_PIXEL_SIZE
     bounds: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_BOUNDS, dtype=np.float64))
+    # Not part of the value: no argument, not compared, not shown; a copy made with
+    # dataclasses.replace starts with an empty one.
+    _memo: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         heightmap = _as_array(self.heightmap, "heightmap", np.float32)
@@ -202,11 +211,28 @@ class Observation:
         return (
             all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
             and (self.color is None) == (other.color is None)
-            and (self.color is None or np.array_equal(self.color, other.color))
+            and (self.color is None or other.color is None or np.array_equal(self.color, other.color))
             and (self.target_prior_px, self.target_index, self.pixel_size) == (other.target_prior_px, other.target_index, other.pixel_size)
         )
 
-    __hash__ = None  # type: ignore[assignment]  # mutable-looking value type: not hashable
+    __hash__ = None  # type: ignore[assignment]  # a value type holding arrays: not hashable
+
+    def memo(self, key: str, build: Callable[[], _T]) -> _T:
+        """``build()``, computed on the first call with ``key`` and kept with this observation.
+
+        For values derived from the observation alone that several components read at one
+        decision (e.g. ``unveiler.perception.rotation.rotated_scene``): the observation cannot
+        change, so a kept value never goes stale. Keys name their owner, e.g.
+        ``"perception.rotated_scene"``.
+        """
+        if key not in self._memo:
+            self._memo[key] = build()
+        value: _T = self._memo[key]
+        return value
+
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled and copied without the memo: it is a cache, rebuilt where it is needed."""
+        return {**self.__dict__, "_memo": {}}
 
     def check_index(self, index: Any) -> int:
         """``index`` as an int if it names a visible object, else ValueError (for executors)."""
@@ -222,7 +248,8 @@ class Observation:
     @property
     def shape(self) -> tuple[int, int]:
         """Heightmap shape (H, W)."""
-        return tuple(self.heightmap.shape)  # type: ignore[return-value]
+        h, w = self.heightmap.shape
+        return int(h), int(w)
 
     @property
     def target_visible(self) -> bool:
@@ -231,7 +258,8 @@ class Observation:
     @property
     def workspace(self) -> Workspace:
         """The :class:`Workspace` these bounds and pixel size define."""
-        return self._workspace  # type: ignore[attr-defined]
+        workspace: Workspace = self._workspace  # type: ignore[attr-defined]  # set in __post_init__ (frozen)
+        return workspace
 
 
 class SelectionError(ValueError):

@@ -18,6 +18,31 @@ from unveiler.eval.conditions import GRID, Condition
 CASE_SPLITS = ("eval", "val")
 
 
+def shipped_cases() -> Path:
+    """The folder of evaluation case files that ships with the package (``unveiler/assets/cases``,
+    one subfolder per grid condition)."""
+    from importlib import resources
+
+    return Path(str(resources.files("unveiler.assets") / "cases"))
+
+
+def describe_cases(folder: str | os.PathLike[str]) -> str:
+    """How a report names the cases it ran on: the shipped ones by name, others by their folder."""
+    return "the shipped unseen-object cases (unveiler/assets/cases)" if Path(folder) == shipped_cases() else f"the cases in {folder}"
+
+
+def condition_case_files(folder: str | os.PathLike[str], conditions: Sequence[Condition], per_condition: int) -> list[Path]:
+    """The first ``per_condition`` case files (by file name) of each condition's subfolder of
+    ``folder``, condition after condition; a condition without case files is a FileNotFoundError."""
+    files: list[Path] = []
+    for condition in conditions:
+        found = sorted((Path(folder) / condition.name).glob("*.json"))[:per_condition]
+        if not found:
+            raise FileNotFoundError(f"no case files in {Path(folder) / condition.name}")
+        files += found
+    return files
+
+
 def _generate(condition: Condition, seed: int, path: Path, object_set: str) -> tuple[Path, int]:
     from unveiler.sim.scenes import SceneSpec, generate_scene
 

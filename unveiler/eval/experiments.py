@@ -28,13 +28,17 @@ Paths are relative to the directory the command runs in (the repository root).
 
 from __future__ import annotations
 
+import json
 import tomllib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
+from unveiler.core.policy_spec import PolicySpec
 from unveiler.eval.conditions import DENSITIES, GRID, OCCLUSIONS, Condition
 from unveiler.eval.protocol import EvalResult
-from unveiler.eval.rollouts import PolicySpec
+from unveiler.eval.tables import density_label, fmt, markdown_table, pct
 
 TABLES = ("main", "ablation", "efficiency")
 
@@ -135,34 +139,52 @@ def _cell(result: EvalResult, method: Method, condition: Condition) -> tuple[str
     s = result.summaries.get((method.policy.label, condition.name))
     if s is None:
         return "-", "-"
-    return f"{100 * s.completion:.1f}", f"{s.mean_steps:.2f}"
+    return pct(s.completion), fmt(s.mean_steps, 2)
 
 
-def experiment_table(experiment: Experiment, result: EvalResult, efficiency: list[dict] | None = None) -> str:
+def experiment_table(experiment: Experiment, result: EvalResult, efficiency: Sequence[Mapping[str, Any]] | None = None) -> str:
     """The spec's table with display names: Table II (conditions x methods), Table III
-    (methods x density, partial and full) or Table I (parameters, decision time)."""
+    (methods x density, partial and full) or Table I (parameters, decision time; ``efficiency``
+    the rows of :func:`unveiler.eval.efficiency.efficiency_rows`)."""
     methods = experiment.methods
     if experiment.table == "main":
-        lines = ["| objects | occlusion | " + " | ".join(f"{m.name} % | {m.name} steps" for m in methods) + " |", "|---|---|" + "---|---|" * len(methods)]
-        for c in experiment.conditions:
-            cells = [v for m in methods for v in _cell(result, m, c)]
-            lines.append(f"| {c.n_objects[0]}-{c.n_objects[1]} | {c.occlusion} | " + " | ".join(cells) + " |")
+        header = ["objects", "occlusion", *(title for m in methods for title in (f"{m.name} %", f"{m.name} steps"))]
+        rows = [[density_label(c.n_objects), c.occlusion, *(v for m in methods for v in _cell(result, m, c))] for c in experiment.conditions]
     elif experiment.table == "ablation":
-        lines = ["| method | objects | partial % | partial steps | full % | full steps |", "|---|---|---|---|---|---|"]
+        header = ["method", "objects", "partial %", "partial steps", "full %", "full steps"]
         present = {c.name for c in experiment.conditions}
+        rows = []
         for density in DENSITIES:
             for m in methods:
                 cells = [v for o in OCCLUSIONS for v in (_cell(result, m, Condition(density, o)) if Condition(density, o).name in present else ("-", "-"))]
                 if any(v != "-" for v in cells):
-                    lines.append(f"| {m.name} | {density[0]}-{density[1]} | " + " | ".join(cells) + " |")
+                    rows.append([m.name, density_label(density), *cells])
     else:
         by_label = {row["policy"]: row for row in efficiency or []}
-        lines = ["| method | params (M) | median ms / decision | steps timed |", "|---|---|---|---|"]
+        header = ["method", "params (M)", "median ms / decision", "steps timed"]
+        rows = []
         for m in methods:
             row = by_label.get(m.policy.label)
             if row is None:
                 continue
-            params = (row["selector_parameters"] + row["executor_parameters"]) / 1e6
-            lines.append(f"| {m.name} | {params:.2f} | {row['median_decision_ms']:.1f} | {row['steps_timed']} |")
+            selector, executor = row["selector_parameters"], row["executor_parameters"]
+            params = (selector + executor) / 1e6 if selector is not None and executor is not None else None
+            rows.append([m.name, fmt(params, 2), fmt(row["median_decision_ms"]), row["steps_timed"]])
     notes = [f"- **{m.name}**: `{m.policy.label}`" + (f". {m.note}" if m.note else "") for m in methods]
-    return "\n".join(lines) + "\n\n" + "\n".join(notes) + "\n"
+    return markdown_table(header, rows) + "\n" + "\n".join(notes) + "\n"
+
+
+def write_experiment_table(experiment: Experiment, result: EvalResult, out: str | Path, command: str, cases: str, episodes: int, max_steps: int) -> tuple[str, Path]:
+    """Write ``out/table.md``: how it was produced (``command``, the spec, ``cases`` in words,
+    the episodes and step cap) and :func:`experiment_table`, with the efficiency rows of the
+    report's ``out/results.json`` (write the report first). Returns the table and the path."""
+    from unveiler.core.records import write_text_atomic
+
+    out = Path(out)
+    efficiency = json.loads((out / "results.json").read_text())["efficiency"]
+    table = experiment_table(experiment, result, efficiency)
+    header = (
+        f"# {experiment.title}\n\nProduced by `{command}` from `{experiment.source}` on {cases}: {episodes} episodes per "
+        f"condition, step cap {max_steps}, the same cases for every method. Every figure, with intervals: `report.md`.\n\n"
+    )
+    return table, write_text_atomic(out / "table.md", header + table)

@@ -3,9 +3,10 @@
 One evaluation is a list of policies (selector + executor pairs) on the grid's shipped case
 files. With the error decomposition on, it adds for every executor the runs the decomposition
 needs (:mod:`unveiler.eval.decomposition`): the oracle selector in front of it (eps_exec) and
-the noisy oracle at each injection rate (Delta). Every episode is one job writing one record
-under ``out/episodes/<policy>/<condition>/<case>.json``, so a rerun of the same command
-resumes, and a policy evaluated twice on the same cases is run once.
+the noisy oracle at each injection rate (Delta). Every episode is one job whose record is
+appended to its policy's episode store, ``out/episodes/<policy>.jsonl.gz`` (every condition in
+one compressed file), so a rerun of the same command resumes, and a policy evaluated twice on
+the same cases is run once.
 """
 
 from __future__ import annotations
@@ -14,11 +15,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from unveiler.core.options import format_component
+from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord
 from unveiler.eval.conditions import Condition
 from unveiler.eval.decomposition import BoundCheck, DeltaEstimate, check_bound, estimate_delta
 from unveiler.eval.metrics import Summary, summarise
-from unveiler.eval.rollouts import Job, PolicySpec, case_files, run_jobs
+from unveiler.eval.rollouts import Job, case_files, run_jobs, store_path
 
 DEFAULT_DELTA_RATES = (0.25, 0.5)
 
@@ -95,15 +98,17 @@ class EvalPlan:
         return out
 
     def jobs(self, out: Path) -> list[Job]:
+        """Every episode of the plan, policy by policy, condition by condition, in case order;
+        each policy's records go to ``out/episodes/<policy path name>.jsonl.gz``."""
         jobs = []
         for policy in self.all_policies():
+            store = store_path(out / "episodes", policy)
             for condition in self.conditions:
                 files = case_files(self.cases / condition.name)
                 if len(files) < self.episodes:
                     raise ValueError(f"{self.cases / condition.name} has {len(files)} case files, fewer than the {self.episodes} episodes asked for")
                 for case in files[: self.episodes]:
-                    path = out / "episodes" / policy.label / condition.name / f"{case.stem}.json"
-                    jobs.append(Job(policy, case, path, self.max_steps, {"condition": condition.name}))
+                    jobs.append(Job(policy, case, store, self.max_steps, {"condition": condition.name}))
         return jobs
 
 
@@ -129,7 +134,8 @@ class EvalResult:
 
 
 def executor_label(policy: PolicySpec) -> str:
-    return policy.label.split("+", 1)[1]
+    """The executor part of ``policy``'s label (``analytic[variant=sample]``)."""
+    return format_component(policy.executor, policy.executor_config)
 
 
 def analyse(plan: EvalPlan, records: Sequence[EpisodeRecord]) -> EvalResult:

@@ -1,106 +1,148 @@
 """Run policies over scene case files in worker processes, resumably.
 
-Each job is one (policy, case file) pair and writes one episode record JSON (atomically). A
-job whose record already exists is not run again, so an interrupted run resumes where it
-stopped. Every worker process owns one simulator (a ``ClutterEnv``) for its lifetime; a job
-that fails, or a worker that dies, costs that job an error record and nothing else.
+Each job is one (policy, case file) pair; its episode record is appended to the job's episode
+store (:class:`~unveiler.core.episode_store.EpisodeStore`, one compressed append-only file per
+policy, ``out/episodes/<policy>.jsonl.gz`` in an evaluation). A job whose record the store
+already holds is not run again, so an interrupted run resumes where it stopped; a record counts
+for a job only when its episode id, case file, condition and step cap are the job's. Only this
+(the parent) process writes: workers send their records back, and each is on disk before the
+next arrives. A store is compacted to one gzip member once it holds every record its jobs need.
+
+Every worker process owns one simulator (a ``ClutterEnv``) for its lifetime, built in its own
+scope (:class:`~unveiler.core.workers.WorkerPool`); the step cap of each episode is passed to
+``reset``. A job that fails, or a worker that dies, costs that job an error record and nothing else.
 """
 
 from __future__ import annotations
 
-import concurrent.futures as futures
 import os
+from collections import Counter, deque
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from unveiler.core.options import format_component, parse_component
-from unveiler.core.policy import FactorisedPolicy
-from unveiler.core.records import EpisodeRecord, RecordError
-from unveiler.core.registry import make_executor, make_selector
+from unveiler.core.episode_store import STORE_SUFFIX, EpisodeStore
+from unveiler.core.policy_spec import PolicySpec
+from unveiler.core.records import EpisodeRecord
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
+from unveiler.core.workers import WorkerPool
 
-
-PRIVILEGED_SELECTORS = ("oracle", "noisy")
-"""Selectors built with the environment (they read the simulator's ground truth)."""
-
-
-@dataclass(frozen=True)
-class PolicySpec:
-    """A selector + executor pair by registry name (picklable, built inside a worker).
-
-    ``fallback`` is FactorisedPolicy's: try the next most probable object when the executor
-    finds no push-grasp for the chosen one. The privileged selectors (``oracle``, ``noisy``)
-    get the worker's env.
-    """
-
-    selector: str
-    executor: str
-    selector_config: dict[str, Any] = field(default_factory=dict)
-    executor_config: dict[str, Any] = field(default_factory=dict)
-    fallback: bool = True
-
-    @property
-    def label(self) -> str:
-        return f"{format_component(self.selector, self.selector_config)}+{format_component(self.executor, self.executor_config)}"
-
-    @classmethod
-    def parse(cls, text: str, fallback: bool = True) -> "PolicySpec":
-        """``selector+executor``, each optionally with constructor options in brackets:
-        ``heuristic+analytic[variant=sample]``, ``sre+fcn[collision_check=false]``. Values
-        are read as true/false, integers, numbers, else strings."""
-        selector, sep, executor = text.partition("+")
-        if not sep or not selector or not executor:
-            raise ValueError(f"a policy is named selector+executor, e.g. 'heuristic+analytic', got {text!r}")
-        selector, selector_config = parse_component(selector, text)
-        executor, executor_config = parse_component(executor, text)
-        return cls(selector, executor, selector_config, executor_config, fallback=fallback)
-
-    def build(self, env) -> FactorisedPolicy:
-        config = dict(self.selector_config)
-        if self.selector in PRIVILEGED_SELECTORS:
-            config["env"] = env
-        return FactorisedPolicy(make_selector(self.selector, **config), make_executor(self.executor, **self.executor_config), fallback=self.fallback)
+if TYPE_CHECKING:
+    from unveiler.sim.env import ClutterEnv
 
 
 @dataclass(frozen=True)
 class Job:
-    """One episode to run: a policy on a case file, written to ``output``."""
+    """One episode to run: a policy on a case file, its record appended to the episode store
+    file ``store`` (see :func:`store_path`)."""
 
     policy: PolicySpec
     case: Path
-    output: Path
+    store: Path
     max_steps: int = DEFAULT_MAX_STEPS
     info: dict[str, Any] = field(default_factory=dict)
 
+    @property
+    def episode_id(self) -> str:
+        return f"{self.policy.label}/{self.case.stem}"
 
-def play_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
-    """Run one job in this process (one simulator per process) and return its record."""
-    from unveiler.sim.env import process_env
+    @property
+    def key(self) -> tuple[Hashable, ...]:
+        """What a stored record must match to count as this job's (:func:`record_key`)."""
+        return (self.episode_id, self.case.name, self.info.get("condition"), self.max_steps)
 
-    env = process_env()
-    env.max_steps = job.max_steps
+
+def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
+    """The :attr:`Job.key` of the job that produced ``record``: its episode id, case file name,
+    condition and step cap (so neither another case's record nor one run under another cap is
+    taken for a job)."""
+    return (record.episode_id, record.info.get("case"), record.info.get("condition"), record.max_steps)
+
+
+def store_path(folder: str | os.PathLike[str], policy: PolicySpec) -> Path:
+    """The episode store of ``policy`` in ``folder``: ``folder/<policy path name>.jsonl.gz``."""
+    return Path(folder) / f"{policy.path_name}{STORE_SUFFIX}"
+
+
+def _new_env() -> ClutterEnv:
+    from unveiler.sim.env import ClutterEnv
+
+    return ClutterEnv()
+
+
+def play_job(job: Job, env: ClutterEnv, on_step: Callable[..., None] | None = None) -> EpisodeRecord:
+    """Run one job on ``env`` (under the job's step cap) and return its record; writes nothing."""
     policy = job.policy.build(env)
     meta = {"policy": job.policy.label, "fallback": job.policy.fallback, "case": job.case.name, **job.info}
-    record = run_episode(
-        policy, env, job.max_steps, options={"case": job.case}, episode_id=f"{job.policy.label}/{job.case.stem}", info=meta, on_step=on_step
+    return run_episode(
+        policy, env, job.max_steps, options={"case": job.case, "max_steps": job.max_steps}, episode_id=job.episode_id, info=meta, on_step=on_step
     )
-    return record
 
 
-def run_job(job: Job, on_step: Callable | None = None) -> EpisodeRecord:
-    """Run one job in this process and save its record."""
-    record = play_job(job, on_step)
-    record.save(job.output)
+def run_job(job: Job, on_step: Callable[..., None] | None = None, *, env: ClutterEnv | None = None) -> EpisodeRecord:
+    """Run one job in this process and append its record to ``job.store``. ``env``: the
+    simulator to run it on (one is made, and closed afterwards, when None)."""
+    own = env is None
+    env = _new_env() if env is None else env
+    try:
+        record = play_job(job, env, on_step)
+    finally:
+        if own:
+            env.close()
+    EpisodeStore(job.store).append([record])
     return record
 
 
 def _failed(job: Job, error: str) -> EpisodeRecord:
-    record = EpisodeRecord(f"{job.policy.label}/{job.case.stem}", None, job.max_steps, (), error=error, info={"policy": job.policy.label, "case": job.case.name, **job.info})
-    record.save(job.output)
-    return record
+    """The record of a job that produced none (an exception outside the episode, a dead worker)."""
+    info = {"policy": job.policy.label, "fallback": job.policy.fallback, "case": job.case.name, **job.info}
+    return EpisodeRecord(job.episode_id, None, job.max_steps, (), error=error, info=info)
+
+
+def load_finished(job: Job) -> EpisodeRecord | None:
+    """The job's record when its store holds one (the last appended, if several match)."""
+    return EpisodeStore(job.store).index(record_key).get(job.key)
+
+
+class _RunStores:
+    """The episode stores of a run: what they hold already, and the parent's writes to them.
+
+    ``finished`` maps a job key to its stored record. A store whose jobs all have records is
+    compacted (one gzip member, the records in job order) when it has more than one member.
+    """
+
+    def __init__(self, jobs: Sequence[Job], progress: bool) -> None:
+        self.stores = {path: EpisodeStore(path) for path in dict.fromkeys(j.store for j in jobs)}
+        self.position = {j.key: i for i, j in reversed(list(enumerate(jobs)))}
+        self.finished: dict[Hashable, EpisodeRecord] = {}
+        members: dict[Path, int] = {}
+        for path, store in self.stores.items():
+            contents = store.scan()
+            if contents.dropped_bytes and progress:
+                tqdm.write(f"{path}: {contents.dropped_bytes} bytes of an interrupted write are dropped (their episodes run again)")
+            members[path] = contents.members
+            by_key = {record_key(r): r for r in contents.records}
+            self.finished.update({j.key: by_key[j.key] for j in jobs if j.store == path and j.key in by_key})
+        self.remaining = Counter(jobs[i].store for i in self.position.values() if jobs[i].key not in self.finished)
+        for path, store in self.stores.items():
+            if self.remaining[path] == 0 and members[path] > 1:
+                self._compact(store)
+
+    def add(self, job: Job, record: EpisodeRecord) -> None:
+        """Append ``record`` to its job's store (on disk when this returns)."""
+        store = self.stores[job.store]
+        store.append([record])
+        self.finished[job.key] = record
+        self.remaining[job.store] -= 1
+        if self.remaining[job.store] == 0:
+            self._compact(store)
+
+    def _compact(self, store: EpisodeStore) -> None:
+        last = len(self.position)
+        store.compact(order=lambda r: self.position.get(record_key(r), last))
 
 
 def _one_thread_per_worker() -> None:
@@ -111,40 +153,29 @@ def _one_thread_per_worker() -> None:
     torch.set_num_threads(1)
 
 
-def _run_isolated(job: Job) -> EpisodeRecord:
-    """Run one job alone in a fresh worker, so a job that kills its process is identified."""
-    with futures.ProcessPoolExecutor(max_workers=1) as pool:
-        try:
-            return pool.submit(run_job, job).result()
-        except futures.process.BrokenProcessPool:
-            return _failed(job, "the worker process died during this episode")
-        except Exception as exc:  # noqa: BLE001
-            return _failed(job, f"{type(exc).__name__}: {exc}")
-
-
-def load_finished(job: Job) -> EpisodeRecord | None:
-    """The job's record when a previous run finished it (an unreadable file counts as not run)."""
-    if not job.output.exists():
-        return None
-    try:
-        return EpisodeRecord.load(job.output)
-    except RecordError:
-        return None
+def _play_in_worker(env: ClutterEnv, job: Job) -> EpisodeRecord:
+    return play_job(job, env)
 
 
 BACKENDS = ("local", "ray")
 
 
-def _ray_task(job: Job) -> EpisodeRecord:
-    _one_thread_per_worker()
-    return play_job(job)
+class _RayEpisodes:
+    """A Ray actor: one simulator for its lifetime, playing the jobs it is given."""
+
+    def __init__(self) -> None:
+        _one_thread_per_worker()
+        self.env = _new_env()
+
+    def play(self, job: Job) -> EpisodeRecord:
+        return play_job(job, self.env)
 
 
-def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], records: list, workers: int, bar) -> None:
-    """Each job a Ray task (one CPU each); the driver writes the records, so the workers need
-    the package and the case files but not the output folder. Joins a running Ray instance
-    (``ray.init(address=...)`` before calling, or RAY_ADDRESS), else starts a local one with
-    ``workers`` CPUs and stops it afterwards."""
+def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: Callable[[int, EpisodeRecord], None]) -> None:
+    """Each worker a Ray actor (one CPU each) owning a simulator, given one job at a time; the
+    driver writes the records, so the workers need the package and the case files but not the
+    output folder. Joins a running Ray instance (``ray.init(address=...)`` before calling, or
+    RAY_ADDRESS), else starts a local one with ``workers`` CPUs and stops it afterwards."""
     try:
         import ray
     except ImportError as exc:
@@ -153,58 +184,66 @@ def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], records: list, workers
     if started:
         ray.init(num_cpus=max(1, workers), include_dashboard=False, log_to_driver=False)
     try:
-        task = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
-        pending = {task.remote(jobs[i]): i for i in todo}
+        actor_class = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(_RayEpisodes)
+        queue = deque(todo)
+        pending: dict[Any, tuple[int, Any]] = {}
+
+        def hand_out(actor: Any) -> None:
+            if queue:
+                i = queue.popleft()
+                pending[actor.play.remote(jobs[i])] = (i, actor)
+
+        for _ in range(min(max(1, workers), len(todo))):
+            hand_out(actor_class.remote())
         while pending:
             (ref,), _ = ray.wait(list(pending), num_returns=1)
-            i = pending.pop(ref)
+            i, actor = pending.pop(ref)
             try:
-                records[i] = ray.get(ref)
-                records[i].save(jobs[i].output)
-            except Exception as exc:  # noqa: BLE001 - a failed task or a dead worker costs its job only
-                records[i] = _failed(jobs[i], f"{type(exc).__name__}: {exc}")
-            bar.update()
+                record = ray.get(ref)
+            except ray.exceptions.RayActorError as exc:  # the actor's process died: a fresh one takes its place
+                record, actor = _failed(jobs[i], f"the worker process died while running this episode ({type(exc).__name__})"), actor_class.remote()
+            except Exception as exc:  # noqa: BLE001 - a failed task costs its job only
+                cause = getattr(exc, "cause", None) or exc
+                record = _failed(jobs[i], f"{type(cause).__name__}: {cause}")
+            finish(i, record)
+            hand_out(actor)
     finally:
         if started:
             ray.shutdown()
 
 
 def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backend: str = "local") -> list[EpisodeRecord]:
-    """Run every job not already finished; returns the records in job order.
+    """Run every job its store does not hold a record for; returns the records in job order
+    (a job listed twice is run once).
 
-    ``backend``: ``"local"`` (this process, or a pool of ``workers`` processes) or ``"ray"``
-    (Ray tasks; the extra ``unveiler[ray]``)."""
+    ``workers``: processes (1: this process); ``backend``: ``"local"`` (this process, or a pool
+    of ``workers`` processes) or ``"ray"`` (Ray actors; the extra ``unveiler[ray]``). Each record
+    is appended to its store as soon as it is back, so an interrupt loses no finished episode."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    records: list[EpisodeRecord | None] = [load_finished(j) for j in jobs]
-    todo = [i for i, r in enumerate(records) if r is None]
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", disable=not progress, unit="ep")
-    if backend == "ray":
-        _run_on_ray(jobs, todo, records, workers, bar)
-    elif workers <= 1:
-        for i in todo:
-            try:
-                records[i] = run_job(jobs[i])
-            except Exception as exc:  # noqa: BLE001 - one failed job must not stop the rest
-                records[i] = _failed(jobs[i], f"{type(exc).__name__}: {exc}")
-            bar.update()
-    else:
-        with futures.ProcessPoolExecutor(max_workers=workers, initializer=_one_thread_per_worker) as pool:
-            pending = {pool.submit(run_job, jobs[i]): i for i in todo}
-            for future in futures.as_completed(pending):
-                i = pending[future]
-                try:
-                    records[i] = future.result()
-                except futures.process.BrokenProcessPool:
-                    continue  # a worker died: its unfinished jobs are rerun one by one below
-                except Exception as exc:  # noqa: BLE001
-                    records[i] = _failed(jobs[i], f"{type(exc).__name__}: {exc}")
-                bar.update()
-        for i in (i for i in todo if records[i] is None):
-            records[i] = _run_isolated(jobs[i])
-            bar.update()
-    bar.close()
-    return [r for r in records if r is not None]
+    stores = _RunStores(jobs, progress)
+    todo = [i for i in sorted(set(stores.position.values())) if jobs[i].key not in stores.finished]
+    bar = tqdm(total=len(stores.position), initial=len(stores.position) - len(todo), desc="episodes", disable=not progress, unit="ep")
+
+    def finish(i: int, record: EpisodeRecord) -> None:
+        stores.add(jobs[i], record)
+        bar.update()
+
+    try:
+        if backend == "ray":
+            _run_on_ray(jobs, todo, workers, finish)
+        else:
+            from unveiler.sim.env import ClutterEnv
+
+            processes = workers if workers > 1 else 0
+            initializer = _one_thread_per_worker if processes else None
+            with WorkerPool(ClutterEnv, processes, initializer=initializer, teardown=ClutterEnv.close) as pool:
+                for result in pool.results(_play_in_worker, [jobs[i] for i in todo]):
+                    i = todo[result.index]
+                    finish(i, result.value if result.value is not None else _failed(jobs[i], str(result.error)))
+    finally:
+        bar.close()
+    return [stores.finished[job.key] for job in jobs if job.key in stores.finished]
 
 
 def case_files(folder: str | os.PathLike[str]) -> list[Path]:

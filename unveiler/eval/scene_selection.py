@@ -4,11 +4,14 @@ pick counts as correct when it is one of the labelled next removals."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any, Sequence
 
 from unveiler.core.protocols import Selector, reset_component
+from unveiler.core.records import write_text_atomic
 from unveiler.eval.metrics import wilson_interval
+from unveiler.eval.tables import markdown_table, pct, pct_interval
 from unveiler.perception.camera import PerceptionError
 from unveiler.perception.scenes import load_scene, observation_from_scene
 
@@ -51,12 +54,30 @@ def selection_on_scenes(selectors: dict[str, Selector], folders: Sequence[Path])
 
 
 def markdown(summary: dict[str, Any]) -> str:
+    """The table of :func:`selection_on_scenes`'s summary: per selector and density bin,
+    accuracy % (95% Wilson interval) and the number of scenes."""
     bins = sorted({b for r in summary["results"].values() for b in r}, key=lambda b: int(b.split("-")[0].rstrip("+")))
-    lines = ["| selector | " + " | ".join(f"{b} objects: % (95% CI), scenes" for b in bins) + " |", "|---|" + "---|" * len(bins)]
+    rows = []
     for name, per_bin in summary["results"].items():
-        cells = []
+        cells = [name]
         for b in bins:
             r = per_bin.get(b)
-            cells.append(f"{100 * r['accuracy']:.1f} ({100 * r['ci'][0]:.1f}-{100 * r['ci'][1]:.1f}), {r['scenes']}" if r else "-")
-        lines.append(f"| {name} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+            cells.append(f"{pct(r['accuracy'])} ({pct_interval(r['ci'])}), {r['scenes']}" if r else "-")
+        rows.append(cells)
+    return markdown_table(["selector", *(f"{b} objects: % (95% CI), scenes" for b in bins)], rows)
+
+
+def write_scene_selection_report(out: str | Path, summary: dict[str, Any], scenes: str | Path, command: str) -> Path:
+    """Write ``selection.md`` (how the scenes under ``scenes`` were scored and the
+    :func:`markdown` table) and ``selection.json`` (the command and ``summary``, the result of
+    :func:`selection_on_scenes`) under ``out``; returns the markdown file's path."""
+    out = Path(out)
+    note = (
+        f"# Selection accuracy on labelled RGB-D scenes (layout of the paper's Table IV)\n\nProduced by `{command}`: "
+        f"{summary['scenes']} scenes under `{scenes}`, {summary['usable']} usable (the rest: no object segmented or no label on a mask; "
+        "reasons in selection.json). Each scene goes through the real-camera path: depth to heightmap, `DepthSegmenter`, `TargetMatcher`; "
+        "a pick is correct when its mask holds a labelled next removal. Rows by the number of segmented objects.\n\n"
+    )
+    write_text_atomic(out / "selection.md", note + markdown(summary))
+    write_text_atomic(out / "selection.json", json.dumps({"command": command, **summary}, indent=1))
+    return out / "selection.md"

@@ -3,13 +3,17 @@ the simulator's cameras give the heightmap, its segmentation the true visible ma
 
 from __future__ import annotations
 
+import json
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from unveiler.core.records import write_text_atomic
 from unveiler.eval.conditions import Condition
-from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall
+from unveiler.eval.tables import fmt, markdown_table, pct
+from unveiler.perception.segmentation import DepthSegmenter, Segmenter, mask_iou, mask_precision_recall
 from unveiler.perception.target_matching import TargetMatcher
 
 
@@ -60,13 +64,34 @@ def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequenc
 
 
 def markdown(results: dict[str, dict[str, Any]]) -> str:
-    lines = [
-        "| condition | scenes | true masks | predicted | matched | precision | recall | mean IoU of matches | target matched (true masks) | target matched (segmented) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+    """The table of :func:`segmentation_accuracy`'s results, one row per condition."""
+    header = [
+        "condition", "scenes", "true masks", "predicted", "matched", "precision", "recall", "mean IoU of matches",
+        "target matched (true masks)", "target matched (segmented)",
     ]
-    for name, r in results.items():
-        lines.append(
-            f"| {name} | {r['scenes']} | {r['true_masks']} | {r['predicted_masks']} | {r['matched']} | {r['precision']:.3f} | {r['recall']:.3f} "
-            f"| {r['mean_iou_of_matches']:.3f} | {100 * r['target_matching_true_masks']:.1f} % | {100 * r['target_matching_segmented']:.1f} % |"
-        )
-    return "\n".join(lines) + "\n"
+    rows = [
+        [
+            name, r["scenes"], r["true_masks"], r["predicted_masks"], r["matched"], fmt(r["precision"], 3), fmt(r["recall"], 3), fmt(r["mean_iou_of_matches"], 3),
+            f"{pct(r['target_matching_true_masks'])} %", f"{pct(r['target_matching_segmented'])} %",
+        ]
+        for name, r in results.items()
+    ]
+    return markdown_table(header, rows)
+
+
+def write_segmentation_report(out: str | Path, segmenter: DepthSegmenter, results: dict[str, dict[str, Any]], iou_threshold: float, command: str) -> Path:
+    """Write ``segmentation.md`` (what was measured, how, and the :func:`markdown` table) and
+    ``segmentation.json`` (the command, the segmenter's settings and ``results``) under ``out``;
+    returns the markdown file's path."""
+    out = Path(out)
+    settings = asdict(segmenter)
+    text = (
+        f"# Segmentation without learned weights\n\nProduced by `{command}`: `DepthSegmenter` {settings} on the heightmap of each case's first "
+        "observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks; a predicted mask counts when its "
+        f"one-to-one (Hungarian) match reaches IoU {iou_threshold}. Target matched: the share of scenes where `TargetMatcher` (defaults) names the "
+        "target's mask (on the segmented masks: one overlapping the true target's by that IoU), or none while it is hidden.\n\n"
+        f"{markdown(results)}"
+    )
+    write_text_atomic(out / "segmentation.md", text)
+    write_text_atomic(out / "segmentation.json", json.dumps({"command": command, "segmenter": settings, "iou_threshold": iou_threshold, "results": results}, indent=1))
+    return out / "segmentation.md"

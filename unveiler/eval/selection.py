@@ -8,13 +8,15 @@ scene's occlusion level and the visible object count N, grouped as in the paper'
 
 from __future__ import annotations
 
+import json
 from collections import defaultdict
 from pathlib import Path
 from typing import Mapping, Sequence
 
 from unveiler.core.protocols import Selector
-from unveiler.training.demonstrations import Demonstration, load_demonstrations, shard_meta
-from unveiler.training.imitation import as_observation, split_by_scene
+from unveiler.core.records import write_text_atomic
+from unveiler.eval.tables import markdown_table, pct
+from unveiler.training.data import Demonstration, as_observation, load_demonstrations, shard_meta, split_by_scene
 
 DENSITY_BINS = ((1, 5), (6, 8), (9, 20))
 
@@ -62,15 +64,30 @@ def selection_accuracy(selectors: Mapping[str, Selector], demos: Sequence[Demons
 
 
 def markdown(results: Mapping[str, Mapping[str, Mapping[str, float]]]) -> str:
+    """The table of :func:`selection_accuracy`'s results: one row per group, each selector's
+    top-1 agreement % with the teacher and with the oracle."""
     names = list(results)
     groups = sorted({g for r in results.values() for g in r}, key=lambda g: (g != "all", g))
-    header = "| group | n | " + " | ".join(f"{n} vs teacher | {n} vs oracle" for n in names) + " |"
-    lines = [header, "|" + "---|" * (2 + 2 * len(names))]
+    rows = []
     for g in groups:
-        first = results[names[0]].get(g, {})
-        cells = []
+        cells: list[object] = [g, results[names[0]].get(g, {}).get("n", 0)]
         for n in names:
             r = results[n].get(g, {})
-            cells += [f"{100 * r.get('top1_teacher', float('nan')):.1f}", f"{100 * r.get('top1_oracle', float('nan')):.1f}"]
-        lines.append(f"| {g} | {first.get('n', 0)} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+            cells += [pct(r.get("top1_teacher")), pct(r.get("top1_oracle"))]
+        rows.append(cells)
+    return markdown_table(["group", "n", *(title for n in names for title in (f"{n} vs teacher", f"{n} vs oracle"))], rows)
+
+
+def write_selection_report(out: str | Path, results: Mapping[str, Mapping[str, Mapping[str, float]]], demonstrations: int, command: str) -> Path:
+    """Write ``selection.md`` (what was measured on how many held-out ``demonstrations`` and the
+    :func:`markdown` table) and ``selection.json`` (the command and ``results``) under ``out``;
+    returns the markdown file's path."""
+    out = Path(out)
+    write_text_atomic(
+        out / "selection.md",
+        f"# Held-out selection accuracy (%)\n\nProduced by `{command}`: {demonstrations} held-out demonstrations (validation scenes of the imitation "
+        "split), top-1 agreement with the teacher's label and with the oracle's acceptable set, by visible objects / occlusion level.\n\n"
+        f"{markdown(results)}",
+    )
+    write_text_atomic(out / "selection.json", json.dumps({"command": command, "results": results}, indent=1))
+    return out / "selection.md"

@@ -58,11 +58,7 @@ from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.executors.footprints import BoxSums, CollisionCheck, FingerGeometry
 from unveiler.executors.memory import TriedStarts
 from unveiler.perception.masks import mask_contours
-from unveiler.perception.rotation import (
-    pad_for_rotation,
-    rotate_to_bin,
-    unrotate_score_maps,
-)
+from unveiler.perception.rotation import rotate_from_bin, rotated_scene, to_bin_frame
 
 VARIANTS = ("clearance", "sample")
 
@@ -177,8 +173,8 @@ class AnalyticExecutor:
             return ExecutionPlan.no_valid_action(
                 f"object {index} is no taller than the grasp height {g.grasp_height} m", variant="clearance"
             )
-        heights, padding = pad_for_rotation(obs.heightmap)
-        object_mask, _ = pad_for_rotation(mask)
+        scene = rotated_scene(obs)
+        padding = scene.padding
         geometry = FingerGeometry.of(g, s, self.descent_margin)
         finger_px, margin = geometry.finger_px, geometry.margin
         end_cols, swept_cols = geometry.end_cols, geometry.swept_cols
@@ -187,12 +183,10 @@ class AnalyticExecutor:
         apertures = np.full(N_ROTATIONS, np.nan)
         reasons: dict[str, int] = {}
         for k in range(N_ROTATIONS):
-            rot_heights = rotate_to_bin(heights, k)
-            rot_object = rotate_to_bin(object_mask, k)
+            rot_heights = scene.nearest[k]
+            rot_object = to_bin_frame(mask, k)
             occupied = rot_heights > g.grasp_height
-            collisions = CollisionCheck(rot_heights, k, obs.shape, geometry, g, self.descent_margin)
             graspable = occupied & rot_object
-            others = occupied & ~rot_object
             rows = np.flatnonzero(graspable.any(axis=1))
             if rows.size == 0:  # the object vanished under nearest-neighbour rotation (one-pixel sliver)
                 reasons["object_lost_in_rotation"] = reasons.get("object_lost_in_rotation", 0) + 1
@@ -204,43 +198,48 @@ class AnalyticExecutor:
                 continue
             aperture = max(aperture, g.aperture_min)
             inner, outer = geometry.finger_rows(aperture)  # rows |d| <= inner lie strictly between the fingers
-            # Rows r for which every object row lies within r - inner .. r + inner.
-            row_ok = np.zeros(padding.size, dtype=bool)
-            row_ok[max(0, rows[-1] - inner) : rows[0] + inner + 1] = True
+            # Only starts on rows r for which every object row lies within r - inner .. r + inner
+            # can be feasible: every test below covers that band of rows alone (the sums of the
+            # whole map's test on those rows, a few rows' work instead of P).
+            first, stop = max(0, rows[-1] - inner), min(padding.size, rows[0] + inner + 1)
+            if stop <= first:
+                reasons["cannot_capture"] = reasons.get("cannot_capture", 0) + 1
+                continue
+            band = (first, stop)
+            collisions = CollisionCheck(rot_heights, k, obs.shape, geometry, g, self.descent_margin, anchor_rows=band)
+            others = occupied & ~rot_object
 
             finger_rows = ((-outer, -(inner + 1)), (inner + 1, outer))
-            occupied_sums = BoxSums(occupied, margin)
             descent_hits = collisions.descent_hits(inner, outer)
             on_table = collisions.fingers_inside(inner, outer)
+            occupied_sums = BoxSums(occupied, margin, band)
             plough = sum(occupied_sums.box(fr, swept_cols) for fr in finger_rows)
-            capture = BoxSums(graspable, margin).box((-inner, inner), end_cols)
-            intruders = BoxSums(others, margin).box((-inner, inner), end_cols)
+            capture = BoxSums(graspable, margin, band).box((-inner, inner), end_cols)
+            intruders = BoxSums(others, margin, band).box((-inner, inner), end_cols)
 
-            feasible = (
-                row_ok[:, None]
-                & (descent_hits == 0)
-                & on_table
-                & (capture > 0)
-                & (intruders <= self.intruder_tolerance_px)
-            )
+            feasible = (descent_hits == 0) & on_table & (capture > 0) & (intruders <= self.intruder_tolerance_px)
             if not feasible.any():
-                reason = _first_blocking(row_ok[:, None] & (capture > 0), descent_hits == 0, intruders <= self.intruder_tolerance_px, on_table)
+                reason = _first_blocking(capture > 0, descent_hits == 0, intruders <= self.intruder_tolerance_px, on_table)
                 reasons[reason] = reasons.get(reason, 0) + 1
                 continue
             best_capture = min(int(graspable.sum()), (2 * inner + 1) * finger_px)
             swept_area = 2 * (outer - inner) * (swept_cols[1] - swept_cols[0] + 1)
             score = (capture / best_capture) * (1.0 - plough / swept_area) * (1.0 - intruders / (2 * inner + 1) / finger_px)
-            logits[k] = np.where(feasible, np.maximum(score, 1e-6) / self.temperature, -np.inf)
+            logits[k, first:stop] = np.where(feasible, np.maximum(score, 1e-6) / self.temperature, -np.inf)
             apertures[k] = aperture
 
-        score_maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
+        # Turned back to the heightmap frame (nearest neighbour, as unrotate_score_maps): a bin
+        # without a feasible start stays -inf everywhere, so only the others are turned.
+        score_maps = np.full((N_ROTATIONS, *obs.shape), -np.inf, dtype=np.float32)
+        for feasible_bin in np.flatnonzero(~np.isnan(apertures)).tolist():
+            score_maps[feasible_bin] = padding.crop(rotate_from_bin(logits[feasible_bin], feasible_bin, "nearest", -np.inf))
         # The aperture belongs to the bin: with it, every finite map entry is a complete action.
         info: dict[str, Any] = {"variant": "clearance", "infeasible_bins": reasons, "bin_apertures": [None if np.isnan(a) else float(a) for a in apertures]}
         if self.tried is not None:
             score_maps, info["tried_starts"] = self.tried.veto(obs, score_maps)
         if not np.isfinite(score_maps).any():
             return ExecutionPlan.no_valid_action("no feasible push-grasp in any rotation (that was not tried on this scene)", score_maps=score_maps, **info)
-        k, r, c = np.unravel_index(int(np.argmax(score_maps)), score_maps.shape)
+        k, r, c = (int(i) for i in np.unravel_index(int(np.argmax(score_maps)), score_maps.shape))
         x, y = obs.workspace.pixel_to_world((r, c))
         grasp = PushGrasp((x, y), bin_angle(int(k)), float(apertures[k]), pixel=(int(r), int(c)), rotation_bin=int(k))
         info["score"] = float(score_maps[k, r, c]) * self.temperature

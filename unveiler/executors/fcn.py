@@ -56,12 +56,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
+from unveiler.core.registry import register_executor
+from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.executors.footprints import CollisionCheck, FingerGeometry, finger_sweep_hits
+from unveiler.executors.footprints import FingerGeometry, collision_check, finger_sweep_hits
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.perception import normalise_heightmap, paste_reference
-from unveiler.perception.rotation import pad_for_rotation, rotate_from_bin, rotate_to_bin, unrotate_score_maps
+from unveiler.perception.rotation import RotatedScene, pad_for_rotation, rotate_from_bin, rotate_to_bin, rotated_scene, to_bin_frame, unrotate_score_maps
 
 KIND = "fcn"
 UPSAMPLE_MODES = ("bicubic", "bilinear")
@@ -201,7 +203,7 @@ class FCNNetwork(nn.Module):
         fused = self.fuse(torch.cat([scene_deep, object_deep], dim=1))
         fused = F.interpolate(fused, size=scene_shallow.shape[-2:], mode="bilinear", align_corners=False)
         refined = self.refine(torch.cat([fused, scene_shallow, object_shallow], dim=1))
-        out = upsample(self.out(refined), tuple(size), self.config.upsample)
+        out = upsample(self.out(refined), (int(size[0]), int(size[1])), self.config.upsample)
         return out[:, 0], torch.sigmoid(out[:, 1])
 
 
@@ -256,19 +258,21 @@ def conditioning_heights(obs: Observation, index: int, condition: str) -> np.nda
 
 
 def rotated_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, torch.Tensor, Any]:
-    """Scene and conditioning inputs (len(bins), 1, P, P) in each bin's frame, and the padding."""
-    heights = normalise_heightmap(obs.heightmap, config.max_height)
-    scene, padding = pad_for_rotation(heights)
+    """Scene and conditioning inputs (len(bins), 1, P, P) in each bin's frame, and the padding.
+    The scene's come from the observation's :func:`~unveiler.perception.rotation.rotated_scene`
+    (rotated once per observation); the conditioning heights depend on the object."""
+    scene = rotated_scene(obs)
     obj, _ = pad_for_rotation(normalise_heightmap(conditioning_heights(obs, index, config.condition), config.max_height))
-    scenes = np.stack([rotate_to_bin(scene, k, "linear") for k in bins])[:, None]
+    scenes = np.stack([scene.normalised(k, config.max_height) for k in bins])[:, None]
     objects = np.stack([rotate_to_bin(obj, k, "linear") for k in bins])[:, None]
-    return torch.from_numpy(scenes), torch.from_numpy(objects), padding
+    return torch.from_numpy(scenes), torch.from_numpy(objects), scene.padding
 
 
 def default_weights() -> Path:
     return Path(str(resources.files("unveiler.assets") / "weights" / "fcn-compact.safetensors"))
 
 
+@register_executor("fcn")
 class FCNExecutor:
     """The Action Decoder as an Executor: all 16 rotations in one batched pass.
 
@@ -276,8 +280,9 @@ class FCNExecutor:
         weights: a checkpoint path; None loads the shipped compact weights.
         config: ``"compact"``, ``"paper"`` or an :class:`FCNConfig`.
         gripper: aperture limits the aperture map is squashed into.
-        threads: torch intra-op threads (None leaves torch's setting).
         allow_random: build an untrained network when there are no weights.
+        seed: seeds the untrained network's initialisation (torch's global random state is
+            left as it was; torch's threads are the caller's, ``torch.set_num_threads``).
         collision_check: veto starts whose fingers or palm would collide (module docstring).
         descent_margin: the collision check's clearance in metres (the analytic planner's).
         avoid_repeats: veto starts already tried on an unchanged scene this episode
@@ -304,7 +309,6 @@ class FCNExecutor:
         weights: str | os.PathLike[str] | None = None,
         config: str | FCNConfig = "compact",
         gripper: GripperSpec | None = None,
-        threads: int | None = None,
         allow_random: bool = False,
         seed: int = 0,
         collision_check: bool = True,
@@ -329,10 +333,9 @@ class FCNExecutor:
         self.target_guard_margin = float(target_guard_margin)
         self.descent_margin = float(descent_margin)
         self.tried = TriedStarts() if avoid_repeats else None
-        if threads is not None:
-            torch.set_num_threads(int(threads))
-        torch.manual_seed(seed)
-        self.network = FCNNetwork(self.config)
+        with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
+            torch.manual_seed(seed)
+            self.network = FCNNetwork(self.config)
         self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS)
 
     def reset(self) -> None:
@@ -342,6 +345,7 @@ class FCNExecutor:
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
         index = obs.check_index(index)
+        scene = rotated_scene(obs)
         scenes, objects, padding = rotated_inputs(obs, index, self.config)
         with torch.inference_mode():
             logits, aperture = self.network(scenes, objects)
@@ -350,7 +354,7 @@ class FCNExecutor:
         widths = (g.aperture_min + aperture.numpy() * (g.aperture_max - g.aperture_min)).astype(np.float32)
         info: dict[str, Any] = {"executor": "fcn", "config": self.config.name, "collision_check": self.collision_check}
         if self.collision_check:
-            free = self._collision_free(obs, widths)
+            free = self._collision_free(scene, widths, obs.pixel_size)
             info["vetoed_fraction"] = float(1.0 - free.mean())
             logits = np.where(free, logits, -np.inf)
         if self.edge_margin > 0:
@@ -373,7 +377,7 @@ class FCNExecutor:
             maps, info["tried_starts"] = self.tried.veto(obs, maps)
         if not np.isfinite(maps).any():
             return ExecutionPlan.no_valid_action("every start of the decoder's map collides or was tried on this scene", score_maps=maps, **info)
-        k, r, c = np.unravel_index(int(np.argmax(maps)), maps.shape)
+        k, r, c = (int(i) for i in np.unravel_index(int(np.argmax(maps)), maps.shape))
         # Only the chosen bin's aperture map is needed: turn that one back.
         aperture_map = padding.crop(rotate_from_bin(widths[k], int(k), "nearest", g.aperture_min))
         x, y = obs.workspace.pixel_to_world((r, c))
@@ -386,37 +390,45 @@ class FCNExecutor:
         """(16, P, P) bool in each bin's frame: a finger would pass over ``cells`` ((H, W)
         bool) during the push from that start, at the aperture ``widths`` predicts there."""
         geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
-        padded, _ = pad_for_rotation(cells)
 
-        def sweeps(k: int, inner: np.ndarray, outer: np.ndarray, at: np.ndarray) -> np.ndarray:
-            return finger_sweep_hits(rotate_to_bin(padded, k), geometry, inner, outer, at) > 0
+        def sweeps(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
+            return finger_sweep_hits(to_bin_frame(cells, k), geometry, *geometry.finger_rows(apertures), at) > 0
 
-        return _test_starts_in_view(cells.shape, widths, geometry, sweeps)
+        return _test_starts_in_view(cells.shape, widths, sweeps)
 
-    def _collision_free(self, obs: Observation, widths: np.ndarray) -> np.ndarray:
+    def _collision_free(self, scene: RotatedScene, widths: np.ndarray, pixel_size: float) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: the start is free for the aperture ``widths``
         (metres, same shape) the network predicts there."""
-        g = self.gripper
-        geometry = FingerGeometry.of(g, obs.pixel_size, self.descent_margin)
-        heights, _ = pad_for_rotation(obs.heightmap)
 
-        def free(k: int, inner: np.ndarray, outer: np.ndarray, at: np.ndarray) -> np.ndarray:
-            return CollisionCheck(rotate_to_bin(heights, k), k, obs.shape, geometry, g, self.descent_margin).free(inner, outer, at)
+        def free(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
+            return collision_free(scene, k, apertures, self.gripper, pixel_size, self.descent_margin, at)
 
-        return _test_starts_in_view(obs.shape, widths, geometry, free)
+        return _test_starts_in_view(scene.shape, widths, free)
 
 
-def _test_starts_in_view(shape: tuple[int, int], widths: np.ndarray, geometry: FingerGeometry, test: Any) -> np.ndarray:
-    """(16, P, P) bool in each bin's frame: ``test(k, inner, outer, at)`` at the starts of bin k
+def collision_free(
+    scene: RotatedScene, rotation_bin: int, aperture: float | np.ndarray, gripper: GripperSpec, pixel_size: float, descent_margin: float, at: np.ndarray | None = None
+) -> np.ndarray:
+    """The decoder's collision filter in bin ``rotation_bin``'s frame: whether the fingers, at
+    ``aperture`` metres (one for every start, or one per start of ``at``), and the palm descend
+    free and the fingers stay on the workspace (:class:`~unveiler.executors.footprints.CollisionCheck`
+    with a ``descent_margin`` metres clearance). (P, P) bool, or one per start of ``at`` (flat
+    pixel indices). Training masks its cross-entropy with it (``TrainConfig.collision_mask``)."""
+    geometry = FingerGeometry.of(gripper, pixel_size, descent_margin)
+    inner, outer = geometry.finger_rows(aperture)
+    return collision_check(scene, rotation_bin, geometry, gripper, descent_margin).free(inner, outer, at)
+
+
+def _test_starts_in_view(shape: tuple[int, int], widths: np.ndarray, test: Any) -> np.ndarray:
+    """(16, P, P) bool in each bin's frame: ``test(k, apertures, at)`` at the starts of bin k
     that turn back into a heightmap of ``shape`` (flat indices ``at``; every other start can
-    never become an action, so it is not tested and stays False), with each start's finger rows
-    at the aperture ``widths`` ((16, P, P) metres) gives there."""
+    never become an action, so it is not tested and stays False), with each start's aperture
+    (metres) from ``widths`` ((16, P, P))."""
     used = _starts_in_view(shape)
     result = np.zeros(widths.shape, dtype=bool)
     flat_result, flat_widths = result.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
     for k in range(N_ROTATIONS):
-        inner, outer = geometry.finger_rows(flat_widths[k].take(used[k]))
-        flat_result[k, used[k]] = test(k, inner, outer, used[k])
+        flat_result[k, used[k]] = test(k, flat_widths[k].take(used[k]), used[k])
     return result
 
 def bins_toward_near_edges(mask: np.ndarray, pixel_size: float, margin: float) -> np.ndarray:

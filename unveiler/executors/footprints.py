@@ -23,7 +23,21 @@ import cv2
 import numpy as np
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec
-from unveiler.perception.rotation import pad_for_rotation, rotate_to_bin
+from unveiler.perception.rotation import RotatedScene, to_bin_frame
+
+
+def _padded_rows(binary: np.ndarray, margin: int, anchor_rows: tuple[int, int] | None) -> tuple[np.ndarray, int, int]:
+    """The rows of a (P, P) binary map that boxes within ``margin`` of the anchors on rows
+    first .. stop - 1 (``anchor_rows``, all rows by default) reach, as uint8 with ``margin``
+    zeros around: rows first - margin .. stop + margin - 1 of the map, zero outside it. Returns
+    that image and (first, stop)."""
+    p, m = binary.shape[0], margin
+    first, stop = (0, p) if anchor_rows is None else anchor_rows
+    if not 0 <= first <= stop <= p:
+        raise ValueError(f"anchor_rows {anchor_rows} are not a range of rows of a {p}-row map")
+    top, bottom = max(0, first - m), min(p, stop + m)
+    padded = cv2.copyMakeBorder(binary[top:bottom].astype(np.uint8), top - (first - m), stop + m - bottom, m, m, cv2.BORDER_CONSTANT, value=0)
+    return padded, first, stop
 
 
 class BoxSums:
@@ -31,21 +45,28 @@ class BoxSums:
 
     ``box(rows, cols)`` gives, for each anchor (r, c), the sum over rows r+rows[0]..r+rows[1]
     and columns c+cols[0]..c+cols[1] (inclusive), zeros outside the map. Offsets must lie
-    within ``margin``.
+    within ``margin``. ``anchor_rows`` (first, stop) limits the anchors to rows first .. stop - 1
+    (all rows by default), here for the integral image (it covers only the rows their boxes
+    reach) and in ``box`` (a range inside the constructed one): ``box`` then gives
+    (stop - first, P), the same sums as those rows of the whole map's.
     """
 
-    def __init__(self, binary: np.ndarray, margin: int) -> None:
-        self.size, self.margin = binary.shape[0], margin
-        padded = cv2.copyMakeBorder(binary.astype(np.uint8), margin, margin, margin, margin, cv2.BORDER_CONSTANT, value=0)
+    def __init__(self, binary: np.ndarray, margin: int, anchor_rows: tuple[int, int] | None = None) -> None:
+        padded, first, stop = _padded_rows(binary, margin, anchor_rows)
         self.integral = cv2.integral(padded, sdepth=cv2.CV_32S)
+        self.size, self.margin, self.rows = binary.shape[0], margin, (first, stop)
 
-    def box(self, rows: tuple[int, int], cols: tuple[int, int]) -> np.ndarray:
+    def box(self, rows: tuple[int, int], cols: tuple[int, int], anchor_rows: tuple[int, int] | None = None) -> np.ndarray:
         p, m, ii = self.size, self.margin, self.integral
         if min(rows[0], cols[0]) < -m or max(rows[1], cols[1]) > m:
             raise ValueError(f"box offsets rows={rows} cols={cols} exceed the margin {m}")
-        r0, r1 = m + rows[0], m + rows[1] + 1
+        first, stop = self.rows if anchor_rows is None else anchor_rows
+        if not self.rows[0] <= first <= stop <= self.rows[1]:
+            raise ValueError(f"anchor_rows {anchor_rows} lie outside the rows {self.rows} these sums cover")
+        r0, r1 = m + rows[0] + first - self.rows[0], m + rows[1] + 1 + first - self.rows[0]
         c0, c1 = m + cols[0], m + cols[1] + 1
-        return ii[r1 : r1 + p, c1 : c1 + p] - ii[r0 : r0 + p, c1 : c1 + p] - ii[r1 : r1 + p, c0 : c0 + p] + ii[r0 : r0 + p, c0 : c0 + p]
+        n = stop - first
+        return ii[r1 : r1 + n, c1 : c1 + p] - ii[r0 : r0 + n, c1 : c1 + p] - ii[r1 : r1 + n, c0 : c0 + p] + ii[r0 : r0 + n, c0 : c0 + p]
 
 
 @dataclass(frozen=True)
@@ -101,33 +122,44 @@ class FingerGeometry:
         return inner, outer
 
 
+@functools.lru_cache(maxsize=32)
+def _anchor_grid(rows: int, size: int, margin: int) -> np.ndarray:
+    """(rows, P) int32, read-only: the flat index of (row + margin, column) in a map P wide,
+    for the anchors of ``rows`` rows below ``margin`` rows of padding."""
+    grid = ((np.arange(rows)[:, None] + margin) * size + np.arange(size)[None, :]).astype(np.int32)
+    grid.flags.writeable = False
+    return grid
+
+
 class _RowWindowSums:
     """Sums of a (P, P) binary map over rows r+a .. r+b and a fixed column window around each
     anchor (r, c), where a and b may differ per anchor (a finger's rows depend on the aperture
     predicted there): a column-window sum per row, cumulated down the rows, read with one
-    flat gather per row bound. Offsets must lie within ``margin``."""
+    flat gather per row bound. Offsets must lie within ``margin``. ``anchor_rows`` (first,
+    stop) keeps only the anchors of those rows, as in :class:`BoxSums`."""
 
-    def __init__(self, binary: np.ndarray, cols: tuple[int, int], margin: int) -> None:
+    def __init__(self, binary: np.ndarray, cols: tuple[int, int], margin: int, anchor_rows: tuple[int, int] | None = None) -> None:
         p, m = binary.shape[0], margin
-        padded = cv2.copyMakeBorder(binary.astype(np.uint8), m, m, m, m, cv2.BORDER_CONSTANT, value=0)
+        padded, first, stop = _padded_rows(binary, m, anchor_rows)
         # The integral image already cumulates down the rows: differencing two of its columns
         # gives the column-window sums cumulated down, for every anchor column at once.
         integral = cv2.integral(padded, sdepth=cv2.CV_32S)
         down = np.ascontiguousarray(integral[:, m + cols[1] + 1 : m + cols[1] + 1 + p] - integral[:, m + cols[0] : m + cols[0] + p])
         down.flags.writeable = False
         self._down = down.ravel()
-        # Flat index of (anchor row + m, anchor column): a row offset d adds d * P.
-        self._anchors = ((np.arange(p)[:, None] + m) * p + np.arange(p)[None, :]).astype(np.int32)
-        self.size, self.margin = p, m
+        # Flat index of (anchor row - first + m, anchor column): a row offset d adds d * P.
+        self._anchors = _anchor_grid(stop - first, p, m)
+        self.size, self.margin, self._offset = p, m, np.int32((m - first) * p)
 
     def anchors(self, at: np.ndarray | None) -> np.ndarray:
-        """Flat anchors of every start ((P, P)) or of the starts ``at`` (flat pixel indices)."""
-        return self._anchors if at is None else at + np.int32(self.margin * self.size)
+        """Flat anchors of every start ((stop - first, P)) or of the starts ``at`` (flat pixel
+        indices of the map, on the anchor rows)."""
+        return self._anchors if at is None else at + self._offset
 
     def rows(self, first: np.ndarray | int, last: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
         """Sums over rows r+first .. r+last (inclusive), offsets per anchor or shared (the
-        caller keeps them within the margin: see :meth:`CollisionCheck.free`); (P, P), or one
-        per start of ``at``."""
+        caller keeps them within the margin: see :meth:`CollisionCheck.free`); (P, P) (the
+        anchor rows), or one per start of ``at``."""
         p, anchors = self.size, self.anchors(at)
         return self._down.take(anchors + (last + 1) * p) - self._down.take(anchors + first * p)
 
@@ -156,7 +188,7 @@ class _WorkspaceRows:
             raise AssertionError("the rotated workspace is not row-convex; the two-read finger test does not apply")
         full.flags.writeable = False
         self._full = full.ravel()
-        self._anchors = ((np.arange(p)[:, None] + m) * p + np.arange(p)[None, :]).astype(np.int32)
+        self._anchors = _anchor_grid(p, p, m)
         self.size, self.margin = p, m
 
     def fingers_inside(self, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
@@ -169,8 +201,8 @@ class _WorkspaceRows:
 def _workspace_rows(shape: tuple[int, int], geometry: FingerGeometry) -> tuple[_WorkspaceRows, ...]:
     """Per rotation bin, the finger-on-workspace test (it depends only on the heightmap's
     shape and the footprint: cached)."""
-    inside, _ = pad_for_rotation(np.ones(shape, dtype=bool))
-    return tuple(_WorkspaceRows(rotate_to_bin(inside, k), geometry) for k in range(N_ROTATIONS))
+    inside = np.ones(shape, dtype=bool)
+    return tuple(_WorkspaceRows(to_bin_frame(inside, k), geometry) for k in range(N_ROTATIONS))
 
 
 class CollisionCheck:
@@ -189,43 +221,78 @@ class CollisionCheck:
         geometry: the footprint.
         gripper: heights that count as contact (grasp height, finger length).
         descent_margin: metres of clearance wanted below and around the fingers.
+        anchor_rows: (first, stop): only the starts on rows first .. stop - 1 are tested (the
+            analytic planner's band of rows that can capture the object): the sums cover just
+            the rows those starts reach, results without ``at`` are (stop - first, P), and
+            ``at`` must lie on those rows.
     """
 
-    def __init__(self, rot_heights: np.ndarray, rotation_bin: int, shape: tuple[int, int], geometry: FingerGeometry, gripper: GripperSpec, descent_margin: float) -> None:
+    def __init__(
+        self,
+        rot_heights: np.ndarray,
+        rotation_bin: int,
+        shape: tuple[int, int],
+        geometry: FingerGeometry,
+        gripper: GripperSpec,
+        descent_margin: float,
+        anchor_rows: tuple[int, int] | None = None,
+    ) -> None:
         g, m = geometry, geometry.margin
+        p = rot_heights.shape[0]
         self.geometry = geometry
+        self._workspace = _workspace_rows(tuple(shape), geometry)[rotation_bin]
+        if self._workspace.size != p:
+            raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
         # Grown outward and along the push only: toward the object, the planner's side margin
         # keeps the fingers clear of it.
-        self._near = _RowWindowSums(rot_heights > gripper.grasp_height - descent_margin, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), m)
+        self._near = _RowWindowSums(rot_heights > gripper.grasp_height - descent_margin, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), m, anchor_rows)
         under_palm = rot_heights > gripper.grasp_height + gripper.finger_length
-        self._palm_hits = BoxSums(under_palm, m).box((-g.palm_rows, g.palm_rows), (-g.palm_cols, g.palm_cols)) if under_palm.any() else None
-        self._workspace = _workspace_rows(tuple(shape), geometry)[rotation_bin]
-        if self._workspace.size != rot_heights.shape[0]:
-            raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
+        palm = (-g.palm_rows, g.palm_rows), (-g.palm_cols, g.palm_cols)
+        self._palm_hits = BoxSums(under_palm, m, anchor_rows).box(*palm) if under_palm.any() else None
+        first, stop = (0, p) if anchor_rows is None else anchor_rows
+        # Flat pixel indices of every start the sums cover (the workspace test reads them).
+        self._starts = None if anchor_rows is None else np.arange(first * p, stop * p)
+        self._first, self._stop, self._size = first, stop, p
 
     def _check_rows(self, inner: np.ndarray | int, outer: np.ndarray | int) -> None:
         low, high = int(np.min(inner)), int(np.max(outer)) + self.geometry.grow + 1
         if low < 0 or high > self.geometry.margin:
             raise ValueError(f"finger rows inner={low}..outer={high - 1} are outside 0..{self.geometry.margin - 1}: an aperture beyond the gripper's limits?")
 
+    def _check_starts(self, at: np.ndarray | None) -> None:
+        if at is not None and self._starts is not None and at.size and not (self._first * self._size <= int(at.min()) and int(at.max()) < self._stop * self._size):
+            raise ValueError(f"starts at {int(at.min())}..{int(at.max())} lie outside the rows {self._first}..{self._stop - 1} this check covers")
+
     def descent_hits(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
         """Cells the grown finger footprints and the palm would land on (int, (P, P) or per
         start of ``at``)."""
         self._check_rows(inner, outer)
+        self._check_starts(at)
         grow = self.geometry.grow
         hits = self._near.rows(-outer - grow, -inner - 1, at) + self._near.rows(inner + 1, outer + grow, at)
         if self._palm_hits is not None:
-            hits = hits + (self._palm_hits if at is None else self._palm_hits.ravel().take(at))
+            hits = hits + (self._palm_hits if at is None else self._palm_hits.ravel().take(at - self._first * self._size))
         return hits
 
     def fingers_inside(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
         """Whether both fingers lie inside the workspace at the start and the end."""
         self._check_rows(inner, outer)
+        self._check_starts(at)
+        if at is None and self._starts is not None:
+            return self._workspace.fingers_inside(outer, self._starts).reshape(self._stop - self._first, self._size)
         return self._workspace.fingers_inside(outer, at)
 
     def free(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
         """No descent contact, and the fingers stay on the workspace."""
         return (self.descent_hits(inner, outer, at) == 0) & self.fingers_inside(inner, outer, at)
+
+
+def collision_check(scene: RotatedScene, rotation_bin: int, geometry: FingerGeometry, gripper: GripperSpec, descent_margin: float) -> CollisionCheck:
+    """The :class:`CollisionCheck` of bin ``rotation_bin`` of ``scene``'s heights for one
+    footprint, built once and kept with the scene (it depends on the heights alone): every plan
+    on an observation, the decoder's collision filter and training share it."""
+    key = ("footprints.collision_check", int(rotation_bin), geometry, gripper, float(descent_margin))
+    return scene.memo(key, lambda: CollisionCheck(scene.nearest[rotation_bin], rotation_bin, scene.shape, geometry, gripper, descent_margin))
 
 
 def finger_sweep_hits(rot_cells: np.ndarray, geometry: FingerGeometry, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:

@@ -2,7 +2,9 @@
 
 A checkpoint is one ``.safetensors`` file whose metadata holds ``kind`` (which component),
 ``config`` (its configuration as JSON) and optional provenance. Loading checks the kind and the
-configuration against the model and names what does not match; a damaged file says so.
+configuration against the model and names what does not match; a damaged file says so. A file
+listed in the ``manifest.json`` of its folder (the shipped weights, :mod:`unveiler.nn.shipping`
+writes it) is checked against its SHA-256 there before it is loaded (:func:`verified`).
 """
 
 from __future__ import annotations
@@ -80,6 +82,24 @@ def sha256(path: str | os.PathLike[str]) -> str:
     return digest.hexdigest()
 
 
+MANIFEST = "manifest.json"
+"""The file beside shipped checkpoints that lists each with its size, SHA-256 and metadata."""
+
+
+def verified(path: Path) -> Path:
+    """``path`` after checking it against the manifest of its folder (when it is listed there)."""
+    manifest_path = path.parent / MANIFEST
+    if not manifest_path.exists():
+        return path
+    entry = json.loads(manifest_path.read_text()).get("files", {}).get(path.name)
+    if entry is None:
+        return path
+    actual = sha256(path)
+    if actual != entry["sha256"]:
+        raise CheckpointError(f"{path} does not match its SHA-256 in {manifest_path} (damaged or replaced): {actual[:16]}... != {entry['sha256'][:16]}...")
+    return path
+
+
 def load_for_inference(
     network: torch.nn.Module,
     weights: str | os.PathLike[str] | None,
@@ -96,8 +116,6 @@ def load_for_inference(
     batch statistics). Without a file, ``allow_random`` keeps the random initialisation;
     otherwise CheckpointError says how to make the weights. ``legacy`` as in
     :func:`load_checkpoint`."""
-    from unveiler.nn.shipping import verified
-
     path = Path(weights) if weights is not None else default
     if weights is not None and not path.is_file() and path.name == str(weights) and (default.parent / path.name).is_file():
         path = default.parent / path.name

@@ -2,8 +2,8 @@
 
 ``unveiler/assets/weights/manifest.json`` lists every shipped file with its size, SHA-256 and
 the metadata stored in it (configuration, training command, data, seed). Loading a shipped
-file through :func:`verified` recomputes the hash first, so a truncated or altered file is
-refused with a message that names it.
+file (:func:`unveiler.nn.checkpoints.verified`, called by every load for inference) recomputes
+the hash first, so a truncated or altered file is refused with a message that names it.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from unveiler.core.records import write_text_atomic
-from unveiler.nn.checkpoints import CheckpointError, read_metadata, sha256
+from unveiler.nn.checkpoints import MANIFEST, CheckpointError, read_metadata, sha256
 
 SIZE_LIMIT = 25_000_000
 """Bytes all shipped weights may take together."""
@@ -30,8 +30,8 @@ def ship(paths: Sequence[Path], dest: str | os.PathLike[str] | None = None) -> d
     """Copy checkpoints into ``dest`` (default: the package's weights folder) and rewrite the manifest."""
     folder = Path(dest) if dest is not None else weights_folder()
     folder.mkdir(parents=True, exist_ok=True)
-    manifest_path = folder / "manifest.json"
-    manifest = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"schema": 1, "files": {}}
+    manifest_path = folder / MANIFEST
+    manifest: dict[str, Any] = json.loads(manifest_path.read_text()) if manifest_path.exists() else {"schema": 1, "files": {}}
     for path in paths:
         metadata = read_metadata(path)
         target = folder / path.name
@@ -43,16 +43,3 @@ def ship(paths: Sequence[Path], dest: str | os.PathLike[str] | None = None) -> d
     write_text_atomic(manifest_path, json.dumps(manifest, indent=1))
     return manifest
 
-
-def verified(path: Path) -> Path:
-    """``path`` after checking it against the manifest of its folder (when it is listed there)."""
-    manifest_path = path.parent / "manifest.json"
-    if not manifest_path.exists():
-        return path
-    entry = json.loads(manifest_path.read_text()).get("files", {}).get(path.name)
-    if entry is None:
-        return path
-    actual = sha256(path)
-    if actual != entry["sha256"]:
-        raise CheckpointError(f"{path} does not match its SHA-256 in {manifest_path} (damaged or replaced): {actual[:16]}... != {entry['sha256'][:16]}...")
-    return path

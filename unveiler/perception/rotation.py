@@ -9,18 +9,30 @@ content by -theta_k brings theta_k onto +x.
 
 We use OpenCV's warpAffine rather than writing resampling by hand: it is fast on a CPU and
 rotates about the exact array centre, so multiples of 90 degrees are exact permutations.
+
+:class:`RotatedScene` holds one observation's heightmap padded and turned to every bin, built
+once per observation (:func:`rotated_scene` keeps it with the observation) and shared by the
+analytic planner, the decoder, the collision check and training.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import cv2
 import numpy as np
 
 from unveiler.core.geometry import N_ROTATIONS, bin_angle
 from unveiler.perception.camera import PerceptionError
+from unveiler.perception.heightmap import normalise_heightmap
+
+if TYPE_CHECKING:
+    from unveiler.core.types import Observation
+
+_T = TypeVar("_T")
 
 _INTERPOLATION = {"nearest": cv2.INTER_NEAREST, "linear": cv2.INTER_LINEAR}
 
@@ -114,3 +126,80 @@ def unrotate_score_maps(maps: np.ndarray, interpolation: str = "nearest", fill: 
     if maps.ndim != 3 or maps.shape[0] != N_ROTATIONS:
         raise PerceptionError(f"score maps must have shape ({N_ROTATIONS}, P, P), got {maps.shape}")
     return np.stack([rotate_from_bin(maps[k], k, interpolation, fill) for k in range(N_ROTATIONS)])
+
+
+def to_bin_frame(image: np.ndarray, rotation_bin: int, fill: float = 0.0) -> np.ndarray:
+    """An (H, W) map (heights, a mask) padded with ``fill`` and turned to bin ``rotation_bin``'s
+    frame, nearest neighbour: (P, P), ``rotate_to_bin(pad_for_rotation(image, fill=fill)[0],
+    rotation_bin, "nearest", fill)``."""
+    padded, _ = pad_for_rotation(image, fill=fill)
+    return rotate_to_bin(padded, rotation_bin, "nearest", fill)
+
+
+# -- one observation's heightmap in every bin's frame --------------------------------------------
+
+
+class RotatedScene:
+    """A heightmap padded for rotation and turned to the frame of every rotation bin, each
+    rotation computed once and kept: what the analytic planner, the decoder, the collision
+    check and training read. Get an observation's with :func:`rotated_scene`.
+
+    Args:
+        heightmap: (H, W) heights in metres (copied as float32, read-only).
+
+    Attributes:
+        shape: (H, W).
+        padding: where the heightmap sits in the (P, P) square.
+        padded: (P, P) float32 metres, the heightmap padded with 0 (the table).
+    """
+
+    def __init__(self, heightmap: np.ndarray) -> None:
+        heightmap = np.asarray(heightmap, dtype=np.float32)
+        if heightmap.ndim != 2:
+            raise PerceptionError(f"RotatedScene needs an (H, W) heightmap, got shape {heightmap.shape}")
+        padded, self.padding = pad_for_rotation(heightmap)
+        padded.flags.writeable = False
+        self.padded = padded
+        self.shape: tuple[int, int] = (int(heightmap.shape[0]), int(heightmap.shape[1]))
+        self._nearest: np.ndarray | None = None
+        self._linear: dict[tuple[float, int], np.ndarray] = {}
+        self._memo: dict[Hashable, Any] = {}
+
+    @property
+    def nearest(self) -> np.ndarray:
+        """(16, P, P) float32 metres, read-only: the heights in every bin's frame, nearest
+        neighbour (``rotate_to_bin(padded, k)``), the heights the geometry tests read."""
+        if self._nearest is None:
+            nearest = rotate_all_bins(self.padded)
+            nearest.flags.writeable = False
+            self._nearest = nearest
+        return self._nearest
+
+    def normalised(self, rotation_bin: int, max_height: float) -> np.ndarray:
+        """(P, P) float32 in [0, 1], read-only: the heights scaled by ``max_height`` metres
+        (:func:`~unveiler.perception.heightmap.normalise_heightmap`) in bin ``rotation_bin``'s
+        frame, linear interpolation (``rotate_to_bin(..., "linear")``): the decoder's scene input.
+        Each bin is computed on first use (training asks for a few)."""
+        key = (float(max_height), int(rotation_bin))
+        if key not in self._linear:
+            scaled = self.memo(("normalised", key[0]), lambda: normalise_heightmap(self.padded, key[0]))
+            rotated = rotate_to_bin(scaled, key[1], "linear")
+            rotated.flags.writeable = False
+            self._linear[key] = rotated
+        return self._linear[key]
+
+    def memo(self, key: Hashable, build: Callable[[], _T]) -> _T:
+        """``build()``, computed the first time ``key`` is asked for and kept with the scene: for
+        structures that depend on the heights alone (e.g. a bin's collision sums for one gripper
+        footprint), so that every plan on this observation shares them."""
+        if key not in self._memo:
+            self._memo[key] = build()
+        value: _T = self._memo[key]
+        return value
+
+
+def rotated_scene(obs: Observation) -> RotatedScene:
+    """The observation's :class:`RotatedScene`, built on the first call and kept with the
+    observation (:meth:`~unveiler.core.types.Observation.memo`): every plan, the collision check
+    and training on one observation rotate its heightmap once."""
+    return obs.memo("perception.rotated_scene", lambda: RotatedScene(obs.heightmap))

@@ -40,6 +40,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from unveiler.core.registry import register_selector
+from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation, Selection
 from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.nn.resnet import ResNet18
@@ -211,26 +213,27 @@ def default_weights() -> Path:
     return Path(str(resources.files("unveiler.assets") / "weights" / "sre-compact.safetensors"))
 
 
+@register_selector("sre")
 class SRESelector:
     """The SRE as a Selector.
 
     Args:
         weights: a checkpoint path; None loads the shipped compact weights.
         config: ``"compact"``, ``"paper"`` or an :class:`SREConfig` (must match the checkpoint).
-        threads: torch intra-op threads (None leaves torch's setting).
         allow_random: build an untrained network when there are no weights (tests, timing);
             otherwise missing weights are an error.
+        seed: seeds the untrained network's initialisation (torch's global random state is
+            left as it was; torch's threads are the caller's, ``torch.set_num_threads``).
         overrides: SREConfig fields changed from the named configuration, e.g.
             ``target_input="reference"`` for a checkpoint trained before the placed target
             (``sre[weights=old.safetensors,target_input=reference]`` in a policy name).
     """
 
-    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", threads: int | None = None, allow_random: bool = False, seed: int = 0, **overrides: Any) -> None:
+    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", allow_random: bool = False, seed: int = 0, **overrides: Any) -> None:
         self.config = resolve_config(config, sre_config, SREConfig, overrides, "SRE")
-        if threads is not None:
-            torch.set_num_threads(int(threads))
-        torch.manual_seed(seed)
-        self.network = SRENetwork(self.config)
+        with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
+            torch.manual_seed(seed)
+            self.network = SRENetwork(self.config)
         self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre", LEGACY_FIELDS)
 
     def select(self, obs: Observation) -> Selection:

@@ -60,7 +60,8 @@ class ClutterEnv(gym.Env):
         object_set: the :class:`~unveiler.sim.objects.ObjectSet` for names outside the embedded library.
 
     ``reset(options={"case": SceneCase | path})`` replays a case file; ``options={"scene": SceneSpec}``
-    overrides the spec for that episode.
+    overrides the spec for that episode, ``options={"max_steps": n}`` its truncation limit (kept in
+    ``step_cap``), so one env serves episodes of different caps without being changed in between.
     """
 
     metadata = {"render_modes": ["rgb_array"]}
@@ -79,6 +80,7 @@ class ClutterEnv(gym.Env):
         super().__init__()
         self.scene_spec = scene or SceneSpec()
         self.max_steps = int(max_steps)
+        self.step_cap = self.max_steps  # the current episode's truncation limit (reset's "max_steps" option)
         self.degradation = degradation
         self.cameras = cameras or default_cameras()
         self.object_set = object_set
@@ -119,6 +121,9 @@ class ClutterEnv(gym.Env):
         if isinstance(case, (str, os.PathLike)):
             case = SceneCase.load(case)
         spec = options.get("scene", self.scene_spec)
+        step_cap = options.get("max_steps", self.max_steps)
+        if isinstance(step_cap, bool) or not isinstance(step_cap, (int, np.integer)) or step_cap < 1:
+            raise ValueError(f"reset option max_steps must be a positive integer, got {step_cap!r}")
         if case is None:
             scene_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
             case = generate_scene(spec, scene_seed, self.workspace, self.cameras)
@@ -130,6 +135,7 @@ class ClutterEnv(gym.Env):
         self.bodies = instantiate(self.world, case, object_set)
         self.target_body = self.bodies[case.target]
         self.steps = 0
+        self.step_cap = int(step_cap)
         self._mask_rng = np.random.default_rng([case.seed or 0, 99])
         self._observe()
         return self._gym_obs(), self._info()
@@ -169,7 +175,7 @@ class ClutterEnv(gym.Env):
             raise RuntimeError("call reset() before step_without_action()")
         self.steps += 1
         info = self._info(Outcome.NO_VALID_ACTION, {"reason": reason} if reason else None)
-        return self._gym_obs(), 0.0, False, self.steps >= self.max_steps, info
+        return self._gym_obs(), 0.0, False, self.steps >= self.step_cap, info
 
     def step_ideal(self, mask_index: int, obstacle_fit: bool = False):
         """The fast ideal-removal transition (for training the selector; no gripper moves).
@@ -220,7 +226,7 @@ class ClutterEnv(gym.Env):
     def _finish_step(self, outcome: Outcome, extra: dict[str, Any], observe: bool):
         """The end of every step: the episode ends on retrieval or a lost target; otherwise the
         next observation is taken (when ``observe``: the scene changed) and the step count checked
-        against ``max_steps``. Returns the five gymnasium values."""
+        against ``step_cap``. Returns the five gymnasium values."""
         terminated = outcome is Outcome.TARGET_RETRIEVED
         if not terminated and self.world.off_table(self.target_body):
             outcome, terminated = Outcome.TARGET_LOST, True
@@ -229,7 +235,7 @@ class ClutterEnv(gym.Env):
             if self._obs is None:
                 outcome, terminated = Outcome.SIM_FAULT, True
                 extra["error"] = "no object visible"
-        truncated = not terminated and self.steps >= self.max_steps
+        truncated = not terminated and self.steps >= self.step_cap
         reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
         return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
 
@@ -305,15 +311,3 @@ class ClutterEnv(gym.Env):
             "target_reference": np.clip(target_crop(obs.target_reference, REFERENCE_SIZE), 0.0, self.workspace.bounds[2, 1]).astype(np.float32),
             "target_prior": np.asarray(obs.target_prior_px, dtype=np.float32),
         }
-
-
-_PROCESS_ENV: ClutterEnv | None = None
-
-
-def process_env() -> ClutterEnv:
-    """One ClutterEnv per process, created on first use: worker processes of a pool reuse it
-    across their jobs (building a world per episode would cost more than many episodes)."""
-    global _PROCESS_ENV
-    if _PROCESS_ENV is None:
-        _PROCESS_ENV = ClutterEnv()
-    return _PROCESS_ENV

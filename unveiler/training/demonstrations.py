@@ -21,67 +21,63 @@ push-grasp is kept, with outcome ``"dagger"``.
 
 from __future__ import annotations
 
-import concurrent.futures as futures
 import json
 import os
 import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 from tqdm import tqdm
 
 from unveiler.core.policy import FactorisedPolicy
+from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import to_jsonable, write_text_atomic
 from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.runner import run_episode
 from unveiler.core.seeding import split_seed
 from unveiler.core.types import Decision, Observation, Outcome
+from unveiler.core.workers import WorkerPool
+from unveiler.training.data import load_demonstrations as load_demonstrations  # re-exported: shards are read in training.data
+from unveiler.training.data import shard_meta
+
+if TYPE_CHECKING:
+    from unveiler.sim.env import ClutterEnv
 
 SUCCESSFUL = (Outcome.TARGET_RETRIEVED, Outcome.OBSTACLE_REMOVED, Outcome.WRONG_OBJECT_REMOVED)
 TEACHERS = ("heuristic", "oracle")
+SPLITS = ("train", "val")
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """What to collect.
+    """What to collect. Each field's ``help`` says what it is (also the ``unveiler collect``
+    flag's text); episode i uses the seed ``split_seed(split, first_episode + i)``."""
 
-    Attributes:
-        teacher: ``"heuristic"`` (the paper's) or ``"oracle"`` (privileged, stronger).
-        split: seed split, ``"train"`` or ``"val"`` (disjoint seed ranges, disjoint scenes).
-        episodes: episodes to run; episode i uses seed ``split_seed(split, first_episode + i)``.
-        n_objects: the object-count range (N uniform within it).
-        occlusions: levels drawn uniformly per episode.
-        object_set: ``"seen"`` for training (the unseen set is for evaluation).
-        max_steps: step cap per episode.
-        executor: the grasp-pose heuristic's configuration.
-        learner: a ``selector+executor`` policy that acts while the teacher labels (DAgger);
-            None: the teacher acts.
-    """
-
-    teacher: str = "heuristic"
-    split: str = "train"
-    episodes: int = 200
-    first_episode: int = 0
-    n_objects: tuple[int, int] = (2, 12)
-    occlusions: tuple[str, ...] = ("none", "partial", "full")
-    object_set: str = "seen"
-    max_steps: int = 15
-    executor: dict[str, Any] = field(default_factory=lambda: {"variant": "sample"})
-    learner: str | None = None
+    teacher: str = field(default="heuristic", metadata={"help": "heuristic (the paper's) or oracle (privileged, stronger)", "choices": TEACHERS})
+    split: str = field(default="train", metadata={"help": "seed split (disjoint seed ranges, disjoint scenes)", "choices": SPLITS})
+    episodes: int = field(default=200, metadata={"help": "episodes to run"})
+    first_episode: int = field(default=0, metadata={"help": "index of the first episode in the split's seed sequence"})
+    n_objects: tuple[int, int] = field(default=(2, 12), metadata={"help": "the object-count range (N uniform in [LO, HI])", "metavar": ("LO", "HI")})
+    occlusions: tuple[str, ...] = field(default=("none", "partial", "full"), metadata={"help": "target occlusion levels, one drawn uniformly per episode"})
+    object_set: str = field(default="seen", metadata={"help": "the object set (seen for training; the unseen set is for evaluation)"})
+    max_steps: int = field(default=15, metadata={"help": "step cap per episode"})
+    executor: dict[str, Any] = field(
+        default_factory=lambda: {"variant": "sample"},
+        metadata={"help": "an option of the teacher's analytic executor (variant=sample is the paper's Algorithm 2, variant=clearance)", "flag": "--executor-opt"},
+    )
+    learner: str | None = field(default=None, metadata={"help": "DAgger: this selector+executor acts (e.g. sre+fcn) while the teacher labels"})
 
     def __post_init__(self) -> None:
         if self.teacher not in TEACHERS:
             raise ValueError(f"DemoConfig.teacher must be one of {TEACHERS}, got {self.teacher!r}")
-        if self.split not in ("train", "val"):
+        if self.split not in SPLITS:
             raise ValueError(f"DemoConfig.split must be 'train' or 'val' (evaluation seeds are never used), got {self.split!r}")
         if self.episodes < 1 or self.first_episode < 0:
             raise ValueError("DemoConfig.episodes must be >= 1 and first_episode >= 0")
         if self.learner is not None:
-            from unveiler.eval.rollouts import PolicySpec
-
             PolicySpec.parse(self.learner)  # a malformed name fails here, not in a worker
 
     def seeds(self) -> list[int]:
@@ -150,18 +146,15 @@ class _LabelledLearner:
         return self.learner.act(obs)
 
 
-def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, Any]:
-    """Run one teacher episode and write its shard; returns the episode's counts."""
+def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path) -> dict[str, Any]:
+    """Run one teacher episode on ``env`` and write its shard; returns the episode's counts."""
     from unveiler.sim import SceneSpec
-    from unveiler.sim.env import process_env
 
-    env = process_env()
     rng = np.random.default_rng([seed, 17])
     occlusion = str(rng.choice(config.occlusions))
     lo = max(config.n_objects[0], 2 if occlusion != "none" else 1)
     spec = SceneSpec((lo, config.n_objects[1]), occlusion, config.object_set)
-    selector_config = {"env": env} if config.teacher == "oracle" else {}
-    teacher = FactorisedPolicy(make_selector(config.teacher, **selector_config), make_executor("analytic", seed=seed, **config.executor), fallback=True)
+    teacher = FactorisedPolicy(make_selector(config.teacher, env=env), make_executor("analytic", seed=seed, **config.executor), fallback=True)
     kept: list[dict[str, np.ndarray]] = []
     if config.learner is None:
         policy = teacher
@@ -172,8 +165,6 @@ def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, An
                 kept.append(_pack_step(obs, decision, step.acceptable, step.outcome, step.step))
 
     else:
-        from unveiler.eval.rollouts import PolicySpec
-
         policy = _LabelledLearner(PolicySpec.parse(config.learner).build(env), teacher)
 
         def keep(obs: Observation, decision: Decision, step) -> None:
@@ -182,7 +173,7 @@ def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, An
                 kept.append(_pack_step(obs, label, step.acceptable, "dagger", step.step))
 
     start = time.perf_counter()
-    record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec}, on_step=keep)
+    record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec, "max_steps": config.max_steps}, on_step=keep)
     meta = {
         "seed": seed, "occlusion": occlusion, "n_objects": list(spec.n_objects), "teacher": config.teacher, "learner": config.learner,
         "steps": record.n_steps, "kept": len(kept), "success": record.success, "error": record.error,
@@ -192,20 +183,15 @@ def collect_episode(config: DemoConfig, seed: int, folder: Path) -> dict[str, An
     return meta
 
 
+def _collect_in_worker(env: ClutterEnv, task: tuple[DemoConfig, int, Path]) -> dict[str, Any]:
+    return collect_episode(env, *task)
+
+
 def _one_torch_thread() -> None:
     """The worker processes share the cores: a learner acting in each uses one torch thread."""
     import torch
 
     torch.set_num_threads(1)
-
-
-def shard_meta(path: Path) -> dict[str, Any] | None:
-    """The metadata of a finished shard, or None when it is missing or unreadable."""
-    try:
-        with np.load(path) as data:
-            return json.loads(str(data["meta"]))
-    except (OSError, ValueError, KeyError):
-        return None
 
 
 def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1, progress: bool = True) -> dict[str, Any]:
@@ -228,20 +214,17 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
     todo = [s for s in seeds if s not in metas]
     start = time.perf_counter()
     with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"{config.teacher} demos", unit="ep", disable=not progress) as bar:
-        if workers <= 1:
-            for seed in todo:
-                metas[seed] = collect_episode(config, seed, folder)
+        # Each worker (or this process, with one worker) owns one simulator for the whole collection.
+        from unveiler.sim.env import ClutterEnv
+
+        processes = workers if workers > 1 else 0
+        initializer = _one_torch_thread if processes else None
+        with WorkerPool(ClutterEnv, processes, initializer=initializer, teardown=ClutterEnv.close) as pool:
+            for result in pool.results(_collect_in_worker, [(config, seed, folder) for seed in todo]):
+                seed = todo[result.index]
+                # One bad episode (or a dead worker) must not stop the collection; its shard is not written, so a rerun retries it.
+                metas[seed] = result.value if result.value is not None else {"seed": seed, "kept": 0, "steps": 0, "error": result.error}
                 bar.update()
-        else:
-            with futures.ProcessPoolExecutor(max_workers=workers, initializer=_one_torch_thread) as pool:
-                pending = {pool.submit(collect_episode, config, seed, folder): seed for seed in todo}
-                for future in futures.as_completed(pending):
-                    seed = pending[future]
-                    try:
-                        metas[seed] = future.result()
-                    except Exception as exc:  # noqa: BLE001 - one bad episode must not stop the collection
-                        metas[seed] = {"seed": seed, "kept": 0, "steps": 0, "error": f"{type(exc).__name__}: {exc}"}
-                    bar.update()
     wall = time.perf_counter() - start
     new_kept = sum(metas[s]["kept"] for s in todo)
     episodes = [metas[s] for s in seeds]
@@ -268,60 +251,3 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
     }
     write_text_atomic(manifest_path, json.dumps(to_jsonable(manifest), indent=1))
     return manifest
-
-
-@dataclass(frozen=True)
-class Demonstration:
-    """One kept step, as the learners read it (arrays as stored; see the module docstring)."""
-
-    heightmap: np.ndarray
-    masks: np.ndarray
-    target_reference: np.ndarray
-    target_prior_px: np.ndarray
-    target_index: int | None
-    label: int
-    teacher_probs: np.ndarray
-    acceptable: np.ndarray
-    grasp_pixel: np.ndarray
-    grasp_bin: int
-    grasp_aperture: float
-    outcome: str
-    seed: int
-    step: int
-
-
-def iter_shard(path: str | os.PathLike[str]) -> Iterator[Demonstration]:
-    """The demonstrations of one shard, in step order."""
-    with np.load(path) as data:
-        meta = json.loads(str(data["meta"]))
-        if "label" not in data:
-            return
-        offsets = {k: data[f"{k}_offsets"] for k in ("masks", "teacher_probs", "acceptable")}
-        ref_ends = np.cumsum([0] + [int(h * w) for h, w in data["reference_shapes"]])
-        for i in range(len(data["label"])):
-            h, w = data["reference_shapes"][i]
-            target = int(data["target_index"][i])
-            yield Demonstration(
-                heightmap=data["heightmap"][i],
-                masks=data["masks"][offsets["masks"][i] : offsets["masks"][i + 1]],
-                target_reference=data["target_reference"][ref_ends[i] : ref_ends[i + 1]].reshape(h, w),
-                target_prior_px=data["target_prior_px"][i],
-                target_index=None if target < 0 else target,
-                label=int(data["label"][i]),
-                teacher_probs=data["teacher_probs"][offsets["teacher_probs"][i] : offsets["teacher_probs"][i + 1]],
-                acceptable=data["acceptable"][offsets["acceptable"][i] : offsets["acceptable"][i + 1]],
-                grasp_pixel=data["grasp_pixel"][i],
-                grasp_bin=int(data["grasp_bin"][i]),
-                grasp_aperture=float(data["grasp_aperture"][i]),
-                outcome=str(data["outcome"][i]),
-                seed=int(meta["seed"]),
-                step=int(data["step"][i]),
-            )
-
-
-def load_demonstrations(folder: str | os.PathLike[str]) -> list[Demonstration]:
-    """Every demonstration of a collection folder, in seed and step order."""
-    paths = sorted(Path(folder).glob("episode-*.npz"), key=lambda p: int(p.stem.split("-")[1]))
-    if not paths:
-        raise FileNotFoundError(f"no episode-*.npz shards in {folder}")
-    return [d for p in paths for d in iter_shard(p)]

@@ -37,15 +37,15 @@ from tqdm import tqdm
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.records import write_text_atomic
+from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
-from unveiler.executors.fcn import FCNConfig, FCNNetwork, fcn_config, rotated_inputs
-from unveiler.executors.footprints import CollisionCheck, FingerGeometry
-from unveiler.perception import pad_for_rotation, rotate_to_bin
+from unveiler.executors.fcn import FCNConfig, FCNNetwork, collision_free, fcn_config, rotated_inputs
 from unveiler.nn.checkpoints import save_checkpoint
+from unveiler.perception.rotation import rotated_scene, to_bin_frame
 from unveiler.selectors.sre import KIND as SRE_KIND
 from unveiler.selectors.sre import SREConfig, SRENetwork, sre_config, sre_inputs, stack_inputs
-from unveiler.training.demonstrations import Demonstration, load_demonstrations
+from unveiler.training.data import Demonstration, as_observation, load_demonstrations, split_by_scene
 
 COMPONENTS = ("sre", "decoder")
 LR_SCHEDULES = ("constant", "cosine")
@@ -112,21 +112,24 @@ class TrainConfig:
             shipped decoder.
     """
 
-    component: str = "sre"
-    model: str = "compact"
-    epochs: int = 8
-    batch_size: int = 16
-    lr: float = 3e-4
-    weight_decay: float = 1e-4
-    val_fraction: float = 0.15
-    seed: int = 0
-    threads: int = 2
-    augment: bool = True
-    feasibility: bool = False
-    collision_mask: bool = False
-    lr_schedule: str = "constant"
-    other_bins: int = 0
-    model_options: dict[str, Any] = field(default_factory=dict)
+    # ``help`` is the ``unveiler train`` flag's text (unveiler/cli/config_flags.py); the notes above say more.
+    component: str = field(default="sre", metadata={"help": "what to train", "choices": COMPONENTS})
+    model: str = field(default="compact", metadata={"help": "the component's named configuration (compact or paper)"})
+    epochs: int = field(default=8, metadata={"help": "passes over the training demonstrations"})
+    batch_size: int = field(default=16, metadata={"help": "demonstrations per gradient step"})
+    lr: float = field(default=3e-4, metadata={"help": "Adam learning rate"})
+    weight_decay: float = field(default=1e-4, metadata={"help": "Adam weight decay"})
+    val_fraction: float = field(default=0.15, metadata={"help": "fraction of episodes (scenes) held out for validation"})
+    seed: int = field(default=0, metadata={"help": "seeds the split, the initialisation, the batch order and the augmentation"})
+    threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
+    augment: bool = field(default=True, metadata={"help": "symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)"})
+    feasibility: bool = field(default=False, metadata={"help": "decoder: also learn where the analytic planner finds feasible starts"})
+    collision_mask: bool = field(default=False, metadata={"help": "decoder: rank only the starts the executor's collision check lets through"})
+    lr_schedule: str = field(default="constant", metadata={"help": "cosine: decay the learning rate to 0 over the epochs", "choices": LR_SCHEDULES})
+    other_bins: int = field(default=0, metadata={"help": "decoder: rotations besides the demonstrated one in each cross-entropy (0: per-rotation loss)"})
+    model_options: dict[str, Any] = field(
+        default_factory=dict, metadata={"help": "a field of the model config, e.g. binary_masks=true (SRE ablation) or condition=target (PPG decoder)", "flag": "--model-opt"}
+    )
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
@@ -157,18 +160,6 @@ def learning_rate(config: TrainConfig, progress_epochs: float) -> float:
     if config.lr_schedule == "constant":
         return config.lr
     return 0.5 * config.lr * (1.0 + math.cos(math.pi * min(1.0, progress_epochs / config.epochs)))
-
-
-def split_by_scene(demos: Sequence[Demonstration], val_fraction: float, seed: int) -> tuple[list[Demonstration], list[Demonstration]]:
-    """Training and validation demonstrations with no episode (scene) in both."""
-    seeds = sorted({d.seed for d in demos})
-    rng = np.random.default_rng(seed)
-    held = set(rng.choice(seeds, size=max(1, round(val_fraction * len(seeds))), replace=False).tolist())
-    return [d for d in demos if d.seed not in held], [d for d in demos if d.seed in held]
-
-
-def as_observation(d: Demonstration) -> Observation:
-    return Observation(d.heightmap, d.masks, d.target_reference, tuple(map(float, d.target_prior_px)), d.target_index)
 
 
 # -- SRE ---------------------------------------------------------------------------------------
@@ -237,17 +228,15 @@ def feasible_starts(obs: Observation, index: int, rotation_bin: int, planner) ->
     """(P, P) bool in ``rotation_bin``'s frame: start pixels where the analytic planner finds a
     feasible push-grasp of object ``index`` (fingers descend free, stay on the table, ...)."""
     maps = planner.plan(obs, index).score_maps
-    padded, _ = pad_for_rotation(np.isfinite(maps[rotation_bin]) if maps is not None else np.zeros(obs.shape, dtype=bool))
-    return rotate_to_bin(padded, rotation_bin)
+    return to_bin_frame(np.isfinite(maps[rotation_bin]) if maps is not None else np.zeros(obs.shape, dtype=bool), rotation_bin)
 
 
 def collision_free_starts(obs: Observation, rotation_bin: int, aperture: float, gripper: GripperSpec, descent_margin: float = 0.005) -> np.ndarray:
-    """(P, P) bool in ``rotation_bin``'s frame: starts the ``fcn`` executor's collision check
-    lets through for a push-grasp of ``aperture`` metres."""
-    geometry = FingerGeometry.of(gripper, obs.pixel_size, descent_margin)
-    heights, _ = pad_for_rotation(obs.heightmap)
-    check = CollisionCheck(rotate_to_bin(heights, rotation_bin), rotation_bin, obs.shape, geometry, gripper, descent_margin)
-    return check.free(*geometry.finger_rows(float(np.clip(aperture, gripper.aperture_min, gripper.aperture_max))))
+    """(P, P) bool in ``rotation_bin``'s frame: starts the ``fcn`` executor's collision filter
+    (:func:`~unveiler.executors.fcn.collision_free`) lets through for a push-grasp of
+    ``aperture`` metres (clipped to the gripper's limits)."""
+    aperture = float(np.clip(aperture, gripper.aperture_min, gripper.aperture_max))
+    return collision_free(rotated_scene(obs), rotation_bin, aperture, gripper, obs.pixel_size, descent_margin)
 
 
 def contrast_bins(rotation_bin: int, n: int, rng: np.random.Generator | None) -> list[int]:
@@ -371,10 +360,16 @@ def _plot(curves: dict[str, list[float]], path: Path) -> None:
 
 
 def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], progress: bool = True, command: str = "") -> dict[str, Any]:
-    """Train (or resume training) one component; returns the final curves."""
+    """Train (or resume training) one component; returns the final curves. Torch runs on
+    ``config.threads`` threads and its random generator is seeded from ``config.seed`` for the
+    run; both are as they were when it returns."""
+    with torch_state_kept(config.threads):
+        return _train(config, data, out, progress, command)
+
+
+def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], progress: bool, command: str) -> dict[str, Any]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(config.threads)
     demos = [d for folder in data for d in load_demonstrations(folder)]
     train_set, val_set = split_by_scene(demos, config.val_fraction, config.seed)
     if not train_set or not val_set:

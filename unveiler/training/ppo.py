@@ -31,24 +31,26 @@ their metadata), a snapshot every ``snapshot_every`` iterations under ``snapshot
 
 from __future__ import annotations
 
-import concurrent.futures as futures
+import functools
 import json
 import os
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
-from unveiler.core.records import write_text_atomic
-from unveiler.core.seeding import split_seed
+from unveiler.core.records import portable_path, write_text_atomic
+from unveiler.core.seeding import split_seed, torch_state_kept
 from unveiler.core.types import Observation, Outcome
+from unveiler.core.workers import WorkerPool
 from unveiler.nn.checkpoints import load_checkpoint, save_checkpoint, sha256
 from unveiler.selectors.sre import KIND as SRE_KIND
 from unveiler.selectors.sre import LEGACY_FIELDS, SREConfig, SRENetwork, default_weights, sre_config, sre_inputs, stack_inputs
-from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig
+from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig, SelectionEnv
 
 CURVE_KEYS = (
     "iteration", "env_steps", "episodes", "wall_s", "return", "success", "episode_length", "entropy", "approx_kl",
@@ -58,54 +60,42 @@ CURVE_KEYS = (
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """PPO settings (the values of the shipped run are the defaults).
+    """PPO settings (the values of the shipped run are the defaults). Each field's ``help`` says
+    what it is (it is also the ``unveiler ppo`` flag's text); ``mdp`` and ``reward`` are the
+    selection MDP's episodes and the constants of Eq. 2."""
 
-    Attributes:
-        iterations: rollout-and-update rounds.
-        episodes_per_iteration: episodes played per round (split over the workers).
-        epochs: passes over a round's steps; minibatch_size: steps per gradient step.
-        lr: Adam learning rate of the network (fine-tuning: small); value_lr: the value head's
-            (it starts untrained); max_grad_norm: gradient clipping.
-        gae_lambda: GAE's lambda (gamma is the MDP's).
-        clip: the ratio clip epsilon; value_coef, entropy_coef: loss weights.
-        target_kl: stop a round's epochs once the approximate KL passes this.
-        reference_kl_coef: weight of a penalty KL(pi || pi_init), the exact KL between the
-            current and the initial (imitation) policy on each visited state, which keeps noisy
-            advantages from dragging the policy away from the imitation solution (0: plain
-            PPO; the KL is logged either way as ``reference_kl``).
-        value_warmup_iterations: first rounds in which only the value head learns.
-        transition: ``"ideal"`` or ``"physical"`` (:mod:`unveiler.training.selection_env`).
-        executor: the executor of the physical model.
-        workers: rollout processes; threads: the learner's torch threads.
-        first_episode: index of the first training-split episode seed (episodes are numbered on
-            from it across rounds, so no scene repeats).
-        snapshot_every: keep the weights of every this many rounds.
-        seed: seeds the minibatch order and torch.
-    """
-
-    iterations: int = 60
-    episodes_per_iteration: int = 48
-    epochs: int = 4
-    minibatch_size: int = 32
-    lr: float = 1e-5
-    value_lr: float = 3e-4
-    max_grad_norm: float = 0.5
-    gae_lambda: float = 0.95
-    clip: float = 0.2
-    value_coef: float = 0.5
-    entropy_coef: float = 0.01
-    target_kl: float = 0.03
-    reference_kl_coef: float = 0.0
-    value_warmup_iterations: int = 2
-    transition: str = "ideal"
-    executor: str = "fcn"
-    workers: int = 2
-    threads: int = 2
-    first_episode: int = 3_000_000
-    snapshot_every: int = 10
-    seed: int = 0
-    mdp: MDPConfig = field(default_factory=MDPConfig)
-    reward: RewardConfig = field(default_factory=RewardConfig)
+    iterations: int = field(default=60, metadata={"help": "rollout-and-update rounds"})
+    episodes_per_iteration: int = field(default=48, metadata={"help": "episodes played per round (split over the workers)", "flag": "--episodes"})
+    epochs: int = field(default=4, metadata={"help": "passes over a round's steps"})
+    minibatch_size: int = field(default=32, metadata={"help": "steps per gradient step"})
+    lr: float = field(default=1e-5, metadata={"help": "Adam learning rate of the network (fine-tuning: small)"})
+    value_lr: float = field(default=3e-4, metadata={"help": "the value head's learning rate (it starts untrained)"})
+    max_grad_norm: float = field(default=0.5, metadata={"help": "gradient clipping norm"})
+    gae_lambda: float = field(default=0.95, metadata={"help": "GAE's lambda (gamma is the MDP's)"})
+    clip: float = field(default=0.2, metadata={"help": "the ratio clip epsilon"})
+    value_coef: float = field(default=0.5, metadata={"help": "weight of the value loss"})
+    entropy_coef: float = field(default=0.01, metadata={"help": "weight of the entropy bonus"})
+    target_kl: float = field(default=0.03, metadata={"help": "stop a round's epochs once the approximate KL passes this"})
+    reference_kl_coef: float = field(
+        default=0.0,
+        metadata={
+            "help": "weight of a penalty KL(pi || pi_init), the exact KL between the current and the initial (imitation) policy on each "
+            "visited state, which keeps noisy advantages from dragging the policy away from the imitation solution (0: plain PPO; "
+            "the KL is logged either way as reference_kl)"
+        },
+    )
+    value_warmup_iterations: int = field(default=2, metadata={"help": "first rounds in which only the value head learns"})
+    transition: str = field(default="ideal", metadata={"help": "ideal: the oracle's removal check; physical: the executor's push-grasp", "choices": TRANSITIONS})
+    executor: str = field(default="fcn", metadata={"help": "the physical model's executor"})
+    workers: int = field(default=2, metadata={"help": "rollout processes"})
+    threads: int = field(default=2, metadata={"help": "the learner's torch threads"})
+    first_episode: int = field(
+        default=3_000_000, metadata={"help": "index of the first training-split episode seed (episodes are numbered on from it across rounds, so no scene repeats)"}
+    )
+    snapshot_every: int = field(default=10, metadata={"help": "keep the weights of every this many rounds"})
+    seed: int = field(default=0, metadata={"help": "seeds the minibatch order and torch"})
+    mdp: MDPConfig = field(default_factory=MDPConfig, metadata={"help": "the selection MDP's episodes"})
+    reward: RewardConfig = field(default_factory=RewardConfig, metadata={"help": "the constants of Eq. 2"})
 
     def __post_init__(self) -> None:
         if self.transition not in TRANSITIONS:
@@ -225,16 +215,13 @@ class Episode:
         return bool(self.outcomes) and self.outcomes[-1] == Outcome.TARGET_RETRIEVED.value
 
 
-_WORKER: dict[str, Any] = {}
-
-
-def _worker_setup(sre: SREConfig, transition: str, executor: str, mdp: MDPConfig, reward: RewardConfig) -> None:
-    """One simulator and one network per worker process, kept across rounds."""
-    from unveiler.training.selection_env import SelectionEnv, make_transition
+def _worker_setup(sre: SREConfig, transition: str, executor: str, mdp: MDPConfig, reward: RewardConfig) -> tuple[SelectionEnv, SRENetwork]:
+    """A worker's state: one simulator and one network, built once in the worker process and
+    kept across rounds (:class:`~unveiler.core.workers.WorkerPool`)."""
+    from unveiler.training.selection_env import make_transition
 
     torch.set_num_threads(1)  # the workers use every core between them
-    _WORKER["env"] = SelectionEnv(make_transition(transition, executor), mdp, reward)
-    _WORKER["network"] = SRENetwork(sre).eval()
+    return SelectionEnv(make_transition(transition, executor), mdp, reward), SRENetwork(sre).eval()
 
 
 def _policy_step(network: SRENetwork, obs: Observation, rng: np.random.Generator) -> tuple[int, float, float]:
@@ -246,10 +233,12 @@ def _policy_step(network: SRENetwork, obs: Observation, rng: np.random.Generator
     return action, float(log_probs[action]), float(value[0])
 
 
-def play_episodes(weights: dict[str, torch.Tensor], seeds: Sequence[int]) -> tuple[list[Episode], list[str]]:
-    """Worker task: play one episode per seed with ``weights``; returns the episodes and the
-    errors of episodes that could not be played (a failed scene costs its episode only)."""
-    env, network = _WORKER["env"], _WORKER["network"]
+def play_episodes(state: tuple[SelectionEnv, SRENetwork], task: tuple[dict[str, torch.Tensor], Sequence[int]]) -> tuple[list[Episode], list[str]]:
+    """Worker task on the worker's (env, network): play one episode per seed of ``task`` with its
+    weights; returns the episodes and the errors of episodes that could not be played (a failed
+    scene costs its episode only)."""
+    env, network = state
+    weights, seeds = task
     network.load_state_dict(weights)
     episodes, errors = [], []
     for seed in seeds:
@@ -302,6 +291,45 @@ def greedy_returns(selector, env, seeds: Sequence[int]) -> dict[str, Any]:
     }
 
 
+
+def mdp_eval(
+    weights: Sequence[str],
+    transition: str,
+    mdp: MDPConfig,
+    seeds: Sequence[int],
+    executor: str = "fcn",
+    threads: int = 1,
+    out: str | os.PathLike[str] | None = None,
+    command: str | None = None,
+    report: Callable[[str], Any] = print,
+) -> dict[str, Any]:
+    """:func:`greedy_returns` of each SRE checkpoint in ``weights`` (a bare name is a shipped
+    file) in one SelectionEnv (``transition`` model, ``mdp`` episodes, one per seed), to compare
+    weights under one transition model. Passes one line per checkpoint to ``report``; returns
+    (and writes as JSON to ``out`` when given, with ``command``) the transition, the MDP and one
+    row per checkpoint."""
+    from unveiler.core.registry import make_selector
+    from unveiler.training.selection_env import SelectionEnv, make_transition
+
+    env = SelectionEnv(make_transition(transition, executor), mdp)
+    try:
+        rows = {}
+        for name in weights:
+            with torch_state_kept(threads):  # the selector and the transition's decoder run on ``threads`` torch threads
+                result = greedy_returns(make_selector("sre", weights=name), env, seeds)
+            rows[name] = result
+            report(
+                f"{name}: return {result['mean_return']:.3f}, success {result['success']:.2f}, length {result['mean_length']:.2f}, "
+                f"failed attempts {result['failed_attempts']}, first pick a premature target {result['premature_first_target']}"
+            )
+        summary = {"command": command, "transition": env.transition.name, "mdp": env.config(), "rows": rows}
+    finally:
+        env.close()
+    if out is not None:
+        write_text_atomic(out, json.dumps(summary, indent=1))
+    return summary
+
+
 # -- the learner -----------------------------------------------------------------------------------
 
 
@@ -337,11 +365,16 @@ def _plot(curves: dict[str, list], path: Path) -> None:
 def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None = None, model: str | SREConfig = "compact", command: str | None = None, progress: bool = True) -> dict[str, list]:
     """Fine-tune the SRE of configuration ``model`` (a name or an SREConfig) from ``init``
     (default: the shipped imitation weights); resumes from ``out/state.pt`` when it exists.
-    Returns the curves."""
+    Returns the curves. The learner runs on ``config.threads`` torch threads with torch's random
+    generator seeded from ``config.seed``; both are as they were when it returns."""
+    with torch_state_kept(config.threads):
+        return _train_ppo(config, out, init, model, command, progress)
+
+
+def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None, model: str | SREConfig, command: str | None, progress: bool) -> dict[str, list]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
-    torch.set_num_threads(config.threads)
     sre = model if isinstance(model, SREConfig) else sre_config(model)
     network = SRENetwork(sre)
     init_path = Path(init) if init is not None else default_weights()
@@ -366,12 +399,13 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             curves.setdefault(key, [float("nan")] * len(curves["iteration"]))
         env_steps = curves["env_steps"][-1] if curves["env_steps"] else 0
         wall_before = curves["wall_s"][-1] if curves["wall_s"] else 0.0
-    record = {"command": command, "ppo": asdict(config), "model": sre.to_dict(), "init": str(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
+    record = {"command": command, "ppo": asdict(config), "model": sre.to_dict(), "init": portable_path(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
     write_text_atomic(out / "ppo_config.json", json.dumps(record, indent=1, default=str))
 
     # Started before the learner's first forward pass, so the forked workers inherit no torch
     # thread pool (the evaluation's worker pool is made the same way).
-    pool = futures.ProcessPoolExecutor(config.workers, initializer=_worker_setup, initargs=(sre, config.transition, config.executor, config.mdp, config.reward))
+    pool = WorkerPool(functools.partial(_worker_setup, sre, config.transition, config.executor, config.mdp, config.reward), config.workers)
+    pool.start()
     started = time.perf_counter()
     try:
         for iteration in range(start_iteration, config.iterations):
@@ -381,9 +415,11 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
             weights = {k: v.detach().clone() for k, v in network.state_dict().items()}
             chunks = [seeds[w :: config.workers] for w in range(config.workers)]
             episodes, errors = [], []
-            for result in pool.map(play_episodes, [weights] * len(chunks), chunks):
-                episodes += result[0]
-                errors += result[1]
+            for result in sorted(pool.results(play_episodes, [(weights, chunk) for chunk in chunks]), key=lambda r: r.index):
+                if result.value is None:  # the task itself failed (not one scene): training cannot go on without it
+                    raise RuntimeError(f"iteration {iteration}: a rollout worker failed: {result.error}")
+                episodes += result.value[0]
+                errors += result.value[1]
             if not episodes:
                 raise RuntimeError(f"iteration {iteration}: no episode could be played: {errors[:3]}")
 
@@ -474,5 +510,5 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
                     flush=True,
                 )
     finally:
-        pool.shutdown(cancel_futures=True)
+        pool.close()
     return curves

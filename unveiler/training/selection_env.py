@@ -30,7 +30,7 @@ simulator runs it). ``info["transition"]`` names the model on every step.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any, Protocol
 
 import gymnasium as gym
@@ -49,13 +49,13 @@ class RewardConfig:
     shipped fine-tuning run: a retrieval is worth 1 to 1 + beta, every shaping term is a tenth
     of that or less, so that shaping guides exploration without outweighing the task."""
 
-    alpha: float = 1.0
-    beta: float = 0.5
-    access_bonus: float = 0.2
-    premature_penalty: float = 0.1
-    exposure_weight: float = 0.3
-    clearance_weight: float = 0.1
-    step_penalty: float = -0.05
+    alpha: float = field(default=1.0, metadata={"help": "alpha, the success reward (times 1 + beta (H - t) / H)"})
+    beta: float = field(default=0.5, metadata={"help": "beta, the bonus for retrieving the target early"})
+    access_bonus: float = field(default=0.2, metadata={"help": "r_access for choosing the target while the oracle finds it graspable"})
+    premature_penalty: float = field(default=0.1, metadata={"help": "the penalty (a positive number) for choosing the target before it is graspable"})
+    exposure_weight: float = field(default=0.3, metadata={"help": "r_occl's weight on the gain in the target's visible fraction"})
+    clearance_weight: float = field(default=0.1, metadata={"help": "r_occl's weight on the fall in the oracle's removals still needed"})
+    step_penalty: float = field(default=-0.05, metadata={"help": "r_step, negative"})
 
     def __post_init__(self) -> None:
         if self.step_penalty >= 0:
@@ -67,21 +67,14 @@ class RewardConfig:
 
 @dataclass(frozen=True)
 class MDPConfig:
-    """Episodes of the selection MDP.
+    """Episodes of the selection MDP. Each field's ``help`` says what it is (also the flags' text
+    in ``unveiler ppo`` and ``unveiler mdp-eval``)."""
 
-    Attributes:
-        n_objects: (lo, hi): N drawn uniformly, inclusive (the paper: [2, 12]).
-        occlusions: target occlusion levels, one drawn uniformly per episode.
-        object_set: the object set scenes are built from (training: ``"seen"``).
-        horizon: H, the step limit (and the H of Eq. 2).
-        gamma: the discount.
-    """
-
-    n_objects: tuple[int, int] = (2, 12)
-    occlusions: tuple[str, ...] = OCCLUSION_LEVELS
-    object_set: str = "seen"
-    horizon: int = 15
-    gamma: float = 0.95
+    n_objects: tuple[int, int] = field(default=(2, 12), metadata={"help": "N drawn uniformly in [LO, HI] (the paper: 2 12)", "metavar": ("LO", "HI")})
+    occlusions: tuple[str, ...] = field(default=OCCLUSION_LEVELS, metadata={"help": "target occlusion levels, one drawn uniformly per episode", "choices": OCCLUSION_LEVELS})
+    object_set: str = field(default="seen", metadata={"help": "the object set scenes are built from (training: seen)"})
+    horizon: int = field(default=15, metadata={"help": "H, the episode step limit (and the H of Eq. 2)"})
+    gamma: float = field(default=0.95, metadata={"help": "the discount"})
 
     def __post_init__(self) -> None:
         lo, hi = self.n_objects
@@ -224,8 +217,7 @@ class SelectionEnv(gym.Env):
         self.transition = transition or IdealRemoval()
         self.mdp = mdp
         self.reward_config = reward
-        self.env = env or ClutterEnv()
-        self.env.max_steps = mdp.horizon
+        self.env = env or ClutterEnv(max_steps=mdp.horizon)
         self.observation_space = self.env.observation_space
         self.action_space = spaces.Discrete(MAX_OBJECTS)
         self.scene: dict[str, Any] = {}
@@ -240,7 +232,7 @@ class SelectionEnv(gym.Env):
         occlusion = str(self.mdp.occlusions[int(rng.integers(len(self.mdp.occlusions)))])
         self.scene = {"n_objects": n, "occlusion": occlusion, "seed": seed}
         spec = SceneSpec((n, n), occlusion, self.mdp.object_set)
-        gym_obs, info = self.env.reset(seed=int(rng.integers(2**31)), options={"scene": spec})
+        gym_obs, info = self.env.reset(seed=int(rng.integers(2**31)), options={"scene": spec, "max_steps": self.mdp.horizon})
         if hasattr(self.transition, "reset"):
             self.transition.reset()
         return gym_obs, self._info(info)

@@ -1,0 +1,7 @@
+"""``python -m unveiler.cli``: the ``unveiler`` command."""
+
+import sys
+
+from unveiler.cli import main
+
+sys.exit(main())

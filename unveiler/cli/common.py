@@ -1,0 +1,53 @@
+"""What the command modules share: the :class:`Command` record and a few common flags."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from unveiler.eval.conditions import GRID, Condition
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its name and one-line help, the function that adds its arguments to a
+    parser (config imports happen there, so that building another command's parser imports
+    nothing heavy), and the adapter that runs it on the parsed arguments (exit status)."""
+
+    name: str
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    run: Callable[[argparse.Namespace], int]
+
+
+def command_line(words: Sequence[str]) -> str:
+    """The command as one line (``unveiler ...``, shell-quoted): what reports record."""
+    return "unveiler " + shlex.join(words)
+
+
+def parse_command(command: Command, words: Sequence[str]) -> argparse.Namespace:
+    """``words`` (the arguments after ``unveiler NAME``) parsed by ``command``'s own arguments,
+    with ``command_line`` set: how ``experiment --prepare`` runs a spec's requirement."""
+    parser = argparse.ArgumentParser(prog=f"unveiler {command.name}", description=command.help)
+    command.add_arguments(parser)
+    args = parser.parse_args(list(words))
+    args.command_line = command_line([command.name, *words])
+    return args
+
+
+def add_cases_flag(parser: argparse.ArgumentParser) -> None:
+    """``--cases``: the folder of case files, one subfolder per grid condition."""
+    from unveiler.eval.cases import shipped_cases
+
+    parser.add_argument("--cases", default=str(shipped_cases()), help="a folder of case files, one subfolder per condition (default: the shipped cases)")
+
+
+def add_conditions_flag(parser: argparse.ArgumentParser, example: str = "9-12-full") -> None:
+    parser.add_argument("--conditions", nargs="*", help=f"e.g. {example} (default: the whole grid)")
+
+
+def conditions(names: Sequence[str] | None) -> tuple[Condition, ...]:
+    """The grid conditions named on the command line (``9-12-full``); all of them when none are."""
+    return tuple(Condition.parse(name) for name in names) if names else GRID

@@ -1,0 +1,165 @@
+"""``eval`` (policies on the grid: report, error decomposition, bound check) and ``experiment``
+(one spec of ``baselines/``: every method side by side)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions, parse_command
+from unveiler.cli.data import COMMANDS as DATA_COMMANDS
+from unveiler.cli.misc import COMMANDS as MISC_COMMANDS
+from unveiler.cli.train import COMMANDS as TRAIN_COMMANDS
+from unveiler.core.policy_spec import PolicySpec
+
+if TYPE_CHECKING:
+    from unveiler.eval.protocol import EvalResult
+
+PREPARABLE = tuple(c for c in (*TRAIN_COMMANDS, *DATA_COMMANDS, *MISC_COMMANDS) if c.name in ("train", "collect", "tiny-clip"))
+"""The commands ``experiment --prepare`` runs for a spec's missing requirement: those that only
+make artefacts in a folder of their own (never ``ship-weights``, which rewrites the package)."""
+
+
+def _eval_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--selector", help="one pair: the selector, options in brackets, e.g. 'noisy[rate=0.2]'")
+    p.add_argument("--executor", help="one pair: the executor, e.g. 'fcn[collision_check=false]'")
+    p.add_argument("--policies", nargs="+", help="several pairs, e.g. heuristic+analytic sre+fcn")
+    p.add_argument("--grid", action="store_true", help="every pair of --selectors x --executors")
+    p.add_argument("--selectors", nargs="+")
+    p.add_argument("--executors", nargs="+")
+    add_conditions_flag(p)
+    p.add_argument("--episodes", type=int, default=30, help="episodes per condition (default 30)")
+    p.add_argument("--max-steps", type=int, default=15, help="step cap (default 15), printed in the report")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--backend", choices=["local", "ray"], default="local", help="ray: Ray tasks (pip install 'unveiler[ray]')")
+    p.add_argument("--no-decomposition", action="store_true", help="skip the oracle and noisy-oracle runs and the bound check")
+    p.add_argument("--delta-rates", nargs="+", type=float, default=[0.25, 0.5], help="wrong-pick injection rates for Delta")
+    p.add_argument("--no-overlays", action="store_true", help="skip the selection-probability figures")
+    p.add_argument("--no-fallback", action="store_true")
+    add_cases_flag(p)
+    p.add_argument("--out", default="runs/eval")
+
+
+def eval_policies(args: argparse.Namespace) -> list[PolicySpec]:
+    """The policies an ``eval`` names: one pair, a list, or the grid of selectors x executors."""
+    fallback = not args.no_fallback
+    modes = [bool(args.selector or args.executor), bool(args.policies), bool(args.grid)]
+    if sum(modes) != 1:
+        raise SystemExit("name the policies one way: --selector S --executor E, or --policies S+E ..., or --grid --selectors ... --executors ...")
+    if args.grid:
+        if not args.selectors or not args.executors:
+            raise SystemExit("--grid needs --selectors and --executors")
+        return [PolicySpec.parse(f"{s}+{e}", fallback=fallback) for s in args.selectors for e in args.executors]
+    if args.policies:
+        return [PolicySpec.parse(p, fallback=fallback) for p in args.policies]
+    if not (args.selector and args.executor):
+        raise SystemExit("--selector and --executor go together")
+    return [PolicySpec.parse(f"{args.selector}+{args.executor}", fallback=fallback)]
+
+
+def write_eval_report(result: EvalResult, out: Path, command: str, cases: str, overlays: bool) -> Path:
+    """The report of an evaluation: what it draws (each method's first decisions, when
+    ``overlays``) and the learned parameters of its methods are gathered here and handed in."""
+    from unveiler.eval.efficiency import count_parameters
+    from unveiler.eval.replay import first_decisions
+    from unveiler.eval.report import write_report
+
+    drawn = first_decisions(result.plan) if overlays else ()
+    return write_report(result, out, command, cases, drawn, parameters=count_parameters(result.plan.policies))
+
+
+def evaluate(args: argparse.Namespace) -> int:
+    """Evaluate policies on the grid's shipped cases; write report.md, results.json, figures."""
+    from unveiler.eval.cases import describe_cases
+    from unveiler.eval.protocol import EvalPlan
+    from unveiler.eval.protocol import evaluate as run_evaluation
+    from unveiler.eval.report import main_table
+
+    try:
+        policies, chosen = eval_policies(args), conditions(args.conditions)
+        plan = EvalPlan(
+            tuple(policies),
+            chosen,
+            args.episodes,
+            args.max_steps,
+            Path(args.cases),
+            decomposition=not args.no_decomposition,
+            delta_rates=tuple(args.delta_rates),
+            fallback=not args.no_fallback,
+        )
+        jobs = plan.jobs(Path(args.out))
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(str(exc)) from None
+    print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(chosen)} conditions x {args.episodes}), max steps {args.max_steps}")
+    result = run_evaluation(plan, args.out, workers=args.workers, backend=args.backend)
+    report = write_eval_report(result, Path(args.out), args.command_line, describe_cases(args.cases), overlays=not args.no_overlays)
+    print(main_table(result))
+    print(f"Report: {report} ({result.wall_s:.0f} s)")
+    return 0
+
+
+def _experiment_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="a TOML spec, e.g. baselines/main_results.toml")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--episodes", type=int, default=None, help="override the spec's episodes per condition (e.g. a quick check)")
+    p.add_argument("--max-steps", type=int, default=None, help="override the spec's step cap (e.g. 6, the paper's tighter budget)")
+    p.add_argument(
+        "--prepare",
+        action="store_true",
+        help=f"run the spec's [[requires]] commands ({', '.join(c.name for c in PREPARABLE)}) for what is missing (training can take tens of minutes)",
+    )
+    add_cases_flag(p)
+    p.add_argument("--out", default=None, help="default: the spec's out")
+
+
+def prepare(requirement_command: str, path: Path, source: object) -> None:
+    """Make a spec's missing requirement by running its command (one of :data:`PREPARABLE`)
+    through that command's own arguments and adapter; refuse any other command."""
+    words = shlex.split(requirement_command)
+    by_name = {c.name: c for c in PREPARABLE}
+    if len(words) < 2 or words[0] != "unveiler" or words[1] not in by_name:
+        raise SystemExit(
+            f"{source}: --prepare runs only the unveiler commands that make artefacts ({', '.join(by_name)}), not {requirement_command!r}; "
+            f"run it yourself if it is what you want, then rerun without --prepare"
+        )
+    command = by_name[words[1]]
+    print(f"preparing {path}: {requirement_command}")
+    command.run(parse_command(command, words[2:]))
+    if not path.exists():
+        raise SystemExit(f"{source}: `{requirement_command}` ran but did not make {path}")
+
+
+def experiment(args: argparse.Namespace) -> int:
+    """Run one experiment spec (``baselines/*.toml``): every method on its conditions, the usual
+    report and ``table.md`` with the methods' display names."""
+    from unveiler.eval.cases import describe_cases
+    from unveiler.eval.experiments import ExperimentError, load_experiment, write_experiment_table
+    from unveiler.eval.protocol import EvalPlan
+    from unveiler.eval.protocol import evaluate as run_evaluation
+
+    try:
+        spec = load_experiment(args.spec)
+    except ExperimentError as exc:
+        raise SystemExit(str(exc)) from None
+    for requirement in spec.missing():
+        if not args.prepare:
+            raise SystemExit(f"{spec.source}: {requirement.path} is missing; make it with `{requirement.command}` (or rerun with --prepare)")
+        prepare(requirement.command, requirement.path, spec.source)
+    episodes, max_steps, out = args.episodes or spec.episodes, args.max_steps or spec.max_steps, Path(args.out or spec.out)
+    plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(args.cases), decomposition=False)
+    print(f"{spec.title}: {len(plan.jobs(out))} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {max_steps}")
+    result = run_evaluation(plan, out, workers=args.workers)
+    cases = describe_cases(args.cases)
+    report = write_eval_report(result, out, args.command_line, cases, overlays=False)
+    table, path = write_experiment_table(spec, result, out, args.command_line, cases, episodes, max_steps)
+    print(table)
+    print(f"Table: {path}; report: {report} ({result.wall_s:.0f} s)")
+    return 0
+
+
+COMMANDS = (
+    Command("eval", "evaluate selector+executor pairs on the grid: report, error decomposition, bound check", _eval_arguments, evaluate),
+    Command("experiment", "run an experiment spec (baselines/*.toml): one table of the paper, every method side by side", _experiment_arguments, experiment),
+)

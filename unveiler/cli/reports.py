@@ -1,0 +1,100 @@
+"""``segmentation-report`` (the depth segmenter on rendered scenes), ``eval-selection``
+(selectors on labelled RGB-D scenes, the paper's Table IV) and ``selection-report`` (held-out
+selection accuracy on demonstrations)."""
+
+from __future__ import annotations
+
+import argparse
+
+from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions
+
+
+def _segmentation_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenes", type=int, default=30, help="case files per condition (default 30)")
+    add_conditions_flag(p)
+    p.add_argument("--iou", type=float, default=0.5, help="IoU a match needs (default 0.5)")
+    p.add_argument("--segmenter-opt", action="append", default=[], metavar="KEY=VALUE", help="a DepthSegmenter field, e.g. edge_step=0.015; repeatable")
+    add_cases_flag(p)
+    p.add_argument("--out", default="reports/perception")
+
+
+def segmentation_report(args: argparse.Namespace) -> int:
+    """Mask precision and recall of the depth segmenter on the shipped rendered scenes."""
+    from pathlib import Path
+
+    from unveiler.core.options import parse_options
+    from unveiler.eval.segmentation import markdown, segmentation_accuracy, write_segmentation_report
+    from unveiler.perception.segmentation import DepthSegmenter
+
+    try:
+        options = {k: v for pair in args.segmenter_opt for k, v in parse_options(pair, f"--segmenter-opt {pair}").items()}
+        segmenter, chosen = DepthSegmenter(**options), conditions(args.conditions)
+    except (TypeError, ValueError) as exc:
+        raise SystemExit(f"segmentation-report: {exc}") from None
+    results = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou)
+    print(markdown(results))
+    print(f"Report: {write_segmentation_report(args.out, segmenter, results, args.iou, args.command_line)}")
+    return 0
+
+
+def _eval_selection_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenes", required=True, help="a folder of scene folders (each with a scene.json)")
+    p.add_argument("--selector", nargs="+", default=["sre", "heuristic"], help="selectors, options in brackets, e.g. 'clip[model_dir=DIR]'")
+    p.add_argument("--out", default="reports/real-path")
+
+
+def eval_selection(args: argparse.Namespace) -> int:
+    """Selection accuracy of selectors on labelled RGB-D scenes, by visible objects (Table IV)."""
+    from unveiler.core.options import parse_component
+    from unveiler.core.registry import make_selector
+    from unveiler.eval.scene_selection import markdown, scene_folders, selection_on_scenes, write_scene_selection_report
+
+    try:
+        folders = scene_folders(args.scenes)
+        selectors = {}
+        for text in args.selector:
+            name, config = parse_component(text)
+            selectors[text] = make_selector(name, **config)
+    except (FileNotFoundError, ValueError, TypeError, KeyError) as exc:
+        raise SystemExit(f"eval-selection: {exc}") from None
+    summary = selection_on_scenes(selectors, folders)
+    print(markdown(summary))
+    print(f"Report: {write_scene_selection_report(args.out, summary, args.scenes, args.command_line)}")
+    return 0
+
+
+def _selection_report_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", nargs="+", required=True, help="demonstration folders from `unveiler collect`")
+    p.add_argument("--selectors", nargs="+", default=["sre", "heuristic", "proximity"], help="selectors, options in brackets, e.g. 'sre[weights=FILE]'")
+    p.add_argument("--sre-weights", default=None, help="the plain sre's weights (default: the shipped weights)")
+    p.add_argument("--seed", type=int, default=0, help="the imitation split's seed")
+    p.add_argument("--out", default="reports/learned")
+
+
+def selection_report(args: argparse.Namespace) -> int:
+    """Held-out selection accuracy of selectors, per density and occlusion."""
+    from unveiler.core.options import parse_component
+    from unveiler.core.registry import make_selector
+    from unveiler.eval.selection import held_out, markdown, selection_accuracy, write_selection_report
+
+    try:
+        selectors = {}
+        for text in args.selectors:
+            name, config = parse_component(text)
+            if text == "sre" and args.sre_weights:
+                config = {"weights": args.sre_weights}
+            selectors[text] = make_selector(name, **config)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise SystemExit(f"selection-report: {exc}") from None
+    demos, levels = held_out(args.data, seed=args.seed)
+    results = selection_accuracy(selectors, demos, levels)
+    write_selection_report(args.out, results, len(demos), args.command_line)
+    print(markdown(results))
+    return 0
+
+
+COMMANDS = (
+    Command("segmentation-report", "mask precision and recall of the depth segmenter on rendered scenes", _segmentation_arguments, segmentation_report),
+    Command("eval-selection", "selection accuracy on labelled RGB-D scenes (the paper's Table IV)", _eval_selection_arguments, eval_selection),
+    Command("selection-report", "held-out selection accuracy against the teacher and the oracle", _selection_report_arguments, selection_report),
+)

@@ -1,0 +1,108 @@
+"""``train`` (imitation), ``ppo`` (fine-tuning), ``mdp-eval`` (greedy episodes in the selection
+MDP) and ``ship-weights``. Their flags come from the config dataclasses (TrainConfig, PPOConfig
+with MDPConfig and RewardConfig), so names, defaults and help have one source."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from unveiler.cli.common import Command
+from unveiler.cli.config_flags import add_dataclass_flags, config_from_args, field_help
+
+
+def _train_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.training.imitation import COMPONENTS, TrainConfig
+
+    p.add_argument("component", choices=COMPONENTS, help=field_help(TrainConfig, "component"))
+    p.add_argument("--data", nargs="+", required=True, help="demonstration folders from `unveiler collect`")
+    add_dataclass_flags(p, TrainConfig, exclude=("component",))
+    p.add_argument("--out", required=True, help="the run folder (a rerun resumes it)")
+
+
+def train_component(args: argparse.Namespace) -> int:
+    """Imitation learning of the SRE or the decoder (resumable in the same --out folder)."""
+    from unveiler.training.imitation import TrainConfig, train, weights_name
+
+    try:
+        config = config_from_args(TrainConfig, args)
+    except ValueError as exc:
+        raise SystemExit(f"train: {exc}") from None
+    curves = train(config, args.data, args.out, command=args.command_line)
+    print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / weights_name(config)}")
+    return 0
+
+
+def _ppo_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.training.ppo import PPOConfig
+
+    p.add_argument("--init", default=None, help="the imitation weights to start from (default: the shipped SRE)")
+    add_dataclass_flags(p, PPOConfig)
+    p.add_argument("--out", required=True, help="the run folder (a rerun resumes it)")
+
+
+def finetune(args: argparse.Namespace) -> int:
+    """PPO fine-tuning of the SRE in the selection MDP (resumable in the same --out folder)."""
+    from unveiler.training.ppo import PPOConfig, train_ppo
+
+    try:
+        config = config_from_args(PPOConfig, args)
+    except ValueError as exc:
+        raise SystemExit(f"ppo: {exc}") from None
+    curves = train_ppo(config, args.out, init=args.init, command=args.command_line)
+    iterations = curves["iteration"][-1] if curves["iteration"] else 0
+    steps = curves["env_steps"][-1] if curves["env_steps"] else 0
+    print(f"done: {iterations} iterations, {steps} environment steps; weights in {Path(args.out) / 'sre-compact.safetensors'}")
+    return 0
+
+
+def _mdp_eval_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.training.selection_env import TRANSITIONS, MDPConfig
+
+    p.add_argument("weights", nargs="+", help="SRE checkpoints (a bare name is a shipped file)")
+    p.add_argument("--transition", choices=TRANSITIONS, default="ideal", help="ideal: the oracle's removal check; physical: the executor's push-grasp")
+    p.add_argument("--executor", default="fcn", help="the physical model's executor")
+    p.add_argument("--episodes", type=int, default=30, help="episodes, the same scenes for every checkpoint (default 30)")
+    p.add_argument("--first-episode", type=int, default=500_000, help="first validation-split episode index")
+    # Evaluated where fine-tuning should help most: dense scenes, the target at least partly hidden.
+    add_dataclass_flags(p, MDPConfig, defaults={"n_objects": (9, 12), "occlusions": ("partial", "full")})
+    p.add_argument("--threads", type=int, default=1, help="the SRE's torch threads (default 1)")
+    p.add_argument("--out", default=None, help="write the results as JSON here")
+
+
+def mdp_eval(args: argparse.Namespace) -> int:
+    """Greedy SRE episodes in the selection MDP (validation-split scenes), one row per weights file."""
+    from unveiler.core.seeding import split_seed
+    from unveiler.training.ppo import mdp_eval as run_mdp_eval
+    from unveiler.training.selection_env import MDPConfig
+
+    try:
+        mdp = config_from_args(MDPConfig, args)
+    except ValueError as exc:
+        raise SystemExit(f"mdp-eval: {exc}") from None
+    seeds = [split_seed("val", args.first_episode + k) for k in range(args.episodes)]
+    run_mdp_eval(args.weights, args.transition, mdp, seeds, executor=args.executor, threads=args.threads, out=args.out, command=args.command_line)
+    return 0
+
+
+def _ship_weights_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("weights", nargs="+")
+    p.add_argument("--dest", default=None, help="default: unveiler/assets/weights")
+
+
+def ship_weights(args: argparse.Namespace) -> int:
+    """Copy trained weights into the package with a SHA-256 manifest."""
+    from unveiler.nn.shipping import ship
+
+    manifest = ship([Path(p) for p in args.weights], args.dest)
+    for name, entry in manifest["files"].items():
+        print(f"{name}: {entry['bytes'] / 1e6:.2f} MB, sha256 {entry['sha256'][:16]}...")
+    return 0
+
+
+COMMANDS = (
+    Command("train", "imitation learning of the SRE or the action decoder (resumable)", _train_arguments, train_component),
+    Command("ppo", "PPO fine-tuning of the SRE from its imitation weights (resumable)", _ppo_arguments, finetune),
+    Command("mdp-eval", "greedy SRE episodes in the selection MDP, to compare weights under one transition model", _mdp_eval_arguments, mdp_eval),
+    Command("ship-weights", "copy trained weights into the package with a SHA-256 manifest", _ship_weights_arguments, ship_weights),
+)

@@ -1,0 +1,177 @@
+"""Episode records of a run in one compressed, append-only file.
+
+A store file (``*.jsonl.gz``) is a sequence of gzip members; each member holds one or more
+:class:`EpisodeRecord` as JSON lines (``EpisodeRecord.to_json()``, one record a line). Appending
+adds a member at the end and flushes it to disk; nothing already written is touched, so a
+finished record is never lost by a later write. A process killed while appending leaves a
+truncated last member: reading drops that unreadable tail, and the next append cuts it off
+before writing. :meth:`EpisodeStore.compact` rewrites a file as a single member (atomically:
+a temporary file, then rename), which compresses several times better than one member per
+record; a run compacts a file once every record it expects is in.
+
+``gzip.open`` and ``zcat`` read a compacted or appended file as one JSON-lines stream.
+"""
+
+from __future__ import annotations
+
+import gzip
+import os
+import zlib
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from unveiler.core.records import EpisodeRecord, RecordError, write_bytes_atomic
+
+STORE_SUFFIX = ".jsonl.gz"
+"""The file name ending of an episode store."""
+
+_GZIP_WBITS = 16 + zlib.MAX_WBITS  # zlib's window bits for one gzip member (header and CRC checked)
+
+
+@dataclass(frozen=True)
+class StoreContents:
+    """What a read of a store file found.
+
+    Attributes:
+        records: every record of the intact members, in file order.
+        members: the number of intact gzip members.
+        valid_bytes: the length of the intact prefix of the file (bytes).
+        dropped_bytes: the length of the unreadable tail after it (an append that was cut
+            off), 0 for an undamaged file.
+    """
+
+    records: tuple[EpisodeRecord, ...]
+    members: int
+    valid_bytes: int
+    dropped_bytes: int
+
+
+def _parse_member(text: bytes, where: str) -> list[EpisodeRecord]:
+    """The records of one intact member: JSON lines, UTF-8."""
+    records = []
+    for number, line in enumerate(text.split(b"\n"), start=1):
+        if not line.strip():
+            continue
+        try:
+            records.append(EpisodeRecord.from_json(line.decode("utf-8")))
+        except (RecordError, UnicodeDecodeError) as exc:
+            raise RecordError(f"{where}, line {number}: {exc}") from None
+    return records
+
+
+def _encode(records: Iterable[EpisodeRecord]) -> bytes:
+    """One gzip member holding ``records`` as JSON lines; mtime 0 so equal records give equal bytes."""
+    text = "".join(record.to_json() + "\n" for record in records)
+    return gzip.compress(text.encode("utf-8"), compresslevel=9, mtime=0)
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a new file's directory entry durable (a no-op where folders cannot be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class EpisodeStore:
+    """One append-only file of episode records (see the module docstring).
+
+    Only one process may write a store at a time (a run's parent process: workers return their
+    records to it); any number may read. An ``EpisodeStore`` object remembers where the intact
+    part of its file ends, so appends from the writing process do not re-read the file.
+
+    Args:
+        path: the store file, conventionally ending in ``.jsonl.gz``; created on first append.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._end: int | None = None  # length of the intact file this object last read or wrote
+
+    def __repr__(self) -> str:
+        return f"EpisodeStore({str(self.path)!r})"
+
+    def exists(self) -> bool:
+        return self.path.exists()
+
+    def scan(self) -> StoreContents:
+        """Read the file: the records of its intact members, and where an unreadable tail (a cut
+        off append) starts. A missing file is an empty store. Raises RecordError when an intact
+        member holds something that is not an episode record."""
+        try:
+            data = self.path.read_bytes()
+        except FileNotFoundError:
+            return StoreContents((), 0, 0, 0)
+        except OSError as exc:
+            raise RecordError(f"cannot read episode store {self.path}: {exc}") from None
+        records: list[EpisodeRecord] = []
+        position, members = 0, 0
+        while position < len(data):
+            member = zlib.decompressobj(_GZIP_WBITS)
+            try:
+                text = member.decompress(data[position:])
+            except zlib.error:
+                break  # a damaged member: it and everything after it are the unreadable tail
+            if not member.eof:
+                break  # the member stops before its end: an append cut off by a kill
+            members += 1
+            records += _parse_member(text, f"{self.path}, gzip member {members}")
+            position = len(data) - len(member.unused_data)
+        self._end = position
+        return StoreContents(tuple(records), members, position, len(data) - position)
+
+    def read(self) -> list[EpisodeRecord]:
+        """Every readable record, in the order they were appended (an unreadable tail is skipped)."""
+        return list(self.scan().records)
+
+    def index(self, key: Callable[[EpisodeRecord], Any]) -> dict[Any, EpisodeRecord]:
+        """The readable records by ``key(record)``; of records with equal keys the last appended wins."""
+        return {key(record): record for record in self.scan().records}
+
+    def append(self, records: Sequence[EpisodeRecord]) -> None:
+        """Add ``records`` as one gzip member at the end of the file and flush it to disk. An
+        unreadable tail left by an interrupted append is cut off first; intact data is never
+        rewritten."""
+        if not records:
+            return
+        end = self._end if self._end is not None and self._size() == self._end else self.scan().valid_bytes
+        payload = _encode(records)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        created = not self.path.exists()
+        with open(self.path, "ab") as handle:
+            if handle.tell() != end:
+                handle.truncate(end)  # drop the cut-off member; appends land after the intact data
+            handle.write(payload)
+            handle.flush()
+            os.fsync(handle.fileno())
+        if created:
+            _fsync_folder(self.path.parent)
+        self._end = end + len(payload)
+
+    def compact(self, order: Callable[[EpisodeRecord], Any] | None = None) -> StoreContents:
+        """Rewrite the file as one gzip member holding every readable record (none is dropped),
+        sorted by ``order(record)`` (a stable sort; file order without it). The rewrite is atomic:
+        a reader sees the old file or the new one. Returns what the new file holds."""
+        records = list(self.scan().records)
+        if not records and not self.path.exists():
+            return StoreContents((), 0, 0, 0)
+        if order is not None:
+            records.sort(key=order)
+        payload = _encode(records)
+        write_bytes_atomic(self.path, payload)
+        self._end = len(payload)
+        return StoreContents(tuple(records), 1, len(payload), 0)
+
+    def _size(self) -> int:
+        try:
+            return self.path.stat().st_size
+        except FileNotFoundError:
+            return 0

@@ -1,0 +1,117 @@
+"""The demonstration runs behind ``unveiler decide`` and ``unveiler demo``: one decision on a
+numpy-rendered synthetic scene (no simulator), and a few simulated retrievals on the shipped
+cases with one overlay picture per step."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from unveiler.core.types import Decision, Observation
+
+
+def synthetic_decision(seed: int, n_objects: int, hidden: bool, selector: str, executor: str) -> tuple[Observation, Decision]:
+    """A synthetic scene of ``n_objects`` (the target covered when ``hidden``) from ``seed`` and
+    the decision of ``selector`` + ``executor`` on it; each is a component name with optional
+    options, ``name[key=value,...]`` (:mod:`unveiler.core.options`)."""
+    from unveiler.core.options import parse_component
+    from unveiler.core.policy import FactorisedPolicy
+    from unveiler.core.registry import make_executor, make_selector
+    from unveiler.core.seeding import make_rng
+    from unveiler.synthetic import observe, random_scene
+
+    selector_name, selector_options = parse_component(selector)
+    executor_name, executor_options = parse_component(executor)
+    objects, target = random_scene(make_rng(seed), n_objects=n_objects, hidden_target=hidden)
+    obs = observe(objects, target)
+    policy = FactorisedPolicy(make_selector(selector_name, **selector_options), make_executor(executor_name, **executor_options))
+    return obs, policy.act(obs)
+
+
+def describe_decision(obs: Observation, decision: Decision, selector: str, executor: str, seed: int) -> str:
+    """A few lines for people: the scene, the selector's choice and probabilities (those of at
+    least 0.001, most probable first), the push-grasp in metres / degrees / millimetres, the timings."""
+    sel, grasp = decision.selection, decision.plan.grasp
+    if obs.target_visible:
+        target_text = f"object {obs.target_index}"
+    else:
+        target_text = f"hidden (prior at pixel {tuple(round(v, 1) for v in obs.target_prior_px)})"
+    order = np.argsort(-sel.probs, kind="stable")
+    lines = [
+        f"Synthetic scene: seed {seed}, {obs.n_objects} visible objects, target {target_text}",
+        f"Selector {selector!r}: remove object {sel.index} (rule: {sel.info.get('rule', '-')})",
+        "  probabilities: " + ", ".join(f"{i}: {sel.probs[i]:.3f}" for i in order if sel.probs[i] >= 0.001),
+    ]
+    if grasp is None:
+        lines.append(f"Executor {executor!r}: no valid push-grasp ({decision.plan.info.get('reason')})")
+    else:
+        lines.append(
+            f"Executor {executor!r}: push-grasp at ({grasp.position[0]:+.3f}, {grasp.position[1]:+.3f}) m, "
+            f"angle {np.degrees(grasp.angle):.1f} deg (bin {grasp.rotation_bin}), aperture {grasp.aperture * 1000:.1f} mm, "
+            f"pixel {grasp.pixel}"
+        )
+    lines.append(f"Timings: selector {decision.timings.selector_s * 1000:.1f} ms, executor {decision.timings.executor_s * 1000:.1f} ms")
+    return "\n".join(lines)
+
+
+def default_demo_pair() -> tuple[str, str]:
+    """The demo's selector and executor: the shipped learned pair (``sre`` + ``fcn``; compared
+    with heuristic + analytic in reports/learned-vs-heuristic) when its weights ship, else the
+    heuristic pair."""
+    from unveiler.nn.shipping import weights_folder
+
+    learned = all((weights_folder() / name).is_file() for name in ("sre-compact.safetensors", "fcn-compact.safetensors"))
+    return ("sre", "fcn") if learned else ("heuristic", "analytic")
+
+
+def run_demo(
+    selector: str,
+    executor: str,
+    episodes: int,
+    max_steps: int,
+    cases: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    fallback: bool = True,
+    report: Callable[[str], Any] = print,
+) -> str:
+    """Simulated retrievals: episode k runs on the (k // 6)-th shipped case of the grid's
+    condition k mod 6, so a few episodes cover every density and occlusion, all on one simulator.
+    Appends each record to the episode store ``out/episodes.jsonl.gz`` (a rerun appends again;
+    :func:`unveiler.eval.rollouts.load_finished` reads the latest), writes
+    ``out/episode-<k>/step-<nn>.png`` (the decision overlay of each step), passes one line per
+    episode to ``report``, and returns the summary table (markdown) with a closing line on the
+    time taken."""
+    from unveiler.core.policy_spec import PolicySpec
+    from unveiler.eval.conditions import GRID
+    from unveiler.eval.metrics import summarise
+    from unveiler.eval.rollouts import Job, case_files, run_job
+    from unveiler.eval.tables import summary_table
+    from unveiler.overlay import write_overlay
+    from unveiler.sim.env import ClutterEnv
+
+    out = Path(out)
+    policy = PolicySpec.parse(f"{selector}+{executor}", fallback=fallback)
+    rows, start = [], time.perf_counter()
+    env = ClutterEnv()
+    try:
+        for k in range(episodes):
+            condition = GRID[k % len(GRID)]
+            case = case_files(Path(cases) / condition.name)[k // len(GRID)]
+            job = Job(policy, case, out / "episodes.jsonl.gz", max_steps, {"condition": condition.name})
+            frames = out / f"episode-{k}"
+
+            def draw(obs: Observation, decision: Decision, step: Any, frames: Path = frames) -> None:
+                write_overlay(frames / f"step-{step.step:02d}.png", obs, decision)
+
+            record = run_job(job, on_step=draw, env=env)
+            outcomes = " ".join(s.outcome.value for s in record.steps)
+            report(f"episode {k} [{condition.name}, {case.name}]: {'retrieved' if record.success else 'not retrieved'} in {record.n_steps} steps: {outcomes}")
+            rows.append((policy.label, condition.name, summarise([record])))
+    finally:
+        env.close()
+    return f"{summary_table(rows)}\n{episodes} episodes in {time.perf_counter() - start:.0f} s; records and step images in {out}/"
