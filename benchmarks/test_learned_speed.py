@@ -6,8 +6,10 @@ import pytest
 import torch
 
 from unveiler import FactorisedPolicy
-from unveiler.executors.fcn import FCNExecutor, default_weights as fcn_weights, fcn_config
-from unveiler.selectors.sre import SRESelector, default_weights as sre_weights, sre_config
+from unveiler.executors.fcn import FCNExecutor, fcn_config
+from unveiler.executors.fcn import default_weights as fcn_weights
+from unveiler.selectors.sre import SRESelector, sre_config
+from unveiler.selectors.sre import default_weights as sre_weights
 from unveiler.synthetic import observe, random_scene
 
 
@@ -19,7 +21,11 @@ def scene12():
 
 def _sre(config):
     shipped = sre_weights()
-    return SRESelector(weights=shipped if config.name == "compact" and shipped.exists() and config == sre_config("compact") else shipped.with_name("absent"), config=config, allow_random=True)
+    return SRESelector(
+        weights=shipped if config.name == "compact" and shipped.exists() and config == sre_config("compact") else shipped.with_name("absent"),
+        config=config,
+        allow_random=True,
+    )
 
 
 def _fcn(config, collision_check=True):

@@ -4,12 +4,12 @@
 import pytest
 
 from unveiler import Outcome, make_executor
+from unveiler.core.geometry import Workspace
 from unveiler.sim import ClutterEnv, SceneSpec, generate_scene
 from unveiler.sim.cameras import default_cameras
 from unveiler.sim.observe import render_heightmap
 from unveiler.sim.scenes import instantiate
 from unveiler.sim.world import World
-from unveiler.core.geometry import Workspace
 
 SPEC = SceneSpec((12, 12), "partial", "unseen")
 

@@ -22,7 +22,15 @@ def main() -> None:
 
     scene = load_scene(args.scene)
     planner = RGBDPlanner(args.selector, args.executor, workspace=scene.workspace)
-    removal = planner.plan(scene.depth, scene.intrinsics, scene.camera_pose, scene.reference, prior_world=tuple(scene.prior_world), color=scene.color, depth_units=scene.depth_units)
+    removal = planner.plan(
+        scene.depth,
+        scene.intrinsics,
+        scene.camera_pose,
+        scene.reference,
+        prior_world=tuple(scene.prior_world),
+        color=scene.color,
+        depth_units=scene.depth_units,
+    )
     obs = removal.observation
     print(f"{obs.n_objects} objects segmented; target {'object ' + str(obs.target_index) if obs.target_visible else 'not visible'}")
     print(f"remove object {removal.index} ({int(removal.mask.sum())} cells){' = the target' if removal.is_target else ''}")

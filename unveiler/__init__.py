@@ -37,8 +37,24 @@ from unveiler.core import (
 __version__ = "0.1.0"
 
 __all__ = [
-    "Decision", "EpisodeRecord", "ExecutionPlan", "Executor", "FactorisedPolicy", "GripperSpec",
-    "Observation", "ObservationError", "Outcome", "PushGrasp", "Selection", "Selector", "StepRecord",
-    "Workspace", "available_executors", "available_selectors", "make_executor", "make_selector",
-    "run_episode", "__version__",
+    "Decision",
+    "EpisodeRecord",
+    "ExecutionPlan",
+    "Executor",
+    "FactorisedPolicy",
+    "GripperSpec",
+    "Observation",
+    "ObservationError",
+    "Outcome",
+    "PushGrasp",
+    "Selection",
+    "Selector",
+    "StepRecord",
+    "Workspace",
+    "available_executors",
+    "available_selectors",
+    "make_executor",
+    "make_selector",
+    "run_episode",
+    "__version__",
 ]

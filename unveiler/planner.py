@@ -120,9 +120,14 @@ class RGBDPlanner:
         reference = np.asarray(target_reference, dtype=np.float32)
         target = self.tracker.update(fused.heightmap, masks, reference)
         obs = Observation(
-            heightmap=fused.heightmap, masks=masks, target_reference=reference, target_prior_px=self.tracker.prior_px,
-            target_index=target, color=fused.color if color is not None else None,
-            pixel_size=self.workspace.pixel_size, bounds=self.workspace.bounds,
+            heightmap=fused.heightmap,
+            masks=masks,
+            target_reference=reference,
+            target_prior_px=self.tracker.prior_px,
+            target_index=target,
+            color=fused.color if color is not None else None,
+            pixel_size=self.workspace.pixel_size,
+            bounds=self.workspace.bounds,
         )
         decision = self.policy.act(obs)
         index = decision.selection.index

@@ -8,8 +8,8 @@ observations whose right answers are known; the physics simulator lives in ``unv
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

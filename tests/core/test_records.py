@@ -21,7 +21,15 @@ def make_episode():
             Timings(0.001, 0.002),
             {"moved": {"4": 0.012}, "reward": np.float32(0.5)},
         ),
-        StepRecord(1, ObservationSummary.of(obs), Selection(probs=[1.0, 0.0], index=0), None, ExecutionPlan.no_valid_action("boxed in"), Outcome.NO_VALID_ACTION, Timings(0.0, 0.0)),
+        StepRecord(
+            1,
+            ObservationSummary.of(obs),
+            Selection(probs=[1.0, 0.0], index=0),
+            None,
+            ExecutionPlan.no_valid_action("boxed in"),
+            Outcome.NO_VALID_ACTION,
+            Timings(0.0, 0.0),
+        ),
     )
     return EpisodeRecord("case-3/seed-7", 7, 15, steps, error=None, info={"selector": "heuristic"})
 

@@ -57,7 +57,10 @@ def test_the_main_table_has_every_method_the_paper_compares():
         ("[experiment]\nname='x'\ntable='main'\n[[methods]]\nname='a'\npolicy='heuristic'\n", "selector\\+executor"),
         ("[experiment]\nname='x'\ntable='main'\nepisodes=0\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "episodes and max_steps"),
         ("[experiment]\nname='x'\ntable='main'\nconditions=['dense']\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "named like"),
-        ("[experiment]\nname='x'\ntable='main'\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n[[methods]]\nname='a'\npolicy='proximity+analytic'\n", "distinct"),
+        (
+            "[experiment]\nname='x'\ntable='main'\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n[[methods]]\nname='a'\npolicy='proximity+analytic'\n",
+            "distinct",
+        ),
         ("[experiment]\nname='x'\ntable='main'\n[[method]]\n", "unknown section"),
         ("[experiment\n", "not valid TOML"),
     ],
@@ -68,7 +71,11 @@ def test_bad_specs_name_the_problem(tmp_path, text, message):
 
 
 def test_a_missing_requirement_says_how_to_make_it(tmp_path):
-    spec = write(tmp_path, SPEC.format(table="main", out=tmp_path / "out") + f'\n[[requires]]\npath = "{tmp_path}/nothing"\ncommand = "unveiler tiny-clip --out {tmp_path}/nothing"\n')
+    spec = write(
+        tmp_path,
+        SPEC.format(table="main", out=tmp_path / "out")
+        + f'\n[[requires]]\npath = "{tmp_path}/nothing"\ncommand = "unveiler tiny-clip --out {tmp_path}/nothing"\n',
+    )
     with pytest.raises(SystemExit, match="is missing; make it with `unveiler tiny-clip"):
         main(["experiment", str(spec)])
 

@@ -12,8 +12,7 @@ from unveiler.eval.tables import summary_table
 def episode(outcomes, error=None):
     summary = ObservationSummary(3, 0, (10.0, 10.0), (100, 100))
     steps = tuple(
-        StepRecord(t, summary, Selection(probs=[1.0, 0.0, 0.0], index=0), None, ExecutionPlan(None), o, Timings(0.01, 0.02))
-        for t, o in enumerate(outcomes)
+        StepRecord(t, summary, Selection(probs=[1.0, 0.0, 0.0], index=0), None, ExecutionPlan(None), o, Timings(0.01, 0.02)) for t, o in enumerate(outcomes)
     )
     return EpisodeRecord(f"e{len(outcomes)}", None, 15, steps, error=error)
 

@@ -48,8 +48,24 @@ def test_noisy_selector_injects_wrong_picks_at_its_rate():
 
 
 def _eval_command(out, episodes):
-    return [sys.executable, "-m", "unveiler.cli", "eval", "--policies", "heuristic+analytic", "--conditions", "2-6-partial", "--episodes", str(episodes),
-            "--max-steps", "3", "--no-decomposition", "--no-overlays", "--out", str(out)]
+    return [
+        sys.executable,
+        "-m",
+        "unveiler.cli",
+        "eval",
+        "--policies",
+        "heuristic+analytic",
+        "--conditions",
+        "2-6-partial",
+        "--episodes",
+        str(episodes),
+        "--max-steps",
+        "3",
+        "--no-decomposition",
+        "--no-overlays",
+        "--out",
+        str(out),
+    ]
 
 
 @pytest.mark.sim
@@ -75,8 +91,28 @@ def test_a_killed_evaluation_resumes_losing_nothing(tmp_path):
 def test_tiny_evaluation_writes_every_section(tmp_path, capsys):
     from unveiler.cli import main
 
-    assert main(["eval", "--selector", "heuristic", "--executor", "analytic", "--conditions", "2-6-full", "--episodes", "2", "--max-steps", "3",
-                 "--delta-rates", "1.0", "--out", str(tmp_path)]) == 0
+    assert (
+        main(
+            [
+                "eval",
+                "--selector",
+                "heuristic",
+                "--executor",
+                "analytic",
+                "--conditions",
+                "2-6-full",
+                "--episodes",
+                "2",
+                "--max-steps",
+                "3",
+                "--delta-rates",
+                "1.0",
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 0
+    )
     report = (tmp_path / "report.md").read_text()
     assert "--max-steps 3" in report.splitlines()[2] and "step cap (max steps) 3" in report
     for section in ("Table II", "Table III", "bound check", "Delta", "Table I", "Selection probabilities"):

@@ -35,7 +35,13 @@ def episode(steps, policy="p+e", condition="2-6-partial"):
 def test_metrics_on_hand_built_records():
     records = [
         # wrong pick (2 is not acceptable) that lifted it, then a correct pick that missed, then the target
-        episode([step(0, 2, Outcome.WRONG_OBJECT_REMOVED, grasped=2), step(1, 1, Outcome.GRASP_MISSED), step(2, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0)]),
+        episode(
+            [
+                step(0, 2, Outcome.WRONG_OBJECT_REMOVED, grasped=2),
+                step(1, 1, Outcome.GRASP_MISSED),
+                step(2, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0),
+            ]
+        ),
         # no valid action (not an attempt), then a fallback: the selector chose 2, the policy executed 1, lifting 2
         episode([step(0, 1, Outcome.NO_VALID_ACTION), step(1, 1, Outcome.WRONG_OBJECT_REMOVED, selected=2, grasped=2, timings=(0.030, 0.040))]),
     ]
@@ -114,7 +120,15 @@ def test_plan_adds_the_decomposition_runs_once_per_executor():
     policies = tuple(PolicySpec.parse(p) for p in ("heuristic+analytic", "random+analytic", "sre+fcn"))
     plan = EvalPlan(policies, (Condition.parse("2-6-partial"),), 2, 15, shipped_cases(), delta_rates=(0.5,))
     labels = [p.label for p in plan.all_policies()]
-    assert labels == ["heuristic+analytic", "random+analytic", "sre+fcn", "oracle+analytic", "noisy[base=oracle,rate=0.5,seed=0]+analytic", "oracle+fcn", "noisy[base=oracle,rate=0.5,seed=0]+fcn"]
+    assert labels == [
+        "heuristic+analytic",
+        "random+analytic",
+        "sre+fcn",
+        "oracle+analytic",
+        "noisy[base=oracle,rate=0.5,seed=0]+analytic",
+        "oracle+fcn",
+        "noisy[base=oracle,rate=0.5,seed=0]+fcn",
+    ]
     jobs = plan.jobs(shipped_cases().parent / "unused")
     assert len(jobs) == 7 * 2 and jobs[0].store.parts[-2:] == ("episodes", "heuristic+analytic.jsonl.gz")
     assert (jobs[0].case.name, jobs[0].info["condition"]) == ("case-2000000000.json", "2-6-partial")
@@ -135,7 +149,10 @@ def test_report_from_hand_built_records(tmp_path):
     runs = _oracle_runs({0.0: 36, 0.5: 28}, {0.0: 0, 0.5: 2})
     records = [episode(list(r.steps), oracle_policy(policy, True).label) for r in runs[0.0]]
     records += [episode(list(r.steps), noisy_policy(policy, 0.5, True).label) for r in runs[0.5]]
-    records += [episode([step(0, 2, Outcome.WRONG_OBJECT_REMOVED, grasped=2), step(1, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0)], policy.label) for _ in range(40)]
+    records += [
+        episode([step(0, 2, Outcome.WRONG_OBJECT_REMOVED, grasped=2), step(1, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0)], policy.label)
+        for _ in range(40)
+    ]
     result = analyse(plan, records)
     bound = result.bounds[(policy.label, condition.name)]
     assert bound.delta.value == pytest.approx(0.1) and bound.gap == 0.0 and bound.eps_exec == pytest.approx(0.1)
@@ -160,9 +177,18 @@ def test_eval_names_policies_one_way_only():
         return [p.label for p in eval_policies(build_parser().parse_args(["eval", *argv]))]
 
     assert policies("--grid", "--selectors", "heuristic", "sre", "--executors", "analytic", "fcn[collision_check=false]") == [
-        "heuristic+analytic", "heuristic+fcn[collision_check=false]", "sre+analytic", "sre+fcn[collision_check=false]"]
+        "heuristic+analytic",
+        "heuristic+fcn[collision_check=false]",
+        "sre+analytic",
+        "sre+fcn[collision_check=false]",
+    ]
     assert policies("--selector", "noisy[rate=0.2]", "--executor", "analytic") == ["noisy[rate=0.2]+analytic"]
     assert policies("--policies", "random+analytic", "oracle+fcn") == ["random+analytic", "oracle+fcn"]
-    for bad in (["--grid", "--selectors", "heuristic"], ["--selector", "heuristic"], ["--selector", "sre", "--executor", "fcn", "--policies", "random+analytic"], []):
+    for bad in (
+        ["--grid", "--selectors", "heuristic"],
+        ["--selector", "heuristic"],
+        ["--selector", "sre", "--executor", "fcn", "--policies", "random+analytic"],
+        [],
+    ):
         with pytest.raises(SystemExit):
             policies(*bad)

@@ -48,15 +48,27 @@ def test_markdown_table_lays_out_rows_and_checks_their_width():
 def _result():
     policy = PolicySpec.parse("heuristic+analytic")
     plan = EvalPlan((policy,), (Condition.parse("2-6-partial"),), 2, 15, shipped_cases(), decomposition=False)
-    records = [episode([step(0, 1, Outcome.OBSTACLE_REMOVED, grasped=1), step(1, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0)], policy.label, "2-6-partial")] * 2
+    records = [
+        episode(
+            [step(0, 1, Outcome.OBSTACLE_REMOVED, grasped=1), step(1, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0)], policy.label, "2-6-partial"
+        )
+    ] * 2
     return analyse(plan, records)
 
 
 def test_efficiency_rows_take_the_counts_they_are_given():
     result = _result()
     counted = efficiency_rows(result, {"heuristic+analytic": ParameterCount(0, 1_500_000)})
-    assert counted == [{"policy": "heuristic+analytic", "selector_parameters": 0, "executor_parameters": 1_500_000, "median_decision_ms": pytest.approx(30.0),
-                        "steps_timed": 4, "privileged": False}]
+    assert counted == [
+        {
+            "policy": "heuristic+analytic",
+            "selector_parameters": 0,
+            "executor_parameters": 1_500_000,
+            "median_decision_ms": pytest.approx(30.0),
+            "steps_timed": 4,
+            "privileged": False,
+        }
+    ]
     assert "| heuristic+analytic | 1.50 | 0 | 1,500,000 | 30.0 | 4 |" in efficiency_table(counted)
     uncounted = efficiency_rows(result, None)
     assert uncounted[0]["selector_parameters"] is None and "| heuristic+analytic | - | - | - | 30.0 | 4 |" in efficiency_table(uncounted)
@@ -74,7 +86,9 @@ def _samples(n=2):
     samples = []
     for seed in range(n):
         obs = observe(*random_scene(np.random.default_rng(seed), 5))
-        samples.append(DecisionSample(overlay_name(PolicySpec.parse("heuristic+fcn[weights=runs/a/b.safetensors]"), "2-6-partial", f"case-{seed}"), obs, policy.act(obs)))
+        samples.append(
+            DecisionSample(overlay_name(PolicySpec.parse("heuristic+fcn[weights=runs/a/b.safetensors]"), "2-6-partial", f"case-{seed}"), obs, policy.act(obs))
+        )
     return samples
 
 
@@ -91,7 +105,9 @@ def test_overlays_are_drawn_from_the_decisions_handed_in(tmp_path):
 def test_write_report_lists_the_overlays_it_is_handed_and_refuses_a_flag(tmp_path):
     result = _result()
     scenes = {"2-6-partial": {"cases": 2, "acceptance_rate": 0.5, "mean_objects": 4.0, "mean_visible_fraction": 0.75}}
-    report = write_report(result, tmp_path, "unveiler eval --test", "hand-built records", _samples(1), parameters=count_parameters(result.plan.policies), scenes=scenes).read_text()
+    report = write_report(
+        result, tmp_path, "unveiler eval --test", "hand-built records", _samples(1), parameters=count_parameters(result.plan.policies), scenes=scenes
+    ).read_text()
     assert "Selection probabilities" in report and "](overlays/heuristic+fcn[weights=runs_a_b.safetensors]--2-6-partial--case-0.png)" in report
     assert "| 2-6-partial | 2 | 0.50 | 4.0 | 0.75 |" in report and main_table(result) in report
     assert json.loads((tmp_path / "results.json").read_text())["scenes"] == scenes

@@ -22,7 +22,24 @@ def demos():
         obs = observe(*random_scene(np.random.default_rng(seed), n))
         decision = policy.act(obs)
         p = _pack_step(obs, decision, [0], Outcome.OBSTACLE_REMOVED, 0)
-        out.append(Demonstration(p["heightmap"], p["masks"], p["target_reference"], p["target_prior_px"], obs.target_index, int(p["label"]), p["teacher_probs"], p["acceptable"], p["grasp_pixel"], int(p["grasp_bin"]), float(p["grasp_aperture"]), "obstacle_removed", seed, 0))
+        out.append(
+            Demonstration(
+                p["heightmap"],
+                p["masks"],
+                p["target_reference"],
+                p["target_prior_px"],
+                obs.target_index,
+                int(p["label"]),
+                p["teacher_probs"],
+                p["acceptable"],
+                p["grasp_pixel"],
+                int(p["grasp_bin"]),
+                float(p["grasp_aperture"]),
+                "obstacle_removed",
+                seed,
+                0,
+            )
+        )
     return out
 
 

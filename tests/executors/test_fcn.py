@@ -1,4 +1,3 @@
-
 import numpy as np
 import pytest
 
@@ -141,11 +140,10 @@ def test_a_checkpoint_older_than_the_upsample_field_loads_only_as_bilinear(tmp_p
         fcn_config("compact", upsample="nearest")
 
 
-
 def test_the_target_guard_vetoes_exactly_the_starts_whose_fingers_sweep_a_target_at_the_edge(tmp_path):
     from unveiler.executors.fcn import edge_gaps
-    from unveiler.perception.rotation import unrotate_score_maps
     from unveiler.perception.masks import boundary_distance, mask_centroids
+    from unveiler.perception.rotation import unrotate_score_maps
 
     objects, _ = random_scene(np.random.default_rng(3), 8)
     probe = observe(objects, 0)
@@ -162,8 +160,9 @@ def test_the_target_guard_vetoes_exactly_the_starts_whose_fingers_sweep_a_target
     # Far from the edge by the guard's measure: nothing changes.
     assert np.array_equal(make_executor("fcn", **options, target_guard_margin=gap).plan(obs, selected).score_maps, before.score_maps)
     # The maps lose exactly the starts the sweep test flags (at the apertures the network predicts).
-    from unveiler.executors.fcn import rotated_inputs
     import torch
+
+    from unveiler.executors.fcn import rotated_inputs
 
     scenes, objs, padding = rotated_inputs(obs, selected, guard.config)
     with torch.no_grad():

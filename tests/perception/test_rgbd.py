@@ -14,10 +14,10 @@ FLOOR = -0.75
 BOXES = [((-0.10, -0.05, 0.00, 0.05), 0.05), ((0.05, 0.10, 0.05, 0.12), 0.12)]  # (x0, x1, y0, y1), height
 
 
-def render(pose, table_pose=np.eye(4)):
+def render(pose, table_pose=None):
     """(H, W) float32 depth (metres along the optical axis) of the scene, whose table frame is
     ``table_pose`` in the world the camera ``pose`` is given in."""
-    in_table = np.linalg.inv(table_pose) @ pose
+    in_table = np.linalg.inv(np.eye(4) if table_pose is None else table_pose) @ pose
     rays = np.stack(np.meshgrid((np.arange(K.width) - K.cx) / K.fx, (np.arange(K.height) - K.cy) / K.fy), -1)
     rays = np.concatenate([rays, np.ones((*rays.shape[:2], 1))], -1)  # camera frame, z = 1: t is the depth
     d = rays @ in_table[:3, :3].T

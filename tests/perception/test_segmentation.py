@@ -36,7 +36,9 @@ def test_flush_objects_of_one_height_merge_as_documented():
 
 
 def test_synthetic_scenes_segment_as_the_renderer_drew_them():
-    results = [mask_precision_recall(DepthSegmenter().segment(o.heightmap), o.masks) for o in (observe(*random_scene(np.random.default_rng(s), 8)) for s in range(10))]
+    results = [
+        mask_precision_recall(DepthSegmenter().segment(o.heightmap), o.masks) for o in (observe(*random_scene(np.random.default_rng(s), 8)) for s in range(10))
+    ]
     assert np.mean([r["precision"] for r in results]) > 0.9 and np.mean([r["recall"] for r in results]) > 0.9
 
 

@@ -67,7 +67,15 @@ def test_the_target_input_says_where_the_target_is_or_only_what_it_looks_like():
 def test_resnet_has_torchvision_names_and_loads_their_state_dict(tmp_path):
     model = ResNet18(width=64)
     names = set(model.state_dict())
-    for expected in ("conv1.weight", "bn1.running_mean", "layer1.0.conv1.weight", "layer2.0.downsample.0.weight", "layer2.0.downsample.1.num_batches_tracked", "layer4.1.bn2.bias", "fc.weight"):
+    for expected in (
+        "conv1.weight",
+        "bn1.running_mean",
+        "layer1.0.conv1.weight",
+        "layer2.0.downsample.0.weight",
+        "layer2.0.downsample.1.num_batches_tracked",
+        "layer4.1.bn2.bias",
+        "fc.weight",
+    ):
         assert expected in names
     assert len(names) == 122  # torchvision's resnet18 state dict holds 122 entries
     torch.save(model.state_dict(), tmp_path / "resnet18.pth")

@@ -25,7 +25,10 @@ def obs4():
 
 
 def completion(content=None, refusal=None, finish="stop"):
-    return {"choices": [{"message": {"role": "assistant", "content": content, "refusal": refusal}, "finish_reason": finish}], "usage": {"prompt_tokens": 812, "completion_tokens": 9}}
+    return {
+        "choices": [{"message": {"role": "assistant", "content": content, "refusal": refusal}, "finish_reason": finish}],
+        "usage": {"prompt_tokens": 812, "completion_tokens": 9},
+    }
 
 
 class FakeEndpoint:
@@ -86,7 +89,9 @@ def endpoint():
 
 
 def vlm(url, **kw):
-    return make_selector("vlm", base_url=url, model="fake-4o", api_key=KEY, timeout=kw.pop("timeout", 5.0), max_retries=kw.pop("max_retries", 2), retry_backoff_s=0, **kw)
+    return make_selector(
+        "vlm", base_url=url, model="fake-4o", api_key=KEY, timeout=kw.pop("timeout", 5.0), max_retries=kw.pop("max_retries", 2), retry_backoff_s=0, **kw
+    )
 
 
 def test_a_valid_answer_is_the_selection_with_latency_and_tokens(endpoint):
@@ -112,7 +117,9 @@ def test_failures_are_retried_then_answered(endpoint):
 
 
 def test_refusals_and_out_of_range_answers_end_in_the_recorded_fallback(endpoint):
-    e = endpoint(("json", completion(refusal="I can't help with that.")), ("json", completion('{"object": 9}')), ("json", completion(None, finish="content_filter")))
+    e = endpoint(
+        ("json", completion(refusal="I can't help with that.")), ("json", completion('{"object": 9}')), ("json", completion(None, finish="content_filter"))
+    )
     obs = obs4()
     sel = vlm(e.base_url).select(obs)
     assert [a["outcome"] for a in sel.info["attempts"]] == ["refusal", "out_of_range", "refusal"]
@@ -175,7 +182,14 @@ def test_configuration_errors_name_what_is_missing():
 
 @pytest.mark.parametrize(
     "content, outcome",
-    [('{"object": true}', "malformed"), ('{"object": 1, "extra": 2}', "malformed"), ('{"object": "1"}', "malformed"), ("[1]", "malformed"), ('{"object": -1}', "out_of_range"), ("", "malformed")],
+    [
+        ('{"object": true}', "malformed"),
+        ('{"object": 1, "extra": 2}', "malformed"),
+        ('{"object": "1"}', "malformed"),
+        ("[1]", "malformed"),
+        ('{"object": -1}', "out_of_range"),
+        ("", "malformed"),
+    ],
 )
 def test_the_schema_is_strict(content, outcome):
     from unveiler.selectors.vlm import AttemptFailed

@@ -43,7 +43,9 @@ def test_evaluation_seeds_and_unknown_teachers_are_refused():
 
 
 def test_dagger_keeps_teacher_labels_on_the_learners_states(tmp_path):
-    config = DemoConfig(teacher="oracle", episodes=2, n_objects=(3, 5), occlusions=("partial",), max_steps=3, executor={"variant": "clearance"}, learner="random+analytic")
+    config = DemoConfig(
+        teacher="oracle", episodes=2, n_objects=(3, 5), occlusions=("partial",), max_steps=3, executor={"variant": "clearance"}, learner="random+analytic"
+    )
     manifest = collect(config, tmp_path, workers=1, progress=False)
     demos = load_demonstrations(tmp_path)
     assert manifest["errors"] == 0 and len(demos) == manifest["kept"] > 0

@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 import torch
 
+from unveiler import FactorisedPolicy, make_executor, make_selector
+from unveiler.core.types import Outcome
 from unveiler.executors.fcn import FCNExecutor, fcn_config
 from unveiler.selectors.sre import SRESelector, sre_config
 from unveiler.synthetic import observe, random_scene
 from unveiler.training import imitation
 from unveiler.training.demonstrations import _pack_step, _save_shard
-from unveiler import FactorisedPolicy, make_executor, make_selector
-from unveiler.core.types import Outcome
 
 TINY_SRE = sre_config("compact", input_size=64, resnet_width=4, latent_dim=16, mlp_hidden=16, model_dim=16, heads=2, blocks=1, ff_dim=16)
 TINY_FCN = fcn_config("compact", channels=(4, 8, 8))
@@ -49,11 +49,18 @@ def test_training_writes_weights_curves_and_resumes(demo_folder, tmp_path, compo
     else:
         assert FCNExecutor(weights=weights, config=TINY_FCN).metadata["kind"] == "fcn"
     # A longer run in the same folder resumes after epoch 2 instead of starting again.
-    more = imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=4, threads=1, feasibility=component == "decoder"), [demo_folder], out, progress=False)
+    more = imitation.train(
+        imitation.TrainConfig(component=component, epochs=3, batch_size=4, threads=1, feasibility=component == "decoder"), [demo_folder], out, progress=False
+    )
     assert more["epoch"] == [1, 2, 3] and more["train_loss"][:2] == curves["train_loss"]
     assert torch.load(out / "state.pt", weights_only=True)["epoch"] == 3
     with pytest.raises(ValueError, match="another training configuration"):
-        imitation.train(imitation.TrainConfig(component=component, epochs=3, batch_size=8, threads=1, feasibility=component == "decoder"), [demo_folder], out, progress=False)
+        imitation.train(
+            imitation.TrainConfig(component=component, epochs=3, batch_size=8, threads=1, feasibility=component == "decoder"),
+            [demo_folder],
+            out,
+            progress=False,
+        )
 
 
 def test_split_is_by_scene(demo_folder):
@@ -141,7 +148,9 @@ def test_other_rotations_join_the_decoder_cross_entropy(demo_folder):
     from unveiler.core.geometry import GripperSpec
     from unveiler.training.demonstrations import load_demonstrations
 
-    assert imitation.contrast_bins(3, 3, None) == [7, 11, 15] and imitation.contrast_bins(3, 15, None) == sorted(set(range(16)) - {3}, key=lambda k: (k - 3) % 16)
+    assert imitation.contrast_bins(3, 3, None) == [7, 11, 15] and imitation.contrast_bins(3, 15, None) == sorted(
+        set(range(16)) - {3}, key=lambda k: (k - 3) % 16
+    )
     drawn = imitation.contrast_bins(3, 5, np.random.default_rng(0))
     assert len(set(drawn)) == 5 and 3 not in drawn
     demos = load_demonstrations(demo_folder)[:4]

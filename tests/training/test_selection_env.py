@@ -10,8 +10,8 @@ import torch
 from safetensors.torch import load_file
 
 from unveiler.core.types import Outcome
-from unveiler.selectors.sre import SRENetwork, sre_config
 from unveiler.nn.checkpoints import read_metadata, save_checkpoint
+from unveiler.selectors.sre import SRENetwork, sre_config
 from unveiler.sim import ClutterEnv, SceneSpec, generate_scene
 from unveiler.training.ppo import PPOConfig, train_ppo
 from unveiler.training.selection_env import IdealRemoval, MDPConfig, PhysicalPushGrasp, SelectionEnv

@@ -131,8 +131,7 @@ class Workspace:
         """Bool (...) whether each world (x, y) lies inside the workspace rectangle (edges included)."""
         pts = np.asarray(points, dtype=np.float64)
         inside: np.ndarray = (
-            (pts[..., 0] >= self.bounds[0, 0]) & (pts[..., 0] <= self.bounds[0, 1])
-            & (pts[..., 1] >= self.bounds[1, 0]) & (pts[..., 1] <= self.bounds[1, 1])
+            (pts[..., 0] >= self.bounds[0, 0]) & (pts[..., 0] <= self.bounds[0, 1]) & (pts[..., 1] >= self.bounds[1, 0]) & (pts[..., 1] <= self.bounds[1, 1])
         )
         return inside
 
@@ -167,7 +166,17 @@ class GripperSpec:
     palm_depth: float = 0.03
 
     def __post_init__(self) -> None:
-        for name in ("aperture_min", "aperture_max", "finger_thickness", "finger_width", "grasp_height", "push_distance", "finger_length", "palm_width", "palm_depth"):
+        for name in (
+            "aperture_min",
+            "aperture_max",
+            "finger_thickness",
+            "finger_width",
+            "grasp_height",
+            "push_distance",
+            "finger_length",
+            "palm_width",
+            "palm_depth",
+        ):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"GripperSpec.{name} must be a positive number of metres, got {value!r}")

@@ -61,9 +61,7 @@ class FactorisedPolicy:
         if not isinstance(selection, Selection):
             raise TypeError(f"{type(self.selector).__name__}.select returned {type(selection).__name__}, not a Selection")
         if selection.probs.shape != (obs.n_objects,):
-            raise SelectionError(
-                f"{type(self.selector).__name__} gave {selection.probs.shape[0]} probabilities for {obs.n_objects} objects"
-            )
+            raise SelectionError(f"{type(self.selector).__name__} gave {selection.probs.shape[0]} probabilities for {obs.n_objects} objects")
         return selection
 
     def _plan(self, obs: Observation, index: int) -> ExecutionPlan:

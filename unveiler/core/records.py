@@ -13,9 +13,10 @@ import json
 import math
 import os
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class ObservationSummary:
     shape: tuple[int, int]
 
     @classmethod
-    def of(cls, obs: Observation) -> "ObservationSummary":
+    def of(cls, obs: Observation) -> ObservationSummary:
         return cls(obs.n_objects, obs.target_index, obs.target_prior_px, obs.shape)
 
     @property
@@ -205,7 +206,7 @@ class StepRecord:
         }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "StepRecord":
+    def from_dict(cls, data: Mapping[str, Any]) -> StepRecord:
         try:
             obs = _require(data, "observation", "step")
             plan = _require(data, "plan", "step")
@@ -275,7 +276,7 @@ class EpisodeRecord:
         }
 
     @classmethod
-    def from_dict(cls, data: Mapping[str, Any]) -> "EpisodeRecord":
+    def from_dict(cls, data: Mapping[str, Any]) -> EpisodeRecord:
         if not isinstance(data, Mapping):
             raise RecordError(f"an episode record must be a JSON object, got {type(data).__name__}")
         schema = data.get("schema")
@@ -295,7 +296,7 @@ class EpisodeRecord:
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
 
     @classmethod
-    def from_json(cls, text: str) -> "EpisodeRecord":
+    def from_json(cls, text: str) -> EpisodeRecord:
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
@@ -307,7 +308,7 @@ class EpisodeRecord:
         return write_text_atomic(path, self.to_json(indent=1))
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "EpisodeRecord":
+    def load(cls, path: str | os.PathLike[str]) -> EpisodeRecord:
         path = Path(path)
         try:
             text = path.read_text(encoding="utf-8")

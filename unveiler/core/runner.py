@@ -10,7 +10,8 @@ oracle's acceptable next removals for that observation, when the environment has
 from __future__ import annotations
 
 import traceback
-from typing import Any, Callable, Mapping, Protocol
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
 
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord, to_jsonable
@@ -128,4 +129,3 @@ def run_episode(
         except TypeError as exc:
             return record(_fault(f"env.step at step {t}", exc))
     return record()
-

@@ -91,7 +91,7 @@ def torch_state_kept(threads: int | None = None) -> Iterator[None]:
             torch.set_num_threads(previous)
 
 
-def observation_rng(seed: int, obs: "Observation", *extra: int) -> np.random.Generator:
+def observation_rng(seed: int, obs: Observation, *extra: int) -> np.random.Generator:
     """A Generator that depends only on ``seed``, the observation's heightmap and masks, and
     ``extra`` integers: a component drawing from it gives the same answer for the same state
     whatever ran before it (episode order, worker process)."""

@@ -58,9 +58,7 @@ def _readonly(array: np.ndarray) -> np.ndarray:
     return frozen
 
 
-def _as_array(
-    value: Any, name: str, dtype: Any, error: type[Exception] = ObservationError, exact: bool = False
-) -> np.ndarray:
+def _as_array(value: Any, name: str, dtype: Any, error: type[Exception] = ObservationError, exact: bool = False) -> np.ndarray:
     """Array of ``value`` cast to ``dtype`` (or required to have it when ``exact``); raises
     ``error`` naming ``name`` when that is impossible."""
     if isinstance(value, (str, bytes)) or value is None:
@@ -162,9 +160,7 @@ class Observation:
         claims = masks.sum(axis=0)
         own = (masks & (claims == 1)).reshape(masks.shape[0], -1).any(axis=1)
         if not np.all(own):
-            raise ObservationError(
-                f"masks {np.flatnonzero(~own).tolist()} overlap other masks everywhere (no pixel of their own)"
-            )
+            raise ObservationError(f"masks {np.flatnonzero(~own).tolist()} overlap other masks everywhere (no pixel of their own)")
 
         reference = _as_array(self.target_reference, "target_reference", np.float32)
         if reference.ndim != 2 or reference.size == 0:
@@ -363,7 +359,7 @@ class PushGrasp:
         return np.array([self.position[0], self.position[1], self.angle, self.aperture], dtype=np.float64)
 
     @classmethod
-    def from_array(cls, action: np.ndarray, workspace: Workspace | None = None) -> "PushGrasp":
+    def from_array(cls, action: np.ndarray, workspace: Workspace | None = None) -> PushGrasp:
         """PushGrasp from a [x, y, angle, aperture] vector; the bin is the angle's nearest, and
         the pixel is filled in when ``workspace`` is given."""
         a = _as_array(action, "action", np.float64, ActionError)
@@ -415,7 +411,7 @@ class ExecutionPlan:
         return self.grasp is not None
 
     @classmethod
-    def no_valid_action(cls, reason: str, score_maps: np.ndarray | None = None, **info: Any) -> "ExecutionPlan":
+    def no_valid_action(cls, reason: str, score_maps: np.ndarray | None = None, **info: Any) -> ExecutionPlan:
         """A plan saying the object has no valid push-grasp, and why."""
         return cls(grasp=None, score_maps=score_maps, info={"reason": reason, **info})
 

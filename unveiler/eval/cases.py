@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 from tqdm import tqdm
 

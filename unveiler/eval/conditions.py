@@ -20,7 +20,7 @@ class Condition:
         return f"{self.n_objects[0]}-{self.n_objects[1]}-{self.occlusion}"
 
     @classmethod
-    def parse(cls, name: str) -> "Condition":
+    def parse(cls, name: str) -> Condition:
         try:
             lo, hi, occlusion = name.split("-")
             return cls((int(lo), int(hi)), occlusion)

@@ -25,8 +25,8 @@ upper bound, ``inconclusive`` otherwise; the margin is right minus left at the p
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 import numpy as np
 
@@ -143,7 +143,18 @@ def check_bound(policy: Summary, oracle: Summary, delta: DeltaEstimate, max_step
     else:
         verdict = "inconclusive"
     return BoundCheck(
-        gap=gap, gap_ci=gap_ci, horizon=h, horizon_cap=max_steps, eps_sel=eps_sel, eps_exec=eps_exec, eps_exec_ci=eps_exec_ci,
-        eps_exec_attempt=Rate.of(oracle.grasp_success.n - oracle.grasp_success.k, oracle.grasp_success.n), delta=delta, bound=bound, bound_ci=bound_ci,
-        bound_at_cap=max_steps * delta_point * eps_point + eps_exec, verdict=verdict, margin=bound - gap,
+        gap=gap,
+        gap_ci=gap_ci,
+        horizon=h,
+        horizon_cap=max_steps,
+        eps_sel=eps_sel,
+        eps_exec=eps_exec,
+        eps_exec_ci=eps_exec_ci,
+        eps_exec_attempt=Rate.of(oracle.grasp_success.n - oracle.grasp_success.k, oracle.grasp_success.n),
+        delta=delta,
+        bound=bound,
+        bound_ci=bound_ci,
+        bound_at_cap=max_steps * delta_point * eps_point + eps_exec,
+        verdict=verdict,
+        margin=bound - gap,
     )

@@ -69,12 +69,14 @@ def efficiency_rows(result: EvalResult, parameters: Mapping[str, ParameterCount]
     for p in result.plan.policies:
         count = (parameters or {}).get(p.label)
         totals = [s.timings.total_s for c in result.plan.conditions for r in result.records.get((p.label, c.name), []) for s in r.steps]
-        rows.append({
-            "policy": p.label,
-            "selector_parameters": count.selector if count else None,
-            "executor_parameters": count.executor if count else None,
-            "median_decision_ms": 1000 * float(np.median(totals)) if totals else float("nan"),
-            "steps_timed": len(totals),
-            "privileged": count.privileged if count else None,
-        })
+        rows.append(
+            {
+                "policy": p.label,
+                "selector_parameters": count.selector if count else None,
+                "executor_parameters": count.executor if count else None,
+                "median_decision_ms": 1000 * float(np.median(totals)) if totals else float("nan"),
+                "steps_timed": len(totals),
+                "privileged": count.privileged if count else None,
+            }
+        )
     return rows

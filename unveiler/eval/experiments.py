@@ -126,13 +126,26 @@ def load_experiment(path: str | Path) -> Experiment:
     labels = [m.policy.label for m in methods]
     if len(set(names)) != len(names) or len(set(labels)) != len(labels):
         raise ExperimentError(f"{path}: method names and policies must be distinct, got {names} / {labels}")
-    requires = tuple(Requirement(Path(_get(r, "path", str, f"{path} [[requires]]")), _get(r, "command", str, f"{path} [[requires]]")) for r in data.get("requires", []))
+    requires = tuple(
+        Requirement(Path(_get(r, "path", str, f"{path} [[requires]]")), _get(r, "command", str, f"{path} [[requires]]")) for r in data.get("requires", [])
+    )
     episodes = _get(head, "episodes", int, where, 30)
     max_steps = _get(head, "max_steps", int, where, 15)
     if episodes < 1 or max_steps < 1:
         raise ExperimentError(f"{where}: episodes and max_steps must be >= 1, got {episodes} and {max_steps}")
     name = _get(head, "name", str, where)
-    return Experiment(name, table, head.get("title", name), tuple(methods), conditions, episodes, max_steps, Path(_get(head, "out", str, where, f"runs/{name}")), requires, path)
+    return Experiment(
+        name,
+        table,
+        head.get("title", name),
+        tuple(methods),
+        conditions,
+        episodes,
+        max_steps,
+        Path(_get(head, "out", str, where, f"runs/{name}")),
+        requires,
+        path,
+    )
 
 
 def _cell(result: EvalResult, method: Method, condition: Condition) -> tuple[str, str]:
@@ -174,7 +187,9 @@ def experiment_table(experiment: Experiment, result: EvalResult, efficiency: Seq
     return markdown_table(header, rows) + "\n" + "\n".join(notes) + "\n"
 
 
-def write_experiment_table(experiment: Experiment, result: EvalResult, out: str | Path, command: str, cases: str, episodes: int, max_steps: int) -> tuple[str, Path]:
+def write_experiment_table(
+    experiment: Experiment, result: EvalResult, out: str | Path, command: str, cases: str, episodes: int, max_steps: int
+) -> tuple[str, Path]:
     """Write ``out/table.md``: how it was produced (``command``, the spec, ``cases`` in words,
     the episodes and step cap) and :func:`experiment_table`, with the efficiency rows of the
     report's ``out/results.json`` (write the report first). Returns the table and the path."""

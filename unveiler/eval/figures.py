@@ -109,7 +109,17 @@ def plot_decomposition(result: EvalResult, path: Path) -> Path:
                 errors[0].append(100 * max(0.0, v - ci[0]))
                 errors[1].append(100 * max(0.0, ci[1] - v))
             offset = (2 * j + k) * width - 0.4 + width / 2
-            ax.bar(np.arange(len(conditions)) + offset, values, width, yerr=errors, capsize=2, hatch=hatch, color=f"C{j}", alpha=0.9 if k == 0 else 0.5, label=f"{p.label}: {field}")
+            ax.bar(
+                np.arange(len(conditions)) + offset,
+                values,
+                width,
+                yerr=errors,
+                capsize=2,
+                hatch=hatch,
+                color=f"C{j}",
+                alpha=0.9 if k == 0 else 0.5,
+                label=f"{p.label}: {field}",
+            )
     ax.set_xticks(range(len(conditions)), [c.name for c in conditions])
     ax.set_ylabel("% (95% CI)")
     ax.set_title("eps_sel (steps picking outside the acceptable set) and eps_exec (1 - completion of oracle + executor)")
@@ -127,8 +137,24 @@ def plot_bound(result: EvalResult, path: Path) -> Path:
         names = [c.name for c in result.plan.conditions if (p.label, c.name) in result.bounds]
         for k, name in enumerate(names):
             b = result.bounds[(p.label, name)]
-            ax.errorbar(k - 0.1, 100 * b.gap, yerr=[[100 * (b.gap - b.gap_ci[0])], [100 * (b.gap_ci[1] - b.gap)]], fmt="o", color="C3", capsize=3, label="J* - J" if k == 0 else None)
-            ax.errorbar(k + 0.1, 100 * b.bound, yerr=[[100 * max(0.0, b.bound - b.bound_ci[0])], [100 * max(0.0, b.bound_ci[1] - b.bound)]], fmt="s", color="C0", capsize=3, label="H Delta eps_sel + eps_exec" if k == 0 else None)
+            ax.errorbar(
+                k - 0.1,
+                100 * b.gap,
+                yerr=[[100 * (b.gap - b.gap_ci[0])], [100 * (b.gap_ci[1] - b.gap)]],
+                fmt="o",
+                color="C3",
+                capsize=3,
+                label="J* - J" if k == 0 else None,
+            )
+            ax.errorbar(
+                k + 0.1,
+                100 * b.bound,
+                yerr=[[100 * max(0.0, b.bound - b.bound_ci[0])], [100 * max(0.0, b.bound_ci[1] - b.bound)]],
+                fmt="s",
+                color="C0",
+                capsize=3,
+                label="H Delta eps_sel + eps_exec" if k == 0 else None,
+            )
             ax.annotate(b.verdict[0].upper(), (k, 2), ha="center", fontsize=8)
         ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=7)
         ax.set_title(p.label, fontsize=8)

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from scipy.stats import binomtest
@@ -32,7 +32,7 @@ class Rate:
     ci: tuple[float, float]
 
     @classmethod
-    def of(cls, k: int, n: int) -> "Rate":
+    def of(cls, k: int, n: int) -> Rate:
         return cls(int(k), int(n), k / n if n else float("nan"), wilson_interval(k, n))
 
 

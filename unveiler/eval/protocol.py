@@ -11,9 +11,10 @@ the same cases is run once.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from unveiler.core.options import format_component
 from unveiler.core.policy_spec import PolicySpec

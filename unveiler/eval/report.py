@@ -49,18 +49,43 @@ def main_table(result: EvalResult) -> str:
 def metrics_table(result: EvalResult, policies: Sequence[PolicySpec]) -> str:
     """Every metric of :class:`~unveiler.eval.metrics.Summary`, one row per (policy, condition)."""
     header = [
-        "policy", "condition", "episodes", "completion %", "95% CI", "steps (all, 95% CI)", "steps (success)", "first attempt %", "grasp success %",
-        "eps_sel %", "selector ms", "executor ms", "faults", "outcomes",
+        "policy",
+        "condition",
+        "episodes",
+        "completion %",
+        "95% CI",
+        "steps (all, 95% CI)",
+        "steps (success)",
+        "first attempt %",
+        "grasp success %",
+        "eps_sel %",
+        "selector ms",
+        "executor ms",
+        "faults",
+        "outcomes",
     ]
     rows = []
     for p in policies:
         for condition in result.plan.conditions:
             s = result.summaries[(p.label, condition.name)]
-            rows.append([
-                p.label, condition.name, s.episodes, pct(s.completion), pct_interval(s.completion_ci), f"{fmt(s.mean_steps, 2)} ({interval(s.steps_ci, 2)})",
-                fmt(s.mean_steps_success, 2), pct(s.first_attempt.value), pct(s.grasp_success.value), pct(s.selection_error.value),
-                fmt(s.selector_ms), fmt(s.executor_ms), s.faults, outcome_counts(s.outcomes),
-            ])
+            rows.append(
+                [
+                    p.label,
+                    condition.name,
+                    s.episodes,
+                    pct(s.completion),
+                    pct_interval(s.completion_ci),
+                    f"{fmt(s.mean_steps, 2)} ({interval(s.steps_ci, 2)})",
+                    fmt(s.mean_steps_success, 2),
+                    pct(s.first_attempt.value),
+                    pct(s.grasp_success.value),
+                    pct(s.selection_error.value),
+                    fmt(s.selector_ms),
+                    fmt(s.executor_ms),
+                    s.faults,
+                    outcome_counts(s.outcomes),
+                ]
+            )
     return markdown_table(header, rows)
 
 
@@ -84,8 +109,18 @@ def bound_table(result: EvalResult) -> str:
     """The bound check of every evaluated policy and condition that has one (module
     :mod:`unveiler.eval.decomposition`); signed intervals are written ``low to high``."""
     header = [
-        "policy", "condition", "eps_sel % (CI)", "eps_exec % (CI)", "exec attempt failures %", "H (observed)", "Delta (CI)", "J* - J % (CI)", "bound % (CI)",
-        "bound at H = cap %", "verdict", "margin %",
+        "policy",
+        "condition",
+        "eps_sel % (CI)",
+        "eps_exec % (CI)",
+        "exec attempt failures %",
+        "H (observed)",
+        "Delta (CI)",
+        "J* - J % (CI)",
+        "bound % (CI)",
+        "bound at H = cap %",
+        "verdict",
+        "margin %",
     ]
     rows = []
     for p in result.plan.policies:
@@ -93,11 +128,22 @@ def bound_table(result: EvalResult) -> str:
             b = result.bounds.get((p.label, condition.name))
             if b is None:
                 continue
-            rows.append([
-                p.label, condition.name, f"{pct(b.eps_sel.value)} ({pct_interval(b.eps_sel.ci)})", f"{pct(b.eps_exec)} ({pct_interval(b.eps_exec_ci)})",
-                pct(b.eps_exec_attempt.value), fmt(b.horizon, 2), f"{fmt(b.delta.value, 3)} ({interval(b.delta.ci, 3, sep=' to ')})",
-                f"{pct(b.gap)} ({pct_interval(b.gap_ci)})", f"{pct(b.bound)} ({pct_interval(b.bound_ci, sep=' to ')})", pct(b.bound_at_cap), b.verdict, pct(b.margin),
-            ])
+            rows.append(
+                [
+                    p.label,
+                    condition.name,
+                    f"{pct(b.eps_sel.value)} ({pct_interval(b.eps_sel.ci)})",
+                    f"{pct(b.eps_exec)} ({pct_interval(b.eps_exec_ci)})",
+                    pct(b.eps_exec_attempt.value),
+                    fmt(b.horizon, 2),
+                    f"{fmt(b.delta.value, 3)} ({interval(b.delta.ci, 3, sep=' to ')})",
+                    f"{pct(b.gap)} ({pct_interval(b.gap_ci)})",
+                    f"{pct(b.bound)} ({pct_interval(b.bound_ci, sep=' to ')})",
+                    pct(b.bound_at_cap),
+                    b.verdict,
+                    pct(b.margin),
+                ]
+            )
     return markdown_table(header, rows)
 
 
@@ -132,24 +178,26 @@ def scenes_table(scenes: Mapping[str, Mapping[str, float]]) -> str:
 
 def results_json(result: EvalResult, command: str, efficiency: Sequence[dict[str, Any]], scenes: dict[str, Any]) -> dict[str, Any]:
     plan = result.plan
-    return to_jsonable({
-        "schema": SCHEMA,
-        "command": command,
-        "max_steps": plan.max_steps,
-        "episodes_per_condition": plan.episodes,
-        "fallback": plan.fallback,
-        "cases": portable_path(plan.cases),
-        "conditions": [c.name for c in plan.conditions],
-        "policies": [p.label for p in plan.policies],
-        "support_policies": [p.label for p in plan.support_policies()],
-        "delta_rates": list(plan.delta_rates) if plan.decomposition else [],
-        "wall_s_this_run": round(result.wall_s, 1),
-        "rows": [{"policy": label, "condition": condition, **asdict(s)} for (label, condition), s in result.summaries.items()],
-        "deltas": [{"executor": e, "condition": c, **asdict(d)} for (e, c), d in result.deltas.items()],
-        "bounds": [{"policy": p, "condition": c, **asdict(b)} for (p, c), b in result.bounds.items()],
-        "efficiency": list(efficiency),
-        "scenes": scenes,
-    })
+    return to_jsonable(
+        {
+            "schema": SCHEMA,
+            "command": command,
+            "max_steps": plan.max_steps,
+            "episodes_per_condition": plan.episodes,
+            "fallback": plan.fallback,
+            "cases": portable_path(plan.cases),
+            "conditions": [c.name for c in plan.conditions],
+            "policies": [p.label for p in plan.policies],
+            "support_policies": [p.label for p in plan.support_policies()],
+            "delta_rates": list(plan.delta_rates) if plan.decomposition else [],
+            "wall_s_this_run": round(result.wall_s, 1),
+            "rows": [{"policy": label, "condition": condition, **asdict(s)} for (label, condition), s in result.summaries.items()],
+            "deltas": [{"executor": e, "condition": c, **asdict(d)} for (e, c), d in result.deltas.items()],
+            "bounds": [{"policy": p, "condition": c, **asdict(b)} for (p, c), b in result.bounds.items()],
+            "efficiency": list(efficiency),
+            "scenes": scenes,
+        }
+    )
 
 
 def write_report(
@@ -243,4 +291,3 @@ def write_report(
         ]
     parts.append(f"Outcome counts are over steps: {outcome_legend()}.\n")
     return write_text_atomic(out / "report.md", "\n".join(parts))
-

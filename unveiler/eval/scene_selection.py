@@ -5,8 +5,9 @@ pick counts as correct when it is one of the labelled next removals."""
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from unveiler.core.protocols import Selector, reset_component
 from unveiler.core.records import write_text_atomic
@@ -48,7 +49,12 @@ def selection_on_scenes(selectors: dict[str, Selector], folders: Sequence[Path])
                     picks.append(selector.select(obs).index in correct)
             if picks:
                 hits = sum(picks)
-                per_bin[f"{lo}-{hi}" if hi < 99 else f"{lo}+"] = {"scenes": len(picks), "correct": hits, "accuracy": hits / len(picks), "ci": wilson_interval(hits, len(picks))}
+                per_bin[f"{lo}-{hi}" if hi < 99 else f"{lo}+"] = {
+                    "scenes": len(picks),
+                    "correct": hits,
+                    "accuracy": hits / len(picks),
+                    "ci": wilson_interval(hits, len(picks)),
+                }
         rows[name] = per_bin
     return {"scenes": len(folders), "usable": len(usable), "skipped": skipped, "results": rows}
 

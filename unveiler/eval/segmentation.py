@@ -4,9 +4,10 @@ the simulator's cameras give the heightmap, its segmentation the true visible ma
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -25,7 +26,9 @@ def _target_correct(found: int | None, masks: np.ndarray, true_masks: np.ndarray
     return bool(mask_iou(masks[found : found + 1], true_masks[true_index : true_index + 1])[0, 0] >= iou_threshold)
 
 
-def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequence[Condition], scenes: int, iou_threshold: float = 0.5, matcher: TargetMatcher | None = None) -> dict[str, dict[str, Any]]:
+def segmentation_accuracy(
+    segmenter: Segmenter, cases: Path, conditions: Sequence[Condition], scenes: int, iou_threshold: float = 0.5, matcher: TargetMatcher | None = None
+) -> dict[str, dict[str, Any]]:
     """Per condition: the first ``scenes`` case files' initial observations, segmented from the
     heightmap (and colour) alone and matched against the simulator's masks. Pooled precision
     = matched / predicted masks over all scenes, recall = matched / true masks. Target
@@ -49,14 +52,21 @@ def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequenc
                 rows.append(mask_precision_recall(masks, obs.masks, iou_threshold))
                 args = (obs.target_reference, obs.target_prior_px)
                 on_true.append(matcher.match(obs.heightmap, obs.masks, *args) == obs.target_index)
-                on_segmented.append(_target_correct(matcher.match(obs.heightmap, masks, *args) if len(masks) else None, masks, obs.masks, obs.target_index, iou_threshold))
+                on_segmented.append(
+                    _target_correct(matcher.match(obs.heightmap, masks, *args) if len(masks) else None, masks, obs.masks, obs.target_index, iou_threshold)
+                )
             tp, predicted, true = (sum(r[k] for r in rows) for k in ("true_positives", "predicted", "true"))
             ious = [r["mean_iou"] for r in rows if r["true_positives"]]
             results[condition.name] = {
-                "scenes": len(rows), "true_masks": true, "predicted_masks": predicted, "matched": tp,
-                "precision": tp / predicted if predicted else float("nan"), "recall": tp / true if true else float("nan"),
+                "scenes": len(rows),
+                "true_masks": true,
+                "predicted_masks": predicted,
+                "matched": tp,
+                "precision": tp / predicted if predicted else float("nan"),
+                "recall": tp / true if true else float("nan"),
                 "mean_iou_of_matches": float(np.mean(ious)) if ious else float("nan"),
-                "target_matching_true_masks": float(np.mean(on_true)), "target_matching_segmented": float(np.mean(on_segmented)),
+                "target_matching_true_masks": float(np.mean(on_true)),
+                "target_matching_segmented": float(np.mean(on_segmented)),
             }
     finally:
         env.close()
@@ -66,13 +76,29 @@ def segmentation_accuracy(segmenter: Segmenter, cases: Path, conditions: Sequenc
 def markdown(results: dict[str, dict[str, Any]]) -> str:
     """The table of :func:`segmentation_accuracy`'s results, one row per condition."""
     header = [
-        "condition", "scenes", "true masks", "predicted", "matched", "precision", "recall", "mean IoU of matches",
-        "target matched (true masks)", "target matched (segmented)",
+        "condition",
+        "scenes",
+        "true masks",
+        "predicted",
+        "matched",
+        "precision",
+        "recall",
+        "mean IoU of matches",
+        "target matched (true masks)",
+        "target matched (segmented)",
     ]
     rows = [
         [
-            name, r["scenes"], r["true_masks"], r["predicted_masks"], r["matched"], fmt(r["precision"], 3), fmt(r["recall"], 3), fmt(r["mean_iou_of_matches"], 3),
-            f"{pct(r['target_matching_true_masks'])} %", f"{pct(r['target_matching_segmented'])} %",
+            name,
+            r["scenes"],
+            r["true_masks"],
+            r["predicted_masks"],
+            r["matched"],
+            fmt(r["precision"], 3),
+            fmt(r["recall"], 3),
+            fmt(r["mean_iou_of_matches"], 3),
+            f"{pct(r['target_matching_true_masks'])} %",
+            f"{pct(r['target_matching_segmented'])} %",
         ]
         for name, r in results.items()
     ]
@@ -93,5 +119,7 @@ def write_segmentation_report(out: str | Path, segmenter: DepthSegmenter, result
         f"{markdown(results)}"
     )
     write_text_atomic(out / "segmentation.md", text)
-    write_text_atomic(out / "segmentation.json", json.dumps({"command": command, "segmenter": settings, "iou_threshold": iou_threshold, "results": results}, indent=1))
+    write_text_atomic(
+        out / "segmentation.json", json.dumps({"command": command, "segmenter": settings, "iou_threshold": iou_threshold, "results": results}, indent=1)
+    )
     return out / "segmentation.md"

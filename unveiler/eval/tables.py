@@ -15,9 +15,16 @@ from collections.abc import Iterable, Mapping, Sequence
 from unveiler.eval.metrics import Summary
 
 OUTCOME_SHORT = {
-    "target_retrieved": "ret", "obstacle_removed": "obs", "wrong_object_removed": "wrong", "grasp_missed": "miss",
-    "multi_object_grasp": "multi", "slipped": "slip", "collision": "coll", "target_lost": "lost",
-    "no_valid_action": "noact", "sim_fault": "fault",
+    "target_retrieved": "ret",
+    "obstacle_removed": "obs",
+    "wrong_object_removed": "wrong",
+    "grasp_missed": "miss",
+    "multi_object_grasp": "multi",
+    "slipped": "slip",
+    "collision": "coll",
+    "target_lost": "lost",
+    "no_valid_action": "noact",
+    "sim_fault": "fault",
 }
 """Outcome value -> the abbreviation the tables' outcome counts use."""
 
@@ -101,7 +108,18 @@ def summary_table(rows: Sequence[tuple[str, str, Summary]]) -> str:
     (what ``unveiler demo`` prints), followed by the legend of faults and outcomes."""
     header = ["policy", "condition", "episodes", "completion %", "95% CI", "steps (all)", "steps (success)", "decision ms", "faults", "outcomes"]
     body = [
-        [policy, condition, s.episodes, pct(s.completion), pct_interval(s.completion_ci), fmt(s.mean_steps, 2), fmt(s.mean_steps_success, 2), fmt(s.mean_decision_ms), s.faults, outcome_counts(s.outcomes)]
+        [
+            policy,
+            condition,
+            s.episodes,
+            pct(s.completion),
+            pct_interval(s.completion_ci),
+            fmt(s.mean_steps, 2),
+            fmt(s.mean_steps_success, 2),
+            fmt(s.mean_decision_ms),
+            s.faults,
+            outcome_counts(s.outcomes),
+        ]
         for policy, condition, s in rows
     ]
     return markdown_table(header, body) + f"\nFaults: episodes ended by an error (in the records). Outcome counts are over steps: {outcome_legend()}.\n"

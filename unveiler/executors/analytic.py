@@ -170,9 +170,7 @@ class AnalyticExecutor:
         g, s = self.gripper, obs.pixel_size
         mask = obs.masks[index]
         if float(obs.heightmap[mask].max()) <= g.grasp_height:
-            return ExecutionPlan.no_valid_action(
-                f"object {index} is no taller than the grasp height {g.grasp_height} m", variant="clearance"
-            )
+            return ExecutionPlan.no_valid_action(f"object {index} is no taller than the grasp height {g.grasp_height} m", variant="clearance")
         scene = rotated_scene(obs)
         padding = scene.padding
         geometry = FingerGeometry.of(g, s, self.descent_margin)

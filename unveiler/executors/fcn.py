@@ -145,8 +145,11 @@ class _Residual(nn.Module):
     def __init__(self, channels: int) -> None:
         super().__init__()
         self.body = nn.Sequential(
-            nn.Conv2d(channels, channels, 3, padding=1, bias=False), nn.BatchNorm2d(channels), nn.ReLU(inplace=True),
-            nn.Conv2d(channels, channels, 3, padding=1, bias=False), nn.BatchNorm2d(channels),
+            nn.Conv2d(channels, channels, 3, padding=1, bias=False),
+            nn.BatchNorm2d(channels),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(channels, channels, 3, padding=1, bias=False),
+            nn.BatchNorm2d(channels),
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -161,13 +164,19 @@ class _Stream(nn.Module):
         super().__init__()
         c1, c2, c3 = config.channels
         self.stage1 = nn.Sequential(
-            nn.Conv2d(1, c1, 3, stride=config.stem_stride, padding=1, bias=False), nn.BatchNorm2d(c1), nn.ReLU(inplace=True),
+            nn.Conv2d(1, c1, 3, stride=config.stem_stride, padding=1, bias=False),
+            nn.BatchNorm2d(c1),
+            nn.ReLU(inplace=True),
             *[_Residual(c1) for _ in range(config.blocks)],
         )
         self.deeper = nn.Sequential(
-            nn.Conv2d(c1, c2, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c2), nn.ReLU(inplace=True),
+            nn.Conv2d(c1, c2, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(c2),
+            nn.ReLU(inplace=True),
             *[_Residual(c2) for _ in range(config.blocks)],
-            nn.Conv2d(c2, c3, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(c3), nn.ReLU(inplace=True),
+            nn.Conv2d(c2, c3, 3, stride=2, padding=1, bias=False),
+            nn.BatchNorm2d(c3),
+            nn.ReLU(inplace=True),
             *[_Residual(c3) for _ in range(config.blocks)],
         )
 
@@ -190,8 +199,12 @@ class FCNNetwork(nn.Module):
         self.scene_stream = _Stream(config)
         self.object_stream = _Stream(config)
         self.fuse = nn.Sequential(
-            nn.Conv2d(2 * c3, c3, 3, padding=1, bias=False), nn.BatchNorm2d(c3), nn.ReLU(inplace=True),
-            nn.Dropout2d(config.dropout), nn.Conv2d(c3, c1, 1), nn.ReLU(inplace=True),
+            nn.Conv2d(2 * c3, c3, 3, padding=1, bias=False),
+            nn.BatchNorm2d(c3),
+            nn.ReLU(inplace=True),
+            nn.Dropout2d(config.dropout),
+            nn.Conv2d(c3, c1, 1),
+            nn.ReLU(inplace=True),
         )
         self.refine = nn.Sequential(nn.Conv2d(3 * c1, c1, 3, padding=1), nn.ReLU(inplace=True))
         self.out = nn.Conv2d(c1, 2, 1)
@@ -336,7 +349,9 @@ class FCNExecutor:
         with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
             torch.manual_seed(seed)
             self.network = FCNNetwork(self.config)
-        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS)
+        self.metadata = load_for_inference(
+            self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS
+        )
 
     def reset(self) -> None:
         """A new episode: forget the starts tried."""
@@ -407,7 +422,13 @@ class FCNExecutor:
 
 
 def collision_free(
-    scene: RotatedScene, rotation_bin: int, aperture: float | np.ndarray, gripper: GripperSpec, pixel_size: float, descent_margin: float, at: np.ndarray | None = None
+    scene: RotatedScene,
+    rotation_bin: int,
+    aperture: float | np.ndarray,
+    gripper: GripperSpec,
+    pixel_size: float,
+    descent_margin: float,
+    at: np.ndarray | None = None,
 ) -> np.ndarray:
     """The decoder's collision filter in bin ``rotation_bin``'s frame: whether the fingers, at
     ``aperture`` metres (one for every start, or one per start of ``at``), and the palm descend
@@ -430,6 +451,7 @@ def _test_starts_in_view(shape: tuple[int, int], widths: np.ndarray, test: Any) 
     for k in range(N_ROTATIONS):
         flat_result[k, used[k]] = test(k, flat_widths[k].take(used[k]), used[k])
     return result
+
 
 def bins_toward_near_edges(mask: np.ndarray, pixel_size: float, margin: float) -> np.ndarray:
     """(16,) bool: rotation bins whose push direction lies within 60 degrees of the outward

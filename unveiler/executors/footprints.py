@@ -260,7 +260,12 @@ class CollisionCheck:
             raise ValueError(f"finger rows inner={low}..outer={high - 1} are outside 0..{self.geometry.margin - 1}: an aperture beyond the gripper's limits?")
 
     def _check_starts(self, at: np.ndarray | None) -> None:
-        if at is not None and self._starts is not None and at.size and not (self._first * self._size <= int(at.min()) and int(at.max()) < self._stop * self._size):
+        if (
+            at is not None
+            and self._starts is not None
+            and at.size
+            and not (self._first * self._size <= int(at.min()) and int(at.max()) < self._stop * self._size)
+        ):
             raise ValueError(f"starts at {int(at.min())}..{int(at.max())} lie outside the rows {self._first}..{self._stop - 1} this check covers")
 
     def descent_hits(self, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
@@ -295,7 +300,9 @@ def collision_check(scene: RotatedScene, rotation_bin: int, geometry: FingerGeom
     return scene.memo(key, lambda: CollisionCheck(scene.nearest[rotation_bin], rotation_bin, scene.shape, geometry, gripper, descent_margin))
 
 
-def finger_sweep_hits(rot_cells: np.ndarray, geometry: FingerGeometry, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None) -> np.ndarray:
+def finger_sweep_hits(
+    rot_cells: np.ndarray, geometry: FingerGeometry, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None
+) -> np.ndarray:
     """Cells of ``rot_cells`` ((P, P) bool in a bin's frame) that either finger passes over
     from the start of the push to its end (rows ``inner + 1 .. outer`` either side, columns
     ``swept_cols``); (P, P) int, or one per start of ``at``. ``inner``/``outer`` as in

@@ -12,13 +12,14 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file, safe_open
+from safetensors.torch import load_file, safe_open, save_file
 
 
 class CheckpointError(ValueError):
@@ -50,7 +51,9 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
     return {k: (v if k == "kind" else json.loads(v)) for k, v in raw.items()}
 
 
-def load_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any], legacy: dict[str, Any] | None = None) -> dict[str, Any]:
+def load_checkpoint(
+    path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any], legacy: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """Load weights into ``model`` after checking kind and configuration; returns the metadata.
 
     ``legacy``: configuration fields added after older checkpoints were written, with the value
@@ -63,7 +66,9 @@ def load_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: 
     saved = {**(legacy or {}), **metadata.get("config", {})}
     if saved != config:
         differences = sorted(k for k in set(saved) | set(config) if saved.get(k) != config.get(k))
-        raise CheckpointError(f"{path} was trained with another configuration: {', '.join(f'{k}={saved.get(k)!r} (model {config.get(k)!r})' for k in differences)}")
+        raise CheckpointError(
+            f"{path} was trained with another configuration: {', '.join(f'{k}={saved.get(k)!r} (model {config.get(k)!r})' for k in differences)}"
+        )
     try:
         tensors = load_file(str(path))
     except (SafetensorError, OSError) as exc:

@@ -11,9 +11,10 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from unveiler.core.records import write_text_atomic
 from unveiler.nn.checkpoints import MANIFEST, CheckpointError, read_metadata, sha256
@@ -42,4 +43,3 @@ def ship(paths: Sequence[Path], dest: str | os.PathLike[str] | None = None) -> d
         raise CheckpointError(f"shipped weights would take {total / 1e6:.1f} MB, over the {SIZE_LIMIT / 1e6:.0f} MB limit")
     write_text_atomic(manifest_path, json.dumps(manifest, indent=1))
     return manifest
-

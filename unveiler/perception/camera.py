@@ -49,7 +49,7 @@ class CameraIntrinsics:
         return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
 
     @classmethod
-    def from_fov(cls, width: int, height: int, fov_y_deg: float) -> "CameraIntrinsics":
+    def from_fov(cls, width: int, height: int, fov_y_deg: float) -> CameraIntrinsics:
         """Square-pixel intrinsics from a vertical field of view, principal point at the centre."""
         if not 0 < fov_y_deg < 180:
             raise PerceptionError(f"fov_y_deg must be in (0, 180), got {fov_y_deg}")
@@ -90,9 +90,7 @@ def depth_to_points(depth: np.ndarray, intrinsics: CameraIntrinsics, camera_pose
     if depth.dtype.kind not in "fiu":
         raise PerceptionError(f"depth must be numeric metres, got dtype {depth.dtype}")
     if depth.dtype.kind in "iu":
-        raise PerceptionError(
-            f"depth has integer dtype {depth.dtype}; convert to float metres first (e.g. millimetres / 1000)"
-        )
+        raise PerceptionError(f"depth has integer dtype {depth.dtype}; convert to float metres first (e.g. millimetres / 1000)")
     if depth.shape != (intrinsics.height, intrinsics.width):
         raise PerceptionError(f"depth shape {depth.shape} does not match intrinsics {intrinsics.height} x {intrinsics.width}")
     pose = check_pose(camera_pose)

@@ -6,8 +6,8 @@ back-projected with :func:`~unveiler.perception.camera.depth_to_points` and fuse
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -89,9 +89,12 @@ def heightmap_from_points(
     pts = points.astype(np.float64)
     inside = (
         np.all(np.isfinite(pts), axis=1)
-        & (pts[:, 0] >= b[0, 0]) & (pts[:, 0] < b[0, 1])
-        & (pts[:, 1] > b[1, 0]) & (pts[:, 1] <= b[1, 1])
-        & (pts[:, 2] >= b[2, 0] - below_table_tolerance) & (pts[:, 2] <= b[2, 1])
+        & (pts[:, 0] >= b[0, 0])
+        & (pts[:, 0] < b[0, 1])
+        & (pts[:, 1] > b[1, 0])
+        & (pts[:, 1] <= b[1, 1])
+        & (pts[:, 2] >= b[2, 0] - below_table_tolerance)
+        & (pts[:, 2] <= b[2, 1])
     )
     keep = np.flatnonzero(inside)
     pixel = workspace.world_to_pixel(pts[keep, :2])

@@ -226,7 +226,9 @@ def calibrate_table(
         raise PerceptionError("calibrate_table found no plane: the valid depth points are collinear")
     fraction = best_count / len(cloud)
     if fraction < min_inlier_fraction:
-        raise PerceptionError(f"no dominant plane: the best fit holds {fraction:.0%} of the depth points in the middle of the image (needs {min_inlier_fraction:.0%}); is the table in view? {_view_summary(pose)}")
+        raise PerceptionError(
+            f"no dominant plane: the best fit holds {fraction:.0%} of the depth points in the middle of the image (needs {min_inlier_fraction:.0%}); is the table in view? {_view_summary(pose)}"
+        )
     fitted = cloud[best_inliers]
     centroid = fitted.mean(axis=0)
     _, _, vt = np.linalg.svd(fitted - centroid, full_matrices=False)

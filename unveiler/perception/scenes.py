@@ -135,7 +135,13 @@ def observation_from_scene(scene: LabelledScene, segmenter: Segmenter | None = N
     if not correct:
         raise PerceptionError(f"{scene.path}: no labelled point falls on a segmented object")
     obs = Observation(
-        heightmap=fused.heightmap, masks=masks, target_reference=scene.reference, target_prior_px=prior_px,
-        target_index=target, color=fused.color if scene.color is not None else None, pixel_size=ws.pixel_size, bounds=ws.bounds,
+        heightmap=fused.heightmap,
+        masks=masks,
+        target_reference=scene.reference,
+        target_prior_px=prior_px,
+        target_index=target,
+        color=fused.color if scene.color is not None else None,
+        pixel_size=ws.pixel_size,
+        bounds=ws.bounds,
     )
     return obs, correct

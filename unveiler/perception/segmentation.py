@@ -44,7 +44,9 @@ def height_jumps(heightmap: np.ndarray) -> np.ndarray:
     themselves), in the image's units: metres for a heightmap or a depth image."""
     padded = np.pad(heightmap, 1, mode="edge")
     centre = padded[1:-1, 1:-1]
-    jumps: np.ndarray = np.max([np.abs(centre - padded[:-2, 1:-1]), np.abs(centre - padded[2:, 1:-1]), np.abs(centre - padded[1:-1, :-2]), np.abs(centre - padded[1:-1, 2:])], axis=0)
+    jumps: np.ndarray = np.max(
+        [np.abs(centre - padded[:-2, 1:-1]), np.abs(centre - padded[2:, 1:-1]), np.abs(centre - padded[1:-1, :-2]), np.abs(centre - padded[1:-1, 2:])], axis=0
+    )
     return jumps
 
 
@@ -136,13 +138,23 @@ def mask_precision_recall(predicted: np.ndarray, truth: np.ndarray, iou_threshol
     if predicted.ndim != 3 or truth.ndim != 3 or predicted.shape[1:] != truth.shape[1:]:
         raise PerceptionError(f"masks must be (N, H, W) with one H, W, got {predicted.shape} and {truth.shape}")
     if len(predicted) == 0 or len(truth) == 0:
-        return {"true_positives": 0, "predicted": len(predicted), "true": len(truth), "precision": float(len(predicted) == 0), "recall": float(len(truth) == 0), "mean_iou": float("nan")}
+        return {
+            "true_positives": 0,
+            "predicted": len(predicted),
+            "true": len(truth),
+            "precision": float(len(predicted) == 0),
+            "recall": float(len(truth) == 0),
+            "mean_iou": float("nan"),
+        }
     iou = mask_iou(predicted, truth)
     rows, cols = linear_sum_assignment(-iou)
     matched = iou[rows, cols] >= iou_threshold
     tp = int(matched.sum())
     return {
-        "true_positives": tp, "predicted": len(predicted), "true": len(truth),
-        "precision": tp / len(predicted), "recall": tp / len(truth),
+        "true_positives": tp,
+        "predicted": len(predicted),
+        "true": len(truth),
+        "precision": tp / len(predicted),
+        "recall": tp / len(truth),
         "mean_iou": float(iou[rows, cols][matched].mean()) if tp else float("nan"),
     }

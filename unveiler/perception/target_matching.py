@@ -32,7 +32,6 @@ from unveiler.perception.camera import PerceptionError
 from unveiler.perception.crops import paste_reference
 from unveiler.perception.masks import mask_centroids
 
-
 TOP_PERCENTILE = 90
 
 

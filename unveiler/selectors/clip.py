@@ -112,7 +112,14 @@ class ClipSelector:
             reports count parameters of).
     """
 
-    def __init__(self, model_dir: str | os.PathLike[str] | None = None, prompt: str | None = None, window_px: int = 48, max_height: float = 0.30, threads: int | None = None) -> None:
+    def __init__(
+        self,
+        model_dir: str | os.PathLike[str] | None = None,
+        prompt: str | None = None,
+        window_px: int = 48,
+        max_height: float = 0.30,
+        threads: int | None = None,
+    ) -> None:
         transformers = _transformers()
         import torch
 
@@ -166,7 +173,9 @@ class ClipSelector:
     def _colour_views(self, obs: Observation) -> list[np.ndarray]:
         if obs.color is None:
             raise ValueError("the clip selector's colour views need an observation with a colour image")
-        channels = [object_crops(obs.color[..., ch].astype(np.float32), obs.masks, size=self.window_px, mode="centred", window_px=self.window_px) for ch in range(3)]
+        channels = [
+            object_crops(obs.color[..., ch].astype(np.float32), obs.masks, size=self.window_px, mode="centred", window_px=self.window_px) for ch in range(3)
+        ]
         return list(np.stack(channels, axis=-1).clip(0, 255).astype(np.uint8))
 
     def select(self, obs: Observation) -> Selection:

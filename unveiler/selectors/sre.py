@@ -229,12 +229,16 @@ class SRESelector:
             (``sre[weights=old.safetensors,target_input=reference]`` in a policy name).
     """
 
-    def __init__(self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", allow_random: bool = False, seed: int = 0, **overrides: Any) -> None:
+    def __init__(
+        self, weights: str | os.PathLike[str] | None = None, config: str | SREConfig = "compact", allow_random: bool = False, seed: int = 0, **overrides: Any
+    ) -> None:
         self.config = resolve_config(config, sre_config, SREConfig, overrides, "SRE")
         with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
             torch.manual_seed(seed)
             self.network = SRENetwork(self.config)
-        self.metadata = load_for_inference(self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre", LEGACY_FIELDS)
+        self.metadata = load_for_inference(
+            self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre", LEGACY_FIELDS
+        )
 
     def select(self, obs: Observation) -> Selection:
         scene, target, objects = sre_inputs(obs, self.config)

@@ -26,4 +26,6 @@ class TargetSelector:
         squared = (rows - r) ** 2 + (cols - c) ** 2
         distance = np.array([squared[m].min() for m in obs.masks], dtype=np.float64)
         index = int(np.argmin(distance))
-        return Selection(probs=one_hot(n, index), index=index, scores=distance, info={"rule": "over_hidden_target" if distance[index] == 0 else "nearest_to_hidden_target"})
+        return Selection(
+            probs=one_hot(n, index), index=index, scores=distance, info={"rule": "over_hidden_target" if distance[index] == 0 else "nearest_to_hidden_target"}
+        )

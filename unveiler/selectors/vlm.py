@@ -136,7 +136,9 @@ class HTTPChatClient:
             usage = data.get("usage") or {}
         except (ValueError, KeyError, IndexError, TypeError, AttributeError):
             raise AttemptFailed("malformed", "the response is not a chat completion") from None
-        return ChatReply(message.get("content"), message.get("refusal"), choice.get("finish_reason"), usage.get("prompt_tokens"), usage.get("completion_tokens"))
+        return ChatReply(
+            message.get("content"), message.get("refusal"), choice.get("finish_reason"), usage.get("prompt_tokens"), usage.get("completion_tokens")
+        )
 
 
 class StubChatClient:
@@ -148,7 +150,12 @@ class StubChatClient:
 
     def complete(self, messages: list[dict[str, Any]], obs: Observation) -> ChatReply:
         sel = self._rule.select(obs)
-        return ChatReply(json.dumps({"object": int(sel.index), "reason": f"stub: proximity rule ({sel.info.get('rule')})"}), finish_reason="stop", prompt_tokens=0, completion_tokens=0)
+        return ChatReply(
+            json.dumps({"object": int(sel.index), "reason": f"stub: proximity rule ({sel.info.get('rule')})"}),
+            finish_reason="stop",
+            prompt_tokens=0,
+            completion_tokens=0,
+        )
 
 
 def _png_data_url(image: np.ndarray) -> str:
@@ -240,7 +247,11 @@ class _Tally:
 
     def totals(self) -> dict[str, Any]:
         tokens = lambda key: sum(a.get(key) or 0 for a in self.attempts)  # noqa: E731
-        return {"latency_s": round(sum(a["latency_s"] for a in self.attempts), 4), "prompt_tokens": tokens("prompt_tokens"), "completion_tokens": tokens("completion_tokens")}
+        return {
+            "latency_s": round(sum(a["latency_s"] for a in self.attempts), 4),
+            "prompt_tokens": tokens("prompt_tokens"),
+            "completion_tokens": tokens("completion_tokens"),
+        }
 
 
 @register_selector("vlm")
@@ -292,7 +303,9 @@ class VLMSelector:
             self.model = "stub"
         elif client == "http":
             if not base_url:
-                raise VLMError("the vlm selector needs base_url (an OpenAI-compatible endpoint, e.g. http://127.0.0.1:8000/v1), or client='stub' for the offline stub")
+                raise VLMError(
+                    "the vlm selector needs base_url (an OpenAI-compatible endpoint, e.g. http://127.0.0.1:8000/v1), or client='stub' for the offline stub"
+                )
             if not model:
                 raise VLMError("the vlm selector needs model (the name the endpoint serves, e.g. gpt-4o)")
             key = api_key or next((os.environ[v] for v in KEY_VARIABLES if os.environ.get(v)), None)
@@ -329,5 +342,12 @@ class VLMSelector:
             return Selection(probs=one_hot(obs.n_objects, index), index=index, info=info)
         chosen = self.fallback.select(obs)
         reason = failure.outcome if failure is not None else "no attempt"
-        info = {"rule": "vlm", "model": self.model, "answer": None, "attempts": tally.attempts, "fallback": {"reason": reason, "selector": self.fallback_name}, **tally.totals()}
+        info = {
+            "rule": "vlm",
+            "model": self.model,
+            "answer": None,
+            "attempts": tally.attempts,
+            "fallback": {"reason": reason, "selector": self.fallback_name},
+            **tally.totals(),
+        }
         return Selection(probs=chosen.probs, index=chosen.index, scores=chosen.scores, info=info)

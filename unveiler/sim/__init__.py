@@ -24,6 +24,17 @@ if ENV_ID not in gymnasium.registry:
     gymnasium.register(id=ENV_ID, entry_point="unveiler.sim.env:ClutterEnv")
 
 __all__ = [
-    "ENV_ID", "ClutterEnv", "MaskDegradation", "ObjectModel", "ObjectSet", "ObjectSetError", "Oracle",
-    "OracleLabels", "SceneCase", "SceneError", "SceneSpec", "World", "generate_scene",
+    "ENV_ID",
+    "ClutterEnv",
+    "MaskDegradation",
+    "ObjectModel",
+    "ObjectSet",
+    "ObjectSetError",
+    "Oracle",
+    "OracleLabels",
+    "SceneCase",
+    "SceneError",
+    "SceneSpec",
+    "World",
+    "generate_scene",
 ]

@@ -47,7 +47,7 @@ class SimCamera:
             raise ValueError("SimCamera needs fx == fy and a centred principal point (PyBullet's projection model)")
 
     @classmethod
-    def looking_at(cls, eye, target=(0.0, 0.0, 0.0), width: int = 256, height: int = 256, focal: float = 230.0) -> "SimCamera":
+    def looking_at(cls, eye, target=(0.0, 0.0, 0.0), width: int = 256, height: int = 256, focal: float = 230.0) -> SimCamera:
         intrinsics = CameraIntrinsics(fx=focal, fy=focal, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height)
         return cls(intrinsics, look_at_pose(eye, target))
 

@@ -297,8 +297,12 @@ class ClutterEnv(gym.Env):
         masks = np.zeros((MAX_OBJECTS, h, w), dtype=np.int8)
         if obs is None:
             return {
-                "heightmap": np.zeros((h, w), np.float32), "masks": masks, "n_objects": 0, "target_index": MAX_OBJECTS,
-                "target_reference": np.zeros((REFERENCE_SIZE, REFERENCE_SIZE), np.float32), "target_prior": np.zeros(2, np.float32),
+                "heightmap": np.zeros((h, w), np.float32),
+                "masks": masks,
+                "n_objects": 0,
+                "target_index": MAX_OBJECTS,
+                "target_reference": np.zeros((REFERENCE_SIZE, REFERENCE_SIZE), np.float32),
+                "target_prior": np.zeros(2, np.float32),
             }
         n = min(obs.n_objects, MAX_OBJECTS)
         masks[:n] = obs.masks[:n]

@@ -19,9 +19,9 @@ simulator mask farthest from the mask's edge), and the target's prior as a world
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Sequence
 
 import cv2
 import numpy as np
@@ -102,7 +102,14 @@ def export_scenes(cases: Sequence[Path], out: str | Path, sensor: SensorModel | 
             intrinsics = camera.intrinsics
             spec = {
                 "schema": SCHEMA,
-                "intrinsics": {"fx": intrinsics.fx, "fy": intrinsics.fy, "cx": intrinsics.cx, "cy": intrinsics.cy, "width": intrinsics.width, "height": intrinsics.height},
+                "intrinsics": {
+                    "fx": intrinsics.fx,
+                    "fy": intrinsics.fy,
+                    "cx": intrinsics.cx,
+                    "cy": intrinsics.cy,
+                    "width": intrinsics.width,
+                    "height": intrinsics.height,
+                },
                 "camera_pose": camera.pose.tolist(),
                 "depth_units": "mm",
                 "workspace": {"bounds": ws.bounds.tolist(), "pixel_size": ws.pixel_size},

@@ -22,9 +22,9 @@ import functools
 import math
 import os
 import xml.etree.ElementTree as ET
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 import numpy as np
 import trimesh
@@ -203,7 +203,7 @@ class ObjectSet:
         return [self.model(int(i)) for i in picks]
 
     @classmethod
-    def default(cls, split: str = "unseen") -> "ObjectSet":
+    def default(cls, split: str = "unseen") -> ObjectSet:
         """The embedded library's ``"seen"``, ``"unseen"`` or ``"all"`` objects."""
         if split not in ("seen", "unseen", "all"):
             raise ValueError(f"split must be 'seen', 'unseen' or 'all', got {split!r}")
@@ -221,14 +221,14 @@ class ObjectSet:
         return cls(split, tuple(names), tuple(loaders))
 
     @classmethod
-    def procedural(cls, split: str = "unseen") -> "ObjectSet":
+    def procedural(cls, split: str = "unseen") -> ObjectSet:
         """Only the procedural shapes of a split (fast to build; used by tests)."""
         full = cls.default(split)
         keep = [i for i, n in enumerate(full.names) if not n.startswith("random_urdfs/")]
         return cls(f"procedural-{split}", tuple(full.names[i] for i in keep), tuple(full.loaders[i] for i in keep))
 
     @classmethod
-    def from_folder(cls, path: str | os.PathLike[str], extent: tuple[float, float] = TABLETOP_EXTENT, name: str | None = None) -> "ObjectSet":
+    def from_folder(cls, path: str | os.PathLike[str], extent: tuple[float, float] = TABLETOP_EXTENT, name: str | None = None) -> ObjectSet:
         """Every .obj, .stl and .urdf file under ``path`` (a .urdf's own mesh file is not listed
         twice), each rescaled to a largest horizontal extent in ``extent`` metres drawn from
         its file name. Files load when first used; a broken one raises :class:`ObjectSetError`

@@ -7,8 +7,8 @@ real camera uses), the simulator's segmentation gives the masks in the heightmap
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 
@@ -129,4 +129,3 @@ def observation_from_world(
         bounds=workspace.bounds,
     )
     return obs, groups
-

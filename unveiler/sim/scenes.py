@@ -24,9 +24,10 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -146,7 +147,7 @@ class SceneCase:
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "case") -> "SceneCase":
+    def from_dict(cls, data: dict[str, Any], where: str = "case") -> SceneCase:
         try:
             if data.get("schema") != CASE_SCHEMA:
                 raise SceneError(f"{where}: case schema {data.get('schema')!r} is not {CASE_SCHEMA}")
@@ -154,7 +155,16 @@ class SceneCase:
             target = int(data["target"])
             if not 0 <= target < len(objects):
                 raise SceneError(f"{where}: target {target} is not one of the {len(objects)} objects")
-            return cls(objects, target, np.asarray(data["target_reference"], dtype=np.float32), float(data["visible_fraction"]), data.get("spec", {}), data.get("seed"), int(data.get("attempts", 1)), dict(data.get("rejections", {})))
+            return cls(
+                objects,
+                target,
+                np.asarray(data["target_reference"], dtype=np.float32),
+                float(data["visible_fraction"]),
+                data.get("spec", {}),
+                data.get("seed"),
+                int(data.get("attempts", 1)),
+                dict(data.get("rejections", {})),
+            )
         except (KeyError, TypeError, ValueError) as exc:
             raise SceneError(f"{where}: malformed case ({type(exc).__name__}: {exc})") from None
 
@@ -162,7 +172,7 @@ class SceneCase:
         return write_text_atomic(path, json.dumps(self.to_dict(), indent=1))
 
     @classmethod
-    def load(cls, path: str | os.PathLike[str]) -> "SceneCase":
+    def load(cls, path: str | os.PathLike[str]) -> SceneCase:
         path = Path(path)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
@@ -235,7 +245,9 @@ def generate_scene(spec: SceneSpec, seed: int, workspace: Workspace | None = Non
             world.reset()
     finally:
         world.close()
-    raise SceneError(f"no scene met {spec.occlusion!r} occlusion with {spec.n_objects} objects in {spec.max_attempts} attempts (seed {seed}; rejected: {rejections})")
+    raise SceneError(
+        f"no scene met {spec.occlusion!r} occlusion with {spec.n_objects} objects in {spec.max_attempts} attempts (seed {seed}; rejected: {rejections})"
+    )
 
 
 def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.random.Generator, workspace: Workspace, top: SimCamera) -> SceneCase | str:
@@ -320,7 +332,9 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
     return SceneCase(tuple(objects), target_index, reference, v)
 
 
-def _free_spot(rng: np.random.Generator, placed: list[tuple[np.ndarray, float]], radius: float, centre: np.ndarray, spread: float, tries: int = 60) -> np.ndarray | None:
+def _free_spot(
+    rng: np.random.Generator, placed: list[tuple[np.ndarray, float]], radius: float, centre: np.ndarray, spread: float, tries: int = 60
+) -> np.ndarray | None:
     """A point near ``centre`` where a disc of ``radius`` overlaps no placed disc by more than
     a few millimetres (objects touch, as in clutter), inside the central 0.36 m of the table."""
     for _ in range(tries):
@@ -330,4 +344,3 @@ def _free_spot(rng: np.random.Generator, placed: list[tuple[np.ndarray, float]],
         if all(np.linalg.norm(xy - p) >= radius + r - 0.006 for p, r in placed):
             return xy
     return None
-

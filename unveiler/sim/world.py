@@ -106,9 +106,7 @@ class World:
             baseInertialFramePosition=[0, 0, 0],
             baseInertialFrameOrientation=inertia_quat,
         )
-        self.client.changeDynamics(
-            body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.001
-        )
+        self.client.changeDynamics(body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.001)
         self.objects[body] = BodyInfo(body, model)
         return body
 
@@ -187,4 +185,3 @@ class World:
 
     def contacts(self, body_a: int, body_b: int | None = None) -> list:
         return self.client.getContactPoints(bodyA=body_a) if body_b is None else self.client.getContactPoints(bodyA=body_a, bodyB=body_b)
-

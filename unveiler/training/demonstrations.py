@@ -25,9 +25,10 @@ import json
 import os
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from tqdm import tqdm
@@ -66,7 +67,10 @@ class DemoConfig:
     max_steps: int = field(default=15, metadata={"help": "step cap per episode"})
     executor: dict[str, Any] = field(
         default_factory=lambda: {"variant": "sample"},
-        metadata={"help": "an option of the teacher's analytic executor (variant=sample is the paper's Algorithm 2, variant=clearance)", "flag": "--executor-opt"},
+        metadata={
+            "help": "an option of the teacher's analytic executor (variant=sample is the paper's Algorithm 2, variant=clearance)",
+            "flag": "--executor-opt",
+        },
     )
     learner: str | None = field(default=None, metadata={"help": "DAgger: this selector+executor acts (e.g. sre+fcn) while the teacher labels"})
 
@@ -175,8 +179,15 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
     start = time.perf_counter()
     record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec, "max_steps": config.max_steps}, on_step=keep)
     meta = {
-        "seed": seed, "occlusion": occlusion, "n_objects": list(spec.n_objects), "teacher": config.teacher, "learner": config.learner,
-        "steps": record.n_steps, "kept": len(kept), "success": record.success, "error": record.error,
+        "seed": seed,
+        "occlusion": occlusion,
+        "n_objects": list(spec.n_objects),
+        "teacher": config.teacher,
+        "learner": config.learner,
+        "steps": record.n_steps,
+        "kept": len(kept),
+        "success": record.success,
+        "error": record.error,
         "seconds": time.perf_counter() - start,
     }
     _save_shard(folder / f"episode-{seed}.npz", kept, meta)
@@ -204,7 +215,9 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
         if previous.get("config", {}).get("teacher") not in (None, config.teacher):
             raise ValueError(f"{folder} holds {previous['config']['teacher']!r} demonstrations; use another folder for {config.teacher!r}")
         if previous.get("config", {}).get("learner") != config.learner:
-            raise ValueError(f"{folder} holds demonstrations with learner {previous['config'].get('learner')!r}; use another folder for learner {config.learner!r}")
+            raise ValueError(
+                f"{folder} holds demonstrations with learner {previous['config'].get('learner')!r}; use another folder for learner {config.learner!r}"
+            )
     seeds = config.seeds()
     metas: dict[int, dict[str, Any]] = {}
     for seed in seeds:

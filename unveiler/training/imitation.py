@@ -25,9 +25,10 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import cv2
 import numpy as np
@@ -122,13 +123,16 @@ class TrainConfig:
     val_fraction: float = field(default=0.15, metadata={"help": "fraction of episodes (scenes) held out for validation"})
     seed: int = field(default=0, metadata={"help": "seeds the split, the initialisation, the batch order and the augmentation"})
     threads: int = field(default=2, metadata={"help": "torch intra-op threads"})
-    augment: bool = field(default=True, metadata={"help": "symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)"})
+    augment: bool = field(
+        default=True, metadata={"help": "symmetry augmentation (SRE: the 8 symmetries of the workspace; decoder: mirroring across the push axis)"}
+    )
     feasibility: bool = field(default=False, metadata={"help": "decoder: also learn where the analytic planner finds feasible starts"})
     collision_mask: bool = field(default=False, metadata={"help": "decoder: rank only the starts the executor's collision check lets through"})
     lr_schedule: str = field(default="constant", metadata={"help": "cosine: decay the learning rate to 0 over the epochs", "choices": LR_SCHEDULES})
     other_bins: int = field(default=0, metadata={"help": "decoder: rotations besides the demonstrated one in each cross-entropy (0: per-rotation loss)"})
     model_options: dict[str, Any] = field(
-        default_factory=dict, metadata={"help": "a field of the model config, e.g. binary_masks=true (SRE ablation) or condition=target (PPG decoder)", "flag": "--model-opt"}
+        default_factory=dict,
+        metadata={"help": "a field of the model config, e.g. binary_masks=true (SRE ablation) or condition=target (PPG decoder)", "flag": "--model-opt"},
     )
 
     def __post_init__(self) -> None:
@@ -180,7 +184,9 @@ def symmetric_view(d: Demonstration, k: int, mirror: bool) -> Demonstration:
         h, w = w, h
     if mirror:
         c = w - 1 - c
-    return replace(d, heightmap=turn(d.heightmap), masks=turn(d.masks), target_reference=turn(d.target_reference), target_prior_px=np.array([r, c], dtype=np.float32))
+    return replace(
+        d, heightmap=turn(d.heightmap), masks=turn(d.masks), target_reference=turn(d.target_reference), target_prior_px=np.array([r, c], dtype=np.float32)
+    )
 
 
 def sre_batch(demos: Sequence[Demonstration], config, rng: np.random.Generator | None = None) -> tuple[torch.Tensor, ...]:
@@ -400,11 +406,26 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
         free = ("epochs", "threads")
         saved = {k: v for k, v in {**asdict(TrainConfig(component=config.component)), **state.get("config", {})}.items() if k not in free}
         if saved != {k: v for k, v in asdict(config).items() if k not in free}:
-            raise ValueError(f"{state_path} belongs to another training configuration; use another folder or delete it (only --epochs and --threads may change on resume)")
+            raise ValueError(
+                f"{state_path} belongs to another training configuration; use another folder or delete it (only --epochs and --threads may change on resume)"
+            )
         network.load_state_dict(state["model"])
         optimiser.load_state_dict(state["optimiser"])
         start_epoch, curves, best = int(state["epoch"]), state["curves"], float(state["best"])
-    write_text_atomic(out / "train_config.json", json.dumps({**asdict(config), "model_config": model_config.to_dict(), "data": [str(d) for d in data], "command": command, "train_demonstrations": len(train_set), "val_demonstrations": len(val_set)}, indent=1))
+    write_text_atomic(
+        out / "train_config.json",
+        json.dumps(
+            {
+                **asdict(config),
+                "model_config": model_config.to_dict(),
+                "data": [str(d) for d in data],
+                "command": command,
+                "train_demonstrations": len(train_set),
+                "val_demonstrations": len(val_set),
+            },
+            indent=1,
+        ),
+    )
     weights_path = out / weights_name(config)
     for epoch in range(start_epoch, config.epochs):
         rng = np.random.default_rng([config.seed, epoch])
@@ -431,7 +452,7 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
                 val_losses.append((float(loss), len(chunk)))
                 for key, value in m.items():
                     metrics.setdefault(key, []).append((value, len(chunk)))
-        val_loss = sum(l * n for l, n in val_losses) / len(val_set)
+        val_loss = sum(loss_value * n for loss_value, n in val_losses) / len(val_set)
         curves["epoch"].append(epoch + 1)
         curves["train_loss"].append(float(np.mean(losses)))
         curves["val_loss"].append(val_loss)
@@ -440,12 +461,28 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
             curves.setdefault(f"val_{key}", []).append(sum(v * n for v, n in finite) / max(1, sum(n for _, n in finite)) if finite else float("nan"))
         if val_loss < best:
             best = val_loss
-            save_checkpoint(weights_path, network, kind, model_config.to_dict(), epoch=epoch + 1, val_loss=val_loss, data=[str(d) for d in data], train_command=command, seed=config.seed)
+            save_checkpoint(
+                weights_path,
+                network,
+                kind,
+                model_config.to_dict(),
+                epoch=epoch + 1,
+                val_loss=val_loss,
+                data=[str(d) for d in data],
+                train_command=command,
+                seed=config.seed,
+            )
         tmp = out / ".state.pt.tmp"
-        torch.save({"config": asdict(config), "model": network.state_dict(), "optimiser": optimiser.state_dict(), "epoch": epoch + 1, "curves": curves, "best": best}, tmp)
+        torch.save(
+            {"config": asdict(config), "model": network.state_dict(), "optimiser": optimiser.state_dict(), "epoch": epoch + 1, "curves": curves, "best": best},
+            tmp,
+        )
         os.replace(tmp, state_path)
         write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
         _plot(curves, out / "curves.png")
         if progress:
-            print(f"epoch {epoch + 1}: train {curves['train_loss'][-1]:.4f}, val {val_loss:.4f}, " + ", ".join(f"{k} {v[-1]:.3f}" for k, v in curves.items() if k.startswith("val_") and k != "val_loss"))
+            print(
+                f"epoch {epoch + 1}: train {curves['train_loss'][-1]:.4f}, val {val_loss:.4f}, "
+                + ", ".join(f"{k} {v[-1]:.3f}" for k, v in curves.items() if k.startswith("val_") and k != "val_loss")
+            )
     return curves

@@ -53,8 +53,22 @@ from unveiler.selectors.sre import LEGACY_FIELDS, SREConfig, SRENetwork, default
 from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig, SelectionEnv
 
 CURVE_KEYS = (
-    "iteration", "env_steps", "episodes", "wall_s", "return", "success", "episode_length", "entropy", "approx_kl",
-    "clip_fraction", "policy_loss", "value_loss", "explained_variance", "epochs_run", "scene_errors", "reference_kl",
+    "iteration",
+    "env_steps",
+    "episodes",
+    "wall_s",
+    "return",
+    "success",
+    "episode_length",
+    "entropy",
+    "approx_kl",
+    "clip_fraction",
+    "policy_loss",
+    "value_loss",
+    "explained_variance",
+    "epochs_run",
+    "scene_errors",
+    "reference_kl",
 )
 
 
@@ -85,12 +99,15 @@ class PPOConfig:
         },
     )
     value_warmup_iterations: int = field(default=2, metadata={"help": "first rounds in which only the value head learns"})
-    transition: str = field(default="ideal", metadata={"help": "ideal: the oracle's removal check; physical: the executor's push-grasp", "choices": TRANSITIONS})
+    transition: str = field(
+        default="ideal", metadata={"help": "ideal: the oracle's removal check; physical: the executor's push-grasp", "choices": TRANSITIONS}
+    )
     executor: str = field(default="fcn", metadata={"help": "the physical model's executor"})
     workers: int = field(default=2, metadata={"help": "rollout processes"})
     threads: int = field(default=2, metadata={"help": "the learner's torch threads"})
     first_episode: int = field(
-        default=3_000_000, metadata={"help": "index of the first training-split episode seed (episodes are numbered on from it across rounds, so no scene repeats)"}
+        default=3_000_000,
+        metadata={"help": "index of the first training-split episode seed (episodes are numbered on from it across rounds, so no scene repeats)"},
     )
     snapshot_every: int = field(default=10, metadata={"help": "keep the weights of every this many rounds"})
     seed: int = field(default=0, metadata={"help": "seeds the minibatch order and torch"})
@@ -106,7 +123,9 @@ class PPOConfig:
         if self.reference_kl_coef < 0:
             raise ValueError(f"PPOConfig.reference_kl_coef must be non-negative, got {self.reference_kl_coef}")
         if not 0 < self.clip < 1 or not 0 <= self.gae_lambda <= 1 or self.lr <= 0 or self.value_lr <= 0:
-            raise ValueError(f"PPOConfig: clip must be in (0, 1), gae_lambda in [0, 1], lr and value_lr > 0 (got {self.clip}, {self.gae_lambda}, {self.lr}, {self.value_lr})")
+            raise ValueError(
+                f"PPOConfig: clip must be in (0, 1), gae_lambda in [0, 1], lr and value_lr > 0 (got {self.clip}, {self.gae_lambda}, {self.lr}, {self.value_lr})"
+            )
 
 
 # -- the math (analytic tests in tests/training/test_ppo.py) --------------------------------------
@@ -159,8 +178,15 @@ def masked_kl(log_p: torch.Tensor, log_q: torch.Tensor) -> torch.Tensor:
 
 
 def ppo_loss(
-    new_log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantages: torch.Tensor, new_values: torch.Tensor, returns: torch.Tensor,
-    entropy: torch.Tensor, clip: float, value_coef: float, entropy_coef: float,
+    new_log_prob: torch.Tensor,
+    old_log_prob: torch.Tensor,
+    advantages: torch.Tensor,
+    new_values: torch.Tensor,
+    returns: torch.Tensor,
+    entropy: torch.Tensor,
+    clip: float,
+    value_coef: float,
+    entropy_coef: float,
 ) -> tuple[torch.Tensor, dict[str, float]]:
     """The clipped PPO objective (to minimise), all inputs (B,):
 
@@ -257,7 +283,10 @@ def _play(env, network: SRENetwork, seed: int) -> Episode:
         obs = info["observation"]
         action, log_prob, value = _policy_step(network, obs, rng)
         _, reward, terminated, truncated, info = env.step(action)
-        for store, item in zip((episode.observations, episode.actions, episode.log_probs, episode.values, episode.rewards, episode.outcomes), (obs, action, log_prob, value, reward, info["outcome"].value)):
+        for store, item in zip(
+            (episode.observations, episode.actions, episode.log_probs, episode.values, episode.rewards, episode.outcomes),
+            (obs, action, log_prob, value, reward, info["outcome"].value),
+        ):
             store.append(item)
         if terminated:
             return episode
@@ -286,10 +315,15 @@ def greedy_returns(selector, env, seeds: Sequence[int]) -> dict[str, Any]:
         successes.append(info["outcome"] is Outcome.TARGET_RETRIEVED)
         lengths.append(steps)
     return {
-        "episodes": len(returns), "mean_return": float(np.mean(returns)), "success": float(np.mean(successes)), "mean_length": float(np.mean(lengths)),
-        "failed_attempts": int(failed), "premature_first_target": int(first_target_failed), "returns": returns, "lengths": lengths,
+        "episodes": len(returns),
+        "mean_return": float(np.mean(returns)),
+        "success": float(np.mean(successes)),
+        "mean_length": float(np.mean(lengths)),
+        "failed_attempts": int(failed),
+        "premature_first_target": int(first_target_failed),
+        "returns": returns,
+        "lengths": lengths,
     }
-
 
 
 def mdp_eval(
@@ -362,7 +396,14 @@ def _plot(curves: dict[str, list], path: Path) -> None:
     os.replace(tmp, path)
 
 
-def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None = None, model: str | SREConfig = "compact", command: str | None = None, progress: bool = True) -> dict[str, list]:
+def train_ppo(
+    config: PPOConfig,
+    out: str | os.PathLike[str],
+    init: str | os.PathLike[str] | None = None,
+    model: str | SREConfig = "compact",
+    command: str | None = None,
+    progress: bool = True,
+) -> dict[str, list]:
     """Fine-tune the SRE of configuration ``model`` (a name or an SREConfig) from ``init``
     (default: the shipped imitation weights); resumes from ``out/state.pt`` when it exists.
     Returns the curves. The learner runs on ``config.threads`` torch threads with torch's random
@@ -371,7 +412,9 @@ def train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pat
         return _train_ppo(config, out, init, model, command, progress)
 
 
-def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None, model: str | SREConfig, command: str | None, progress: bool) -> dict[str, list]:
+def _train_ppo(
+    config: PPOConfig, out: str | os.PathLike[str], init: str | os.PathLike[str] | None, model: str | SREConfig, command: str | None, progress: bool
+) -> dict[str, list]:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(config.seed)
@@ -385,7 +428,10 @@ def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pa
     reference.eval().requires_grad_(False)
     value_ids = set(map(id, _value_parameters(network)))
     optimiser = torch.optim.Adam(
-        [{"params": [p for p in network.parameters() if id(p) not in value_ids], "lr": config.lr}, {"params": _value_parameters(network), "lr": config.value_lr}]
+        [
+            {"params": [p for p in network.parameters() if id(p) not in value_ids], "lr": config.lr},
+            {"params": _value_parameters(network), "lr": config.value_lr},
+        ]
     )
     curves: dict[str, list] = {k: [] for k in CURVE_KEYS}
     start_iteration, next_episode, env_steps, wall_before = 0, config.first_episode, 0, 0.0
@@ -399,7 +445,14 @@ def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pa
             curves.setdefault(key, [float("nan")] * len(curves["iteration"]))
         env_steps = curves["env_steps"][-1] if curves["env_steps"] else 0
         wall_before = curves["wall_s"][-1] if curves["wall_s"] else 0.0
-    record = {"command": command, "ppo": asdict(config), "model": sre.to_dict(), "init": portable_path(init_path), "init_sha256": sha256(init_path), "init_metadata": init_meta}
+    record = {
+        "command": command,
+        "ppo": asdict(config),
+        "model": sre.to_dict(),
+        "init": portable_path(init_path),
+        "init_sha256": sha256(init_path),
+        "init_metadata": init_meta,
+    }
     write_text_atomic(out / "ppo_config.json", json.dumps(record, indent=1, default=str))
 
     # Started before the learner's first forward pass, so the forked workers inherit no torch
@@ -446,7 +499,7 @@ def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pa
             rng = np.random.default_rng([config.seed, iteration])
             stats_sum: dict[str, float] = {}
             batches, epochs_run = 0, 0
-            for epoch in range(config.epochs):
+            for _ in range(config.epochs):
                 epoch_kl, epoch_batches = 0.0, 0
                 for idx in np.array_split(rng.permutation(len(inputs)), n_minibatches):
                     scene, target, objects, valid = stack_inputs([inputs[i] for i in idx], sre)
@@ -455,8 +508,15 @@ def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pa
                     idx_t = torch.as_tensor(idx)
                     new_log_prob = log_probs.gather(1, actions[idx_t, None]).squeeze(1)
                     loss, stats = ppo_loss(
-                        new_log_prob, old_log_probs[idx_t], norm_adv[idx_t], new_values, returns_t[idx_t], masked_entropy(log_probs),
-                        config.clip, config.value_coef, config.entropy_coef,
+                        new_log_prob,
+                        old_log_probs[idx_t],
+                        norm_adv[idx_t],
+                        new_values,
+                        returns_t[idx_t],
+                        masked_entropy(log_probs),
+                        config.clip,
+                        config.value_coef,
+                        config.entropy_coef,
                     )
                     reference_rows = torch.full_like(log_probs, float("-inf"))
                     for row, i in enumerate(idx):
@@ -487,19 +547,41 @@ def _train_ppo(config: PPOConfig, out: str | os.PathLike[str], init: str | os.Pa
             env_steps += len(inputs)
             wall = wall_before + time.perf_counter() - started
             row = {
-                "iteration": iteration + 1, "env_steps": env_steps, "episodes": len(episodes), "wall_s": round(wall, 1),
-                "return": float(np.mean([sum(e.rewards) for e in episodes])), "success": float(np.mean([e.success for e in episodes])),
+                "iteration": iteration + 1,
+                "env_steps": env_steps,
+                "episodes": len(episodes),
+                "wall_s": round(wall, 1),
+                "return": float(np.mean([sum(e.rewards) for e in episodes])),
+                "success": float(np.mean([e.success for e in episodes])),
                 "episode_length": float(np.mean([len(e.rewards) for e in episodes])),
                 **{k: v / batches for k, v in stats_sum.items()},
-                "explained_variance": explained_variance(values, returns), "epochs_run": epochs_run, "scene_errors": len(errors),
+                "explained_variance": explained_variance(values, returns),
+                "epochs_run": epochs_run,
+                "scene_errors": len(errors),
             }
             for key in CURVE_KEYS:
                 curves[key].append(row[key])
-            provenance = {"command": command, "transition": config.transition, "iterations": iteration + 1, "env_steps": env_steps, "init_sha256": record["init_sha256"], "ppo": asdict(config)}
+            provenance = {
+                "command": command,
+                "transition": config.transition,
+                "iterations": iteration + 1,
+                "env_steps": env_steps,
+                "init_sha256": record["init_sha256"],
+                "ppo": asdict(config),
+            }
             weights_path = save_checkpoint(out / f"sre-{sre.name}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
             if (iteration + 1) % config.snapshot_every == 0:
                 save_checkpoint(out / "snapshots" / f"sre-{sre.name}-iter{iteration + 1:04d}.safetensors", network, SRE_KIND, sre.to_dict(), **provenance)
-            _save_state(state_path, {"model": network.state_dict(), "optimiser": optimiser.state_dict(), "iteration": iteration + 1, "curves": curves, "next_episode": next_episode})
+            _save_state(
+                state_path,
+                {
+                    "model": network.state_dict(),
+                    "optimiser": optimiser.state_dict(),
+                    "iteration": iteration + 1,
+                    "curves": curves,
+                    "next_episode": next_episode,
+                },
+            )
             write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
             _plot(curves, out / "curves.png")
             if progress:

@@ -71,7 +71,9 @@ class MDPConfig:
     in ``unveiler ppo`` and ``unveiler mdp-eval``)."""
 
     n_objects: tuple[int, int] = field(default=(2, 12), metadata={"help": "N drawn uniformly in [LO, HI] (the paper: 2 12)", "metavar": ("LO", "HI")})
-    occlusions: tuple[str, ...] = field(default=OCCLUSION_LEVELS, metadata={"help": "target occlusion levels, one drawn uniformly per episode", "choices": OCCLUSION_LEVELS})
+    occlusions: tuple[str, ...] = field(
+        default=OCCLUSION_LEVELS, metadata={"help": "target occlusion levels, one drawn uniformly per episode", "choices": OCCLUSION_LEVELS}
+    )
     object_set: str = field(default="seen", metadata={"help": "the object set scenes are built from (training: seen)"})
     horizon: int = field(default=15, metadata={"help": "H, the episode step limit (and the H of Eq. 2)"})
     gamma: float = field(default=0.95, metadata={"help": "the discount"})
@@ -212,7 +214,9 @@ class SelectionEnv(gym.Env):
     ``MDPConfig.horizon`` steps.
     """
 
-    def __init__(self, transition: TransitionModel | None = None, mdp: MDPConfig = MDPConfig(), reward: RewardConfig = RewardConfig(), env: ClutterEnv | None = None) -> None:
+    def __init__(
+        self, transition: TransitionModel | None = None, mdp: MDPConfig = MDPConfig(), reward: RewardConfig = RewardConfig(), env: ClutterEnv | None = None
+    ) -> None:
         super().__init__()
         self.transition = transition or IdealRemoval()
         self.mdp = mdp
