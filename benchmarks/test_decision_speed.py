@@ -1,6 +1,8 @@
 """Decision-time benchmarks (`make bench`). DESIGN section 9's budget: one decision with 12
 objects on a 100 x 100 heightmap over 16 rotations, CPU, <= 50 ms median."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -21,15 +23,15 @@ def hidden12():
     return observe(objects, target)
 
 
-def test_decision_heuristic_analytic_12_objects(benchmark, scene12):
+def test_decision_heuristic_analytic_12_objects(time_fresh_decisions, scene12):
     policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
-    decision = benchmark(policy.act, scene12)
+    decision = time_fresh_decisions(policy, scene12)
     assert decision.plan.is_valid
 
 
-def test_decision_heuristic_analytic_hidden_target(benchmark, hidden12):
+def test_decision_heuristic_analytic_hidden_target(time_fresh_decisions, hidden12):
     policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
-    decision = benchmark(policy.act, hidden12)
+    decision = time_fresh_decisions(policy, hidden12)
     assert not hidden12.target_visible
     assert decision.plan.is_valid and decision.selection.index in range(hidden12.n_objects)
 
@@ -51,5 +53,10 @@ def test_executor_analytic_sample(benchmark, scene12):
 
 def test_action_distribution_12_objects(benchmark, scene12):
     policy = FactorisedPolicy(make_selector("heuristic"), make_executor("analytic"))
-    dist = benchmark.pedantic(policy.action_distribution, args=(scene12,), rounds=5, iterations=1)
+
+    def fresh_frame():  # the rotated scene is kept with an observation: time a new frame
+        policy.reset()
+        return (dataclasses.replace(scene12),), {}
+
+    dist = benchmark.pedantic(policy.action_distribution, setup=fresh_frame, rounds=5, iterations=1)
     assert np.isclose(dist.sum(), 1.0)

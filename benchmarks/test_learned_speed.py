@@ -39,9 +39,9 @@ def _fcn(config, collision_check=True):
 
 
 @pytest.mark.parametrize("collision_check", [True, False], ids=["collision-check", "network-alone"])
-def test_decision_sre_fcn_compact_12_objects(benchmark, scene12, collision_check):
+def test_decision_sre_fcn_compact_12_objects(time_fresh_decisions, scene12, collision_check):
     policy = FactorisedPolicy(_sre(sre_config("compact")), _fcn(fcn_config("compact"), collision_check))
-    decision = benchmark(policy.act, scene12)
+    decision = time_fresh_decisions(policy, scene12, rounds=20)
     assert decision.plan.is_valid
 
 

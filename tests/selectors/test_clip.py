@@ -73,3 +73,20 @@ def test_reference_view_centres_and_crops():
     assert small.shape == (10, 10) and small.sum() == 24 and small[3:7, 2:8].all()
     big = reference_view(np.arange(400, dtype=np.float32).reshape(20, 20), 10)
     assert big.shape == (10, 10) and big[0, 0] == 5 * 20 + 5
+
+
+def test_building_and_loading_leave_torch_state_to_the_caller(tmp_path):
+    """The same seed gives the same tiny model, and neither writing it nor loading it reseeds
+    torch's global generator or changes its thread count."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.manual_seed(123)
+    expected = torch.rand(3)
+    torch.manual_seed(123)
+    first = build_tiny_clip(tmp_path / "a", seed=5)
+    build_tiny_clip(tmp_path / "b", seed=5)
+    make_selector("clip", model_dir=first)
+    assert torch.equal(torch.rand(3), expected)
+    assert torch.get_num_threads() == threads
+    assert (first / "model.safetensors").read_bytes() == (tmp_path / "b" / "model.safetensors").read_bytes()

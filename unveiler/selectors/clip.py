@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from unveiler.core.registry import register_selector
+from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation, Selection
 from unveiler.perception import object_crops
 
@@ -105,7 +106,8 @@ class ClipSelector:
         prompt: optional text naming the target, e.g. ``"a photo of a mug"``.
         window_px: side of each object's view in heightmap pixels (48 = 0.24 m at 5 mm).
         max_height: metres shown as white in the depth views.
-        threads: torch intra-op threads (None leaves torch's setting).
+
+    torch's thread count is the caller's (``torch.set_num_threads``); the constructor leaves it.
 
     Attributes:
         network: the CLIP model (named like the learned selectors' networks, which is what the
@@ -118,7 +120,6 @@ class ClipSelector:
         prompt: str | None = None,
         window_px: int = 48,
         max_height: float = 0.30,
-        threads: int | None = None,
     ) -> None:
         transformers = _transformers()
         import torch
@@ -139,8 +140,6 @@ class ClipSelector:
             raise ValueError(f"max_height must be positive metres, got {max_height}")
         if prompt is not None and not (isinstance(prompt, str) and prompt.strip()):
             raise ValueError(f"prompt must be a non-empty string or None, got {prompt!r}")
-        if threads is not None:
-            torch.set_num_threads(int(threads))
         self._torch = torch
         transformers.utils.logging.disable_progress_bar()
         self.network = transformers.CLIPModel.from_pretrained(path, local_files_only=True).eval()
@@ -208,7 +207,6 @@ def build_tiny_clip(out: str | os.PathLike[str], seed: int = 0, image_size: int 
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(seed)
     # A vocabulary of single characters and the two special tokens: enough for any lower-case
     # ASCII prompt, written as the vocab.json / merges.txt pair CLIPTokenizer reads.
     characters = [chr(c) for c in range(ord("a"), ord("z") + 1)] + [str(d) for d in range(10)]
@@ -223,7 +221,10 @@ def build_tiny_clip(out: str | os.PathLike[str], seed: int = 0, image_size: int 
     vision = transformers.CLIPVisionConfig(image_size=image_size, patch_size=8, **sizes)
     config = transformers.CLIPConfig(text_config=text.to_dict(), vision_config=vision.to_dict(), projection_dim=16, initializer_factor=10.0)
     transformers.utils.logging.disable_progress_bar()
-    transformers.CLIPModel(config).save_pretrained(out)
+    with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
+        torch.manual_seed(seed)
+        model = transformers.CLIPModel(config)
+    model.save_pretrained(out)
     with _pil_backend_quietly(transformers) as processor_class:
         processor_class(size={"shortest_edge": image_size}, crop_size={"height": image_size, "width": image_size}).save_pretrained(out)
     if with_tokenizer:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -36,6 +37,11 @@ from unveiler.sim.oracle import Oracle, OracleLabels
 from unveiler.sim.primitive import execute_push_grasp
 from unveiler.sim.scenes import SceneCase, SceneSpec, generate_scene, instantiate
 from unveiler.sim.world import SimulationFault, World
+
+GymObservation = dict[str, Any]
+"""The gymnasium observation: arrays keyed as in ``observation_space`` (counts as ints)."""
+StepResult = tuple[GymObservation, float, bool, bool, dict[str, Any]]
+"""gymnasium's five step values: observation, reward, terminated, truncated, info."""
 
 MAX_OBJECTS = 24
 """Mask slots of the gymnasium observation (scenes hold at most 20 objects; splits add some)."""
@@ -114,7 +120,7 @@ class ClutterEnv(gym.Env):
 
     # -- gymnasium API -------------------------------------------------------------------------
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[GymObservation, dict[str, Any]]:
         super().reset(seed=seed)
         options = options or {}
         case = options.get("case")
@@ -140,7 +146,7 @@ class ClutterEnv(gym.Env):
         self._observe()
         return self._gym_obs(), self._info()
 
-    def step(self, action):
+    def step(self, action: PushGrasp | np.ndarray | Sequence[float]) -> StepResult:
         if self.case is None:
             raise RuntimeError("call reset() before step()")
         grasp = action if isinstance(action, PushGrasp) else PushGrasp.from_array(np.asarray(action, dtype=np.float64), self.workspace)
@@ -168,7 +174,7 @@ class ClutterEnv(gym.Env):
             extra["contact_bodies"] = list(result.contact_bodies)
         return self._finish_step(outcome, extra, observe=True)
 
-    def step_without_action(self, reason: str | None = None):
+    def step_without_action(self, reason: str | None = None) -> StepResult:
         """Count a step in which nothing was executed (the executor found no push-grasp):
         outcome ``NO_VALID_ACTION``, the scene unchanged. Returns the five gymnasium values."""
         if self.case is None:
@@ -177,7 +183,7 @@ class ClutterEnv(gym.Env):
         info = self._info(Outcome.NO_VALID_ACTION, {"reason": reason} if reason else None)
         return self._gym_obs(), 0.0, False, self.steps >= self.step_cap, info
 
-    def step_ideal(self, mask_index: int, obstacle_fit: bool = False):
+    def step_ideal(self, mask_index: int, obstacle_fit: bool = False) -> StepResult:
         """The fast ideal-removal transition (for training the selector; no gripper moves).
 
         The object under mask ``mask_index`` of the current observation is removed when the
@@ -223,7 +229,7 @@ class ClutterEnv(gym.Env):
             return self._gym_obs(), 0.0, True, False, self._info(Outcome.SIM_FAULT, {**extra, "error": f"{type(exc).__name__}: {exc}"})
         return self._finish_step(outcome, extra, observe="grasped_body" in extra)
 
-    def _finish_step(self, outcome: Outcome, extra: dict[str, Any], observe: bool):
+    def _finish_step(self, outcome: Outcome, extra: dict[str, Any], observe: bool) -> StepResult:
         """The end of every step: the episode ends on retrieval or a lost target; otherwise the
         next observation is taken (when ``observe``: the scene changed) and the step count checked
         against ``step_cap``. Returns the five gymnasium values."""
@@ -239,7 +245,7 @@ class ClutterEnv(gym.Env):
         reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
         return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
 
-    def render(self):
+    def render(self) -> np.ndarray:
         """The top camera's colour image (H, W, 3) uint8."""
         return self.cameras[0].render(self.world)[1]
 
@@ -249,6 +255,8 @@ class ClutterEnv(gym.Env):
     # -- internals -----------------------------------------------------------------------------
 
     def _observe(self) -> None:
+        if self.case is None:
+            raise RuntimeError("call reset() before observing")
         fused = render_heightmap(self.world, self.cameras, self.workspace)
         position = self.world.pose(self.target_body)[0][:2]
         h, w = self.workspace.shape
@@ -291,7 +299,7 @@ class ClutterEnv(gym.Env):
         info.update(extra or {})
         return info
 
-    def _gym_obs(self) -> dict[str, np.ndarray]:
+    def _gym_obs(self) -> GymObservation:
         h, w = self.workspace.shape
         obs = self._obs
         masks = np.zeros((MAX_OBJECTS, h, w), dtype=np.int8)
