@@ -13,7 +13,6 @@ import traceback
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
-from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord, to_jsonable
 from unveiler.core.types import Decision, Observation, Outcome
 
@@ -27,6 +26,15 @@ class RetrievalEnv(Protocol):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]: ...
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]: ...
+
+
+class Policy(Protocol):
+    """The part of a policy the runner uses: :class:`~unveiler.core.policy.FactorisedPolicy` is
+    one, a wrapper that also records what another policy decides (DAgger's labelling) another."""
+
+    def reset(self) -> None: ...
+
+    def act(self, obs: Observation) -> Decision: ...
 
 
 def _fault(where: str, exc: BaseException) -> str:
@@ -62,7 +70,7 @@ def _extras(info: Mapping[str, Any], reward: float) -> dict[str, Any]:
 
 
 def run_episode(
-    policy: FactorisedPolicy,
+    policy: Policy,
     env: RetrievalEnv,
     max_steps: int = DEFAULT_MAX_STEPS,
     *,

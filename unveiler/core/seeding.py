@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 
 Split = Literal["train", "val", "eval"]
 
-SPLIT_OFFSETS: dict[str, int] = {"train": 0, "val": 1_000_000_000, "eval": 2_000_000_000}
+SPLIT_OFFSETS: dict[Split, int] = {"train": 0, "val": 1_000_000_000, "eval": 2_000_000_000}
 """First seed of each split; each split owns the next 10**9 integers."""
 
 SPLIT_SIZE = 1_000_000_000
@@ -37,10 +37,18 @@ def make_rng(seed: int | np.random.Generator | None) -> np.random.Generator:
     return np.random.default_rng(int(seed))
 
 
+def as_split(name: str) -> Split:
+    """``name`` as a :data:`Split`, for a split that arrives as text (a flag, a config field);
+    a ValueError lists the splits."""
+    for split in SPLIT_OFFSETS:
+        if name == split:
+            return split
+    raise ValueError(f"split must be one of {sorted(SPLIT_OFFSETS)}, got {name!r}")
+
+
 def split_seed(split: Split, index: int) -> int:
     """Seed of episode ``index`` (0-based) of ``split``: disjoint across splits."""
-    if split not in SPLIT_OFFSETS:
-        raise ValueError(f"split must be one of {sorted(SPLIT_OFFSETS)}, got {split!r}")
+    split = as_split(split)  # checked at run time too: a caller without type checking may pass any text
     if not 0 <= int(index) < SPLIT_SIZE:
         raise ValueError(f"episode index must be in [0, {SPLIT_SIZE}), got {index}")
     return SPLIT_OFFSETS[split] + int(index)

@@ -12,7 +12,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from unveiler.core.seeding import split_seed
+from unveiler.core.seeding import as_split, split_seed
 from unveiler.eval.conditions import GRID, Condition
 
 CASE_SPLITS = ("eval", "val")
@@ -66,6 +66,7 @@ def generate_grid_cases(
     (scenes accepted / attempts) over the cases generated in this call."""
     if split not in CASE_SPLITS:
         raise ValueError(f"case split must be one of {CASE_SPLITS}, got {split!r} (training scenes are for demonstrations)")
+    seed_split = as_split(split)
     root = Path(folder)
     jobs = []
     for condition in conditions:
@@ -73,7 +74,7 @@ def generate_grid_cases(
             raise ValueError(f"condition {condition.name} is not in the evaluation grid {[c.name for c in GRID]}")
         for i in range(first_index, first_index + per_condition):
             # Each condition owns 10,000 seeds of the split, fixed by its place in GRID.
-            seed = split_seed(split, 10_000 * GRID.index(condition) + i)
+            seed = split_seed(seed_split, 10_000 * GRID.index(condition) + i)
             path = root / condition.name / f"case-{seed}.json"
             if not path.exists():
                 jobs.append((condition, seed, path, object_set))

@@ -15,11 +15,17 @@ import os
 from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
+
+if TYPE_CHECKING:
+    from _typeshed import DataclassInstance
+
+# A component's configuration dataclass (SREConfig, FCNConfig): what resolve_config returns.
+ConfigT = TypeVar("ConfigT", bound="DataclassInstance")
 
 
 class CheckpointError(ValueError):
@@ -134,7 +140,7 @@ def load_for_inference(
     return metadata
 
 
-def resolve_config(config: Any, named: Callable[..., Any], config_type: type, overrides: dict[str, Any], component: str) -> Any:
+def resolve_config(config: str | ConfigT, named: Callable[..., ConfigT], config_type: type[ConfigT], overrides: dict[str, Any], component: str) -> ConfigT:
     """A component's configuration: ``config`` (a name for ``named`` or a ``config_type``
     dataclass) with the fields in ``overrides`` changed; an unknown field is a ValueError that
     lists the known ones."""

@@ -35,10 +35,10 @@ from tqdm import tqdm
 
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.policy_spec import PolicySpec
-from unveiler.core.records import to_jsonable, write_text_atomic
+from unveiler.core.records import StepRecord, to_jsonable, write_text_atomic
 from unveiler.core.registry import make_executor, make_selector
-from unveiler.core.runner import run_episode
-from unveiler.core.seeding import split_seed
+from unveiler.core.runner import Policy, run_episode
+from unveiler.core.seeding import as_split, split_seed
 from unveiler.core.types import Decision, Observation, Outcome
 from unveiler.core.workers import WorkerPool
 from unveiler.training.data import load_demonstrations as load_demonstrations  # re-exported: shards are read in training.data
@@ -85,25 +85,29 @@ class DemoConfig:
             PolicySpec.parse(self.learner)  # a malformed name fails here, not in a worker
 
     def seeds(self) -> list[int]:
-        return [split_seed(self.split, self.first_episode + i) for i in range(self.episodes)]
+        split = as_split(self.split)
+        return [split_seed(split, self.first_episode + i) for i in range(self.episodes)]
 
 
 def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | None, outcome: Outcome | str, step: int) -> dict[str, np.ndarray]:
+    """One kept step as arrays (scalars as 0-d arrays, which :func:`_save_shard` stacks)."""
     grasp = decision.plan.grasp
+    if grasp is None or grasp.pixel is None or grasp.rotation_bin is None:
+        raise ValueError(f"step {step}: a demonstration needs a push-grasp planned on the heightmap (with pixel and rotation bin), got {grasp!r}")
     return {
         "heightmap": obs.heightmap.astype(np.float32),
         "masks": obs.masks,
         "target_reference": obs.target_reference.astype(np.float32),
         "target_prior_px": np.asarray(obs.target_prior_px, dtype=np.float32),
-        "target_index": np.int32(-1 if obs.target_index is None else obs.target_index),
-        "label": np.int32(decision.selection.index),
+        "target_index": np.array(-1 if obs.target_index is None else obs.target_index, dtype=np.int32),
+        "label": np.array(decision.selection.index, dtype=np.int32),
         "teacher_probs": decision.selection.probs.astype(np.float32),
         "acceptable": np.asarray(acceptable if acceptable is not None else [], dtype=np.int32),
         "grasp_pixel": np.asarray(grasp.pixel, dtype=np.int32),
-        "grasp_bin": np.int32(grasp.rotation_bin),
-        "grasp_aperture": np.float64(grasp.aperture),
+        "grasp_bin": np.array(grasp.rotation_bin, dtype=np.int32),
+        "grasp_aperture": np.array(grasp.aperture, dtype=np.float64),
         "outcome": np.array(outcome.value if isinstance(outcome, Outcome) else str(outcome)),
-        "step": np.int32(step),
+        "step": np.array(step, dtype=np.int32),
     }
 
 
@@ -123,7 +127,8 @@ def _save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, 
     os.close(fd)
     try:
         with open(tmp, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
+            # allow_pickle is numpy's default, named so that mypy does not match the **arrays to it
+            np.savez_compressed(handle, allow_pickle=True, **arrays)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -160,19 +165,20 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
     spec = SceneSpec((lo, config.n_objects[1]), occlusion, config.object_set)
     teacher = FactorisedPolicy(make_selector(config.teacher, env=env), make_executor("analytic", seed=seed, **config.executor), fallback=True)
     kept: list[dict[str, np.ndarray]] = []
+    policy: Policy
     if config.learner is None:
         policy = teacher
 
-        def keep(obs: Observation, decision: Decision, step) -> None:
+        def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
             grasped = step.info.get("grasped_mask")
             if step.outcome in SUCCESSFUL and grasped == decision.selection.index:
                 kept.append(_pack_step(obs, decision, step.acceptable, step.outcome, step.step))
 
     else:
-        policy = _LabelledLearner(PolicySpec.parse(config.learner).build(env), teacher)
+        learner = policy = _LabelledLearner(PolicySpec.parse(config.learner).build(env), teacher)
 
-        def keep(obs: Observation, decision: Decision, step) -> None:
-            label = policy.labels.pop(id(obs), None)
+        def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
+            label = learner.labels.pop(id(obs), None)
             if label is not None and label.plan.is_valid:
                 kept.append(_pack_step(obs, label, step.acceptable, "dagger", step.step))
 

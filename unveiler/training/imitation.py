@@ -22,10 +22,11 @@ through (at the demonstrated aperture), as the argmax does at inference.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -202,7 +203,7 @@ def sre_batch(demos: Sequence[Demonstration], config, rng: np.random.Generator |
     return scene, target, objects, valid, labels, acceptable
 
 
-def sre_loss(network: SRENetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
+def sre_loss(network: SRENetwork, batch: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, dict[str, float]]:
     scene, target, objects, valid, labels, acceptable = batch
     logits, _ = network(scene, target, objects, valid)
     if network.config.multi_obstacle:
@@ -306,7 +307,7 @@ def decoder_batch(
     return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks, free_masks
 
 
-def decoder_loss(network: FCNNetwork, batch) -> tuple[torch.Tensor, dict[str, float]]:
+def decoder_loss(network: FCNNetwork, batch: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, dict[str, float]]:
     """CE at the demonstrated start (over the collision-free starts, with those masks; over the
     starts of every rotation in the batch, with other rotations) + L1 aperture + (with
     feasibility masks) -log of the probability mass on feasible starts: the geometry teaches
@@ -384,18 +385,22 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
     if config.component == "sre":
         model_config = model_config_of(config)
         torch.manual_seed(config.seed)
-        network: torch.nn.Module = SRENetwork(model_config)
+        sre_network = SRENetwork(model_config)
+        network: torch.nn.Module = sre_network
         make_batch = lambda ds, rng=None: sre_batch(ds, model_config, rng)  # noqa: E731
-        loss_fn, kind = sre_loss, SRE_KIND
+        # The loss bound to its network: each component's loss takes its own network type.
+        loss_fn: Callable[[tuple[torch.Tensor, ...]], tuple[torch.Tensor, dict[str, float]]] = functools.partial(sre_loss, sre_network)
+        kind = SRE_KIND
     else:
         model_config = model_config_of(config)
         torch.manual_seed(config.seed)
-        network = FCNNetwork(model_config)
+        fcn_network = FCNNetwork(model_config)
+        network = fcn_network
         from unveiler.executors.analytic import AnalyticExecutor
 
         planner = AnalyticExecutor(gripper=gripper) if config.feasibility else None
         make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask, rng, config.other_bins)  # noqa: E731
-        loss_fn, kind = decoder_loss, FCN_KIND
+        loss_fn, kind = functools.partial(decoder_loss, fcn_network), FCN_KIND
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
     curves: dict[str, list[float]] = {"epoch": [], "train_loss": [], "val_loss": []}
@@ -437,18 +442,19 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
             for group in optimiser.param_groups:
                 group["lr"] = learning_rate(config, epoch + step / len(batches))
             batch = make_batch([train_set[i] for i in order[start : start + config.batch_size]], rng if config.augment else None)
-            loss, _ = loss_fn(network, batch)
+            loss, _ = loss_fn(batch)
             optimiser.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(network.parameters(), 5.0)
             optimiser.step()
             losses.append(float(loss.detach()))
         network.eval()
-        val_losses, metrics = [], {}
+        val_losses: list[tuple[float, int]] = []
+        metrics: dict[str, list[tuple[float, int]]] = {}
         with torch.no_grad():
             for start in range(0, len(val_set), config.batch_size):
                 chunk = val_set[start : start + config.batch_size]
-                loss, m = loss_fn(network, make_batch(chunk))
+                loss, m = loss_fn(make_batch(chunk))
                 val_losses.append((float(loss), len(chunk)))
                 for key, value in m.items():
                     metrics.setdefault(key, []).append((value, len(chunk)))

@@ -283,11 +283,12 @@ def _play(env, network: SRENetwork, seed: int) -> Episode:
         obs = info["observation"]
         action, log_prob, value = _policy_step(network, obs, rng)
         _, reward, terminated, truncated, info = env.step(action)
-        for store, item in zip(
-            (episode.observations, episode.actions, episode.log_probs, episode.values, episode.rewards, episode.outcomes),
-            (obs, action, log_prob, value, reward, info["outcome"].value),
-        ):
-            store.append(item)
+        episode.observations.append(obs)
+        episode.actions.append(action)
+        episode.log_probs.append(log_prob)
+        episode.values.append(value)
+        episode.rewards.append(reward)
+        episode.outcomes.append(info["outcome"].value)
         if terminated:
             return episode
         if truncated:
@@ -519,8 +520,8 @@ def _train_ppo(
                         config.entropy_coef,
                     )
                     reference_rows = torch.full_like(log_probs, float("-inf"))
-                    for row, i in enumerate(idx):
-                        reference_rows[row, : len(reference_log_probs[i])] = reference_log_probs[i]
+                    for position, i in enumerate(idx):
+                        reference_rows[position, : len(reference_log_probs[i])] = reference_log_probs[i]
                     reference_kl = masked_kl(log_probs, reference_rows).mean()
                     loss = loss + config.reference_kl_coef * reference_kl
                     stats["reference_kl"] = float(reference_kl.detach())
@@ -546,7 +547,7 @@ def _train_ppo(
             # 4. Curves and checkpoint.
             env_steps += len(inputs)
             wall = wall_before + time.perf_counter() - started
-            row = {
+            row: dict[str, float] = {
                 "iteration": iteration + 1,
                 "env_steps": env_steps,
                 "episodes": len(episodes),
