@@ -1,10 +1,11 @@
 import json
+import os
 
 import numpy as np
 import pytest
 
 from tests.fakes import observation_from_boxes, square
-from unveiler.core.records import EpisodeRecord, ObservationSummary, RecordError, StepRecord
+from unveiler.core.records import EpisodeRecord, ObservationSummary, RecordError, StepRecord, atomic_path, write_bytes_atomic
 from unveiler.core.types import ExecutionPlan, Outcome, PushGrasp, Selection, Timings
 
 
@@ -58,6 +59,42 @@ def test_save_and_load_atomically(tmp_path):
     path = record.save(tmp_path / "runs" / "episode.json")
     assert EpisodeRecord.load(path).to_dict() == record.to_dict()
     assert [p.name for p in path.parent.iterdir()] == ["episode.json"]  # no temporary file left
+
+
+def test_atomic_path_replaces_on_success_and_keeps_the_old_file_on_failure(tmp_path):
+    target = tmp_path / "deep" / "weights.bin"
+    with atomic_path(target) as tmp:
+        assert tmp.parent == target.parent and tmp.name.startswith(".weights.bin.") and tmp.name.endswith(".tmp")
+        assert tmp.exists() and not target.exists()  # the new contents are not visible until the block ends
+        tmp.write_bytes(b"old")
+    assert target.read_bytes() == b"old"
+    with pytest.raises(RuntimeError, match="writer died"):
+        with atomic_path(target) as tmp:
+            with open(tmp, "wb") as handle:
+                handle.write(b"half a fi")
+            raise RuntimeError("writer died")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in target.parent.iterdir()] == ["weights.bin"]  # no temporary file left
+
+
+def test_write_bytes_atomic_failure_leaves_the_old_file(tmp_path, monkeypatch):
+    target = write_bytes_atomic(tmp_path / "episode.json", b"old")
+
+    def disk_full(fd: int) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "fsync", disk_full)
+    with pytest.raises(OSError, match="No space left"):
+        write_bytes_atomic(target, b"new")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["episode.json"]
+
+
+@pytest.mark.skipif(os.name != "posix", reason="POSIX permission bits")
+def test_atomic_writes_get_the_permissions_of_a_plain_open(tmp_path):
+    plain = tmp_path / "plain"
+    plain.write_bytes(b"")
+    assert write_bytes_atomic(tmp_path / "atomic", b"").stat().st_mode == plain.stat().st_mode  # not mkstemp's 0o600
 
 
 def test_bad_records_name_the_problem(tmp_path):

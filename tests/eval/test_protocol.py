@@ -192,3 +192,23 @@ def test_eval_names_policies_one_way_only():
     ):
         with pytest.raises(SystemExit):
             policies(*bad)
+
+
+def test_components_are_checked_before_any_episode_runs(tmp_path):
+    """An unknown name, an unimportable module:Class or an option a component does not take is
+    one clear error up front, not an error record in every episode."""
+    from unveiler.cli import main
+
+    condition = (Condition.parse("2-6-partial"),)
+    good = EvalPlan((PolicySpec.parse("heuristic+analytic[variant=sample]"), PolicySpec.parse("sre+fcn")), condition, 1, 6, shipped_cases())
+    good.check_components()  # the support runs (oracle, noisy: they need an env) pass too
+    for bad, message in (
+        ("nosuch+analytic", "unknown selector 'nosuch'"),
+        ("heuristic+analytic[wings=2]", "bad configuration"),
+        ("no_such_module_anywhere:Selector+analytic", "no_such_module_anywhere"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            EvalPlan((PolicySpec.parse(bad),), condition, 1, 6, shipped_cases(), decomposition=False).check_components()
+    with pytest.raises(SystemExit, match="nosuch"):
+        main(["eval", "--policies", "nosuch+analytic", "--episodes", "1", "--conditions", "2-6-partial", "--no-decomposition", "--out", str(tmp_path)])
+    assert not (tmp_path / "episodes").exists()

@@ -64,14 +64,14 @@ def test_training_writes_weights_curves_and_resumes(demo_folder, tmp_path, compo
 
 
 def test_split_is_by_scene(demo_folder):
-    from unveiler.training.demonstrations import load_demonstrations
+    from unveiler.training.data import load_demonstrations
 
     train, val = imitation.split_by_scene(load_demonstrations(demo_folder), 0.25, seed=0)
     assert {d.seed for d in train}.isdisjoint({d.seed for d in val}) and len(val) == 6
 
 
 def test_symmetric_views_keep_the_heuristics_choice(demo_folder):
-    from unveiler.training.demonstrations import load_demonstrations
+    from unveiler.training.data import load_demonstrations
 
     heuristic = make_selector("heuristic")
     for d in load_demonstrations(demo_folder)[:4]:
@@ -84,7 +84,7 @@ def test_symmetric_views_keep_the_heuristics_choice(demo_folder):
 
 def test_the_placed_target_turns_with_the_scene(demo_folder):
     from unveiler.perception import placed_target
-    from unveiler.training.demonstrations import load_demonstrations
+    from unveiler.training.data import load_demonstrations
 
     d = load_demonstrations(demo_folder)[0]
     placed = placed_target(d.target_reference, d.heightmap.shape, d.target_prior_px, size=100)
@@ -108,7 +108,7 @@ def test_cosine_learning_rate_falls_from_lr_to_zero():
 
 def test_collision_mask_ranks_only_free_starts(demo_folder):
     from unveiler.core.geometry import GripperSpec
-    from unveiler.training.demonstrations import load_demonstrations
+    from unveiler.training.data import load_demonstrations
 
     demos = load_demonstrations(demo_folder)[:4]
     batch = imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), collision_mask=True)
@@ -125,7 +125,7 @@ def test_collision_mask_ranks_only_free_starts(demo_folder):
 
 def test_decoder_augmentation_mirrors_inputs_and_target_across_the_push_axis(demo_folder):
     from unveiler.core.geometry import GripperSpec
-    from unveiler.training.demonstrations import load_demonstrations
+    from unveiler.training.data import load_demonstrations
 
     demos = load_demonstrations(demo_folder)[:8]
     plain = imitation.decoder_batch(demos, TINY_FCN, GripperSpec(), collision_mask=True)
@@ -146,7 +146,7 @@ def test_decoder_augmentation_mirrors_inputs_and_target_across_the_push_axis(dem
 
 def test_other_rotations_join_the_decoder_cross_entropy(demo_folder):
     from unveiler.core.geometry import GripperSpec
-    from unveiler.training.demonstrations import load_demonstrations
+    from unveiler.training.data import load_demonstrations
 
     assert imitation.contrast_bins(3, 3, None) == [7, 11, 15] and imitation.contrast_bins(3, 15, None) == sorted(
         set(range(16)) - {3}, key=lambda k: (k - 3) % 16

@@ -6,8 +6,11 @@ import argparse
 import shlex
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TypeVar
 
 from unveiler.eval.conditions import GRID, Condition
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -51,3 +54,14 @@ def add_conditions_flag(parser: argparse.ArgumentParser, example: str = "9-12-fu
 def conditions(names: Sequence[str] | None) -> tuple[Condition, ...]:
     """The grid conditions named on the command line (``9-12-full``); all of them when none are."""
     return tuple(Condition.parse(name) for name in names) if names else GRID
+
+
+def config_or_exit(config_type: type[T], args: argparse.Namespace, command: str) -> T:
+    """The config a command's flags give (:func:`~unveiler.cli.config_flags.config_from_args`),
+    a bad value ending the command with its message."""
+    from unveiler.cli.config_flags import config_from_args
+
+    try:
+        return config_from_args(config_type, args)
+    except ValueError as exc:
+        raise SystemExit(f"{command}: {exc}") from None

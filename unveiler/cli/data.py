@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions
-from unveiler.cli.config_flags import add_dataclass_flags, config_from_args
+from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions, config_or_exit
+from unveiler.cli.config_flags import add_dataclass_flags
 
 
 def _make_cases_arguments(p: argparse.ArgumentParser) -> None:
@@ -70,10 +70,7 @@ def collect(args: argparse.Namespace) -> int:
     from unveiler.training.demonstrations import DemoConfig
     from unveiler.training.demonstrations import collect as run_collection
 
-    try:
-        config = config_from_args(DemoConfig, args)
-    except ValueError as exc:
-        raise SystemExit(f"collect: {exc}") from None
+    config = config_or_exit(DemoConfig, args, "collect")
     manifest = run_collection(config, args.out, workers=args.workers)
     rate = manifest["throughput"]["labelled_decisions_per_hour"]
     print(

@@ -89,6 +89,7 @@ def evaluate(args: argparse.Namespace) -> int:
             delta_rates=tuple(args.delta_rates),
             fallback=not args.no_fallback,
         )
+        plan.check_components()
         jobs = plan.jobs(Path(args.out))
     except (ValueError, FileNotFoundError) as exc:
         raise SystemExit(str(exc)) from None
@@ -147,9 +148,16 @@ def experiment(args: argparse.Namespace) -> int:
         if not args.prepare:
             raise SystemExit(f"{spec.source}: {requirement.path} is missing; make it with `{requirement.command}` (or rerun with --prepare)")
         prepare(requirement.command, requirement.path, spec.source)
-    episodes, max_steps, out = args.episodes or spec.episodes, args.max_steps or spec.max_steps, Path(args.out or spec.out)
-    plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(args.cases), decomposition=False)
-    print(f"{spec.title}: {len(plan.jobs(out))} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {max_steps}")
+    episodes = spec.episodes if args.episodes is None else args.episodes
+    max_steps = spec.max_steps if args.max_steps is None else args.max_steps
+    out = Path(args.out or spec.out)
+    try:
+        plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(args.cases), decomposition=False)
+        plan.check_components()
+        jobs = plan.jobs(out)
+    except (ValueError, FileNotFoundError) as exc:
+        raise SystemExit(f"{spec.source}: {exc}") from None
+    print(f"{spec.title}: {len(jobs)} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {max_steps}")
     result = run_evaluation(plan, out, workers=args.workers)
     cases = describe_cases(args.cases)
     report = write_eval_report(result, out, args.command_line, cases, overlays=False)

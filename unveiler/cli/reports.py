@@ -5,8 +5,23 @@ selection accuracy on demonstrations)."""
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING, Any
 
 from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions
+
+if TYPE_CHECKING:
+    from unveiler.core.protocols import Selector
+
+
+def _selectors(texts: list[str], command: str, options: dict[str, dict[str, Any]] | None = None) -> dict[str, Selector]:
+    """The selectors named on the command line (``name[key=value]``), keyed by that text;
+    ``options`` adds keyword options to the plain names it lists (e.g. the sre's weights)."""
+    from unveiler.core.registry import make_selector
+
+    try:
+        return {text: make_selector(text, **(options or {}).get(text, {})) for text in texts}
+    except (ValueError, TypeError, KeyError, ImportError) as exc:
+        raise SystemExit(f"{command}: {exc.args[0] if isinstance(exc, KeyError) and exc.args else exc}") from None
 
 
 def _segmentation_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,18 +60,13 @@ def _eval_selection_arguments(p: argparse.ArgumentParser) -> None:
 
 def eval_selection(args: argparse.Namespace) -> int:
     """Selection accuracy of selectors on labelled RGB-D scenes, by visible objects (Table IV)."""
-    from unveiler.core.options import parse_component
-    from unveiler.core.registry import make_selector
     from unveiler.eval.scene_selection import markdown, scene_folders, selection_on_scenes, write_scene_selection_report
 
     try:
         folders = scene_folders(args.scenes)
-        selectors = {}
-        for text in args.selector:
-            name, config = parse_component(text)
-            selectors[text] = make_selector(name, **config)
-    except (FileNotFoundError, ValueError, TypeError, KeyError) as exc:
+    except FileNotFoundError as exc:
         raise SystemExit(f"eval-selection: {exc}") from None
+    selectors = _selectors(args.selector, "eval-selection")
     summary = selection_on_scenes(selectors, folders)
     print(markdown(summary))
     print(f"Report: {write_scene_selection_report(args.out, summary, args.scenes, args.command_line)}")
@@ -73,19 +83,9 @@ def _selection_report_arguments(p: argparse.ArgumentParser) -> None:
 
 def selection_report(args: argparse.Namespace) -> int:
     """Held-out selection accuracy of selectors, per density and occlusion."""
-    from unveiler.core.options import parse_component
-    from unveiler.core.registry import make_selector
     from unveiler.eval.selection import held_out, markdown, selection_accuracy, write_selection_report
 
-    try:
-        selectors = {}
-        for text in args.selectors:
-            name, config = parse_component(text)
-            if text == "sre" and args.sre_weights:
-                config = {"weights": args.sre_weights}
-            selectors[text] = make_selector(name, **config)
-    except (ValueError, TypeError, KeyError) as exc:
-        raise SystemExit(f"selection-report: {exc}") from None
+    selectors = _selectors(args.selectors, "selection-report", {"sre": {"weights": args.sre_weights}} if args.sre_weights else {})
     demos, levels = held_out(args.data, seed=args.seed)
     results = selection_accuracy(selectors, demos, levels)
     write_selection_report(args.out, results, len(demos), args.command_line)

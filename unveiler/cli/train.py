@@ -7,8 +7,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from unveiler.cli.common import Command
-from unveiler.cli.config_flags import add_dataclass_flags, config_from_args, field_help
+from unveiler.cli.common import Command, config_or_exit
+from unveiler.cli.config_flags import add_dataclass_flags, field_help
 
 
 def _train_arguments(p: argparse.ArgumentParser) -> None:
@@ -24,10 +24,7 @@ def train_component(args: argparse.Namespace) -> int:
     """Imitation learning of the SRE or the decoder (resumable in the same --out folder)."""
     from unveiler.training.imitation import TrainConfig, train, weights_name
 
-    try:
-        config = config_from_args(TrainConfig, args)
-    except ValueError as exc:
-        raise SystemExit(f"train: {exc}") from None
+    config = config_or_exit(TrainConfig, args, "train")
     curves = train(config, args.data, args.out, command=args.command_line)
     print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / weights_name(config)}")
     return 0
@@ -45,10 +42,7 @@ def finetune(args: argparse.Namespace) -> int:
     """PPO fine-tuning of the SRE in the selection MDP (resumable in the same --out folder)."""
     from unveiler.training.ppo import PPOConfig, train_ppo
 
-    try:
-        config = config_from_args(PPOConfig, args)
-    except ValueError as exc:
-        raise SystemExit(f"ppo: {exc}") from None
+    config = config_or_exit(PPOConfig, args, "ppo")
     curves = train_ppo(config, args.out, init=args.init, command=args.command_line)
     iterations = curves["iteration"][-1] if curves["iteration"] else 0
     steps = curves["env_steps"][-1] if curves["env_steps"] else 0
@@ -76,10 +70,7 @@ def mdp_eval(args: argparse.Namespace) -> int:
     from unveiler.training.ppo import mdp_eval as run_mdp_eval
     from unveiler.training.selection_env import MDPConfig
 
-    try:
-        mdp = config_from_args(MDPConfig, args)
-    except ValueError as exc:
-        raise SystemExit(f"mdp-eval: {exc}") from None
+    mdp = config_or_exit(MDPConfig, args, "mdp-eval")
     seeds = [split_seed("val", args.first_episode + k) for k in range(args.episodes)]
     run_mdp_eval(args.weights, args.transition, mdp, seeds, executor=args.executor, threads=args.threads, out=args.out, command=args.command_line)
     return 0

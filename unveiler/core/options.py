@@ -37,25 +37,27 @@ def parse_value(text: str) -> Any:
     return text
 
 
-def _split_top_level(body: str) -> list[str]:
-    """``body`` split at the commas outside brackets (a list value keeps its commas)."""
-    items, depth, start = [], 0, 0
-    for i, char in enumerate(body):
+def split_outside_brackets(text: str, separator: str, maxsplit: int = -1) -> list[str]:
+    """``text`` split at each ``separator`` outside brackets, at most ``maxsplit`` times (-1: no
+    limit): an option's list value keeps its commas, a policy's options keep a ``+``."""
+    parts: list[str] = []
+    depth = start = 0
+    for i, char in enumerate(text):
         if char == "[":
             depth += 1
         elif char == "]":
             depth -= 1
-        elif char == "," and depth == 0:
-            items.append(body[start:i])
+        elif char == separator and depth == 0 and (maxsplit < 0 or len(parts) < maxsplit):
+            parts.append(text[start:i])
             start = i + 1
-    items.append(body[start:])
-    return [item for item in items if item.strip()]
+    parts.append(text[start:])
+    return parts
 
 
 def parse_options(body: str, where: str | None = None) -> dict[str, Any]:
     """``key=value,key=value`` -> {key: value}; ``where`` names the text in error messages."""
     options: dict[str, Any] = {}
-    for item in _split_top_level(body):
+    for item in filter(str.strip, split_outside_brackets(body, ",")):
         key, eq, value = item.partition("=")
         key = key.strip()
         if not eq or not key:

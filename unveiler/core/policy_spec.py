@@ -11,23 +11,9 @@ import re
 from dataclasses import dataclass, field
 from typing import Any
 
-from unveiler.core.options import format_component, parse_component
+from unveiler.core.options import format_component, parse_component, split_outside_brackets
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.registry import make_executor, make_selector
-
-
-def _split_policy(text: str) -> tuple[str, str]:
-    """``selector+executor`` at the first ``+`` outside brackets (an option value may hold one)."""
-    depth = 0
-    for i, char in enumerate(text):
-        if char == "[":
-            depth += 1
-        elif char == "]":
-            depth -= 1
-        elif char == "+" and depth == 0:
-            return text[:i], text[i + 1 :]
-    return text, ""
-
 
 _UNSAFE_IN_PATHS = re.compile(r'[\\/:*?"<>|\x00-\x1f]')
 
@@ -67,11 +53,11 @@ class PolicySpec:
         ``heuristic+analytic[variant=sample]``, ``sre+fcn[collision_check=false]``,
         ``mypkg.sel:MySelector[k=1]+analytic``. Values are read as true/false, integers,
         numbers, JSON lists, else strings (:mod:`unveiler.core.options`)."""
-        selector, executor = _split_policy(text)
-        if not selector.strip() or not executor.strip():
+        parts = split_outside_brackets(text, "+", maxsplit=1)
+        if len(parts) != 2 or not parts[0].strip() or not parts[1].strip():
             raise ValueError(f"a policy is named selector+executor, e.g. 'heuristic+analytic', got {text!r}")
-        selector, selector_config = parse_component(selector, text)
-        executor, executor_config = parse_component(executor, text)
+        selector, selector_config = parse_component(parts[0], text)
+        executor, executor_config = parse_component(parts[1], text)
         return cls(selector, executor, selector_config, executor_config, fallback=fallback)
 
     def build(self, env: Any = None) -> FactorisedPolicy:

@@ -12,8 +12,9 @@ import enum
 import json
 import math
 import os
-import tempfile
-from collections.abc import Mapping
+import secrets
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -320,21 +321,50 @@ class EpisodeRecord:
             raise RecordError(f"{path}: {exc}") from None
 
 
-def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never
-    a part: write a temporary file beside it, flush to disk, then ``os.replace``."""
+def _create_beside(path: Path) -> Path:
+    """Create an empty, uniquely named temporary file in ``path``'s folder and return its path.
+    ``O_EXCL`` with mode 0o666 (not :func:`tempfile.mkstemp`'s 0o600) so that the file, once it
+    replaces ``path``, has the permissions a plain ``open(path, "w")`` would give it (the umask's)."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    for _ in range(100):
+        candidate = path.with_name(f".{path.name}.{secrets.token_hex(6)}.tmp")
+        try:
+            os.close(os.open(candidate, flags, 0o666))
+        except FileExistsError:  # another writer drew the same name: draw again
+            continue
+        return candidate
+    raise FileExistsError(f"could not create a temporary file beside {path}")
+
+
+@contextmanager
+def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
+    """A temporary path to write the new contents of ``path`` to, for writers that need a path or
+    an open file (safetensors, torch, numpy, matplotlib): a reader sees the old file or the whole
+    new one, never a part.
+
+    Yields an empty file beside ``path`` (same folder, so the rename cannot cross file systems,
+    unique name ``.<name>.<random>.tmp`` so concurrent writers do not clash); when the block ends
+    normally the file is flushed to disk and ``os.replace``-d onto ``path``; when it raises, the
+    temporary file is removed and ``path`` is left as it was. Creates ``path``'s folder."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = _create_beside(path)
     try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
+        yield tmp
+        with open(tmp, "rb+") as handle:  # the writer may have closed without fsync: flush before the rename
             os.fsync(handle.fileno())
         os.replace(tmp, path)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+
+
+def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` so that a reader sees the old file or the whole new one, never
+    a part (:func:`atomic_path`)."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
     return path
 
 

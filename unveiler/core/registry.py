@@ -211,7 +211,9 @@ def needs_env(kind: Kind, spec: str) -> bool:
     return _factory_needs_env(kind, name, _resolve(kind, name))
 
 
-def _make(kind: Kind, spec: str, env: Any, config: dict[str, Any]) -> Any:
+def _bind(kind: Kind, spec: str, env: Any, config: dict[str, Any]) -> tuple[str, Factory, dict[str, Any]]:
+    """The component's name, factory and complete keyword arguments (env included where it is
+    needed), checked against the factory's signature; nothing is built."""
     name, options = parse_component(spec)
     for key in options:
         if key == "env":
@@ -232,10 +234,29 @@ def _make(kind: Kind, spec: str, env: Any, config: dict[str, Any]) -> Any:
         params = [p for p in inspect.signature(factory).parameters if p != "self"]
         hint = " (a component that takes the environment declares needs_env = True)" if "env" in params and "env" not in config else ""
         raise TypeError(f"{kind} {name!r}: bad configuration {sorted(config)} ({exc}); it accepts {params}{hint}") from None
+    return name, factory, config
+
+
+def _make(kind: Kind, spec: str, env: Any, config: dict[str, Any]) -> Any:
+    name, factory, config = _bind(kind, spec, env, config)
     component = factory(**config)
     if not callable(getattr(component, _METHOD[kind], None)):
         raise TypeError(f"{kind} {name!r}: {_qualified(factory)} built a {type(component).__name__}, which has no {_METHOD[kind]}() method")
     return component
+
+
+def check_component(kind: Kind, spec: str, /, **config: Any) -> None:
+    """Raise what :func:`make_selector` / :func:`make_executor` would for an unknown name, a
+    plugin that fails to import or options the component does not take, without building it
+    (no weights are loaded, no environment is needed): an evaluation checks every policy this
+    way before it runs a single episode."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    _bind(kind, spec, _NOT_BUILT, config)
+
+
+_NOT_BUILT = object()
+"""The env a checked component would get: it is only bound to the signature, never passed."""
 
 
 def make_selector(spec: str, /, env: Any = None, **config: Any) -> Selector:

@@ -19,6 +19,7 @@ from typing import Any
 from unveiler.core.options import format_component
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord
+from unveiler.core.registry import Kind, check_component
 from unveiler.eval.conditions import Condition
 from unveiler.eval.decomposition import BoundCheck, DeltaEstimate, check_bound, estimate_delta
 from unveiler.eval.metrics import Summary, summarise
@@ -97,6 +98,22 @@ class EvalPlan:
                 labels.add(policy.label)
                 out.append(policy)
         return out
+
+    def check_components(self) -> None:
+        """Raise a ValueError naming the policy when one of its components is unknown, fails to
+        import or does not take its options, before any episode runs (otherwise every episode
+        of it would end in the same error record)."""
+        for policy in self.all_policies():
+            components: tuple[tuple[Kind, str, dict[str, Any]], ...] = (
+                ("selector", policy.selector, policy.selector_config),
+                ("executor", policy.executor, policy.executor_config),
+            )
+            for kind, spec, options in components:
+                try:
+                    check_component(kind, spec, **options)
+                except (KeyError, TypeError, ValueError, ImportError) as exc:
+                    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+                    raise ValueError(f"policy {policy.label!r}: {message}") from None
 
     def jobs(self, out: Path) -> list[Job]:
         """Every episode of the plan, policy by policy, condition by condition, in case order;

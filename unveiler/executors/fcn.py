@@ -488,4 +488,7 @@ def _starts_in_view(shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
     _, padding = pad_for_rotation(np.zeros(shape, dtype=np.float32))
     index = np.arange(padding.size * padding.size, dtype=np.float32).reshape(padding.size, padding.size)
     read = padding.crop(unrotate_score_maps(np.stack([index] * N_ROTATIONS), fill=-1.0))
-    return tuple(np.unique(bin_read[bin_read >= 0]).astype(np.int32) for bin_read in read)
+    starts = tuple(np.unique(bin_read[bin_read >= 0]).astype(np.int32) for bin_read in read)
+    for bin_starts in starts:  # shared by every caller through the cache
+        bin_starts.flags.writeable = False
+    return starts

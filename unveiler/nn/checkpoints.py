@@ -21,6 +21,8 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
+from unveiler.core.records import atomic_path
+
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
 
@@ -33,14 +35,12 @@ class CheckpointError(ValueError):
 
 
 def save_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any], **provenance: Any) -> Path:
-    """Write weights and metadata atomically (temporary file, then rename)."""
+    """Write weights and metadata atomically (:func:`unveiler.core.records.atomic_path`)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
     metadata = {"kind": kind, "config": json.dumps(config, sort_keys=True), **{k: json.dumps(v) for k, v in provenance.items()}}
     tensors = {name: t.detach().contiguous().cpu() for name, t in model.state_dict().items()}
-    save_file(tensors, str(tmp), metadata=metadata)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        save_file(tensors, str(tmp), metadata=metadata)
     return path
 
 

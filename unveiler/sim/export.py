@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from unveiler.core.records import write_bytes_atomic, write_text_atomic
+from unveiler.core.records import atomic_path, write_bytes_atomic, write_text_atomic
 from unveiler.perception.scenes import SCHEMA
 from unveiler.perception.segmentation import height_jumps
 from unveiler.sim.cameras import SimCamera
@@ -95,10 +95,8 @@ def export_scenes(cases: Sequence[Path], out: str | Path, sensor: SensorModel | 
                 if not ok:
                     raise RuntimeError(f"could not encode {folder / name}")
                 write_bytes_atomic(folder / name, encoded.tobytes())
-            buffer = folder / "reference.npy.tmp"
-            with open(buffer, "wb") as f:
-                np.save(f, obs.target_reference.astype(np.float32))
-            buffer.replace(folder / "reference.npy")
+            with atomic_path(folder / "reference.npy") as tmp, open(tmp, "wb") as handle:
+                np.save(handle, obs.target_reference.astype(np.float32))
             intrinsics = camera.intrinsics
             spec = {
                 "schema": SCHEMA,

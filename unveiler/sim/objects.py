@@ -115,6 +115,9 @@ def _thicken(hull: trimesh.Trimesh) -> None:
                 hull.apply_transform(stretch)
 
 
+# A pure function of (kind, index) over a finite library: memoised so that every ObjectSet and
+# case naming an object shares one model (building a hull costs milliseconds, a scene dozens).
+@functools.cache
 def procedural_model(kind: str, index: int) -> ObjectModel:
     """The procedural shape ``kind`` number ``index``; the same pair always gives the same shape."""
     if kind not in PROCEDURAL_KINDS:
@@ -180,6 +183,9 @@ class ObjectSet:
     name: str
     names: tuple[str, ...]
     loaders: tuple[Callable[[], ObjectModel], ...] = field(repr=False)
+    # The models this set has built, by index: a mesh loads once per set (a new set reads the
+    # files again, so an edited mesh is picked up). Not part of the value.
+    _built: dict[int, ObjectModel] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if len(self.names) == 0:
@@ -194,8 +200,11 @@ class ObjectSet:
         return iter(self.names)
 
     def model(self, i: int) -> ObjectModel:
-        """The i-th model (cached per process by what it is built from)."""
-        return _cached(self.loaders[i])
+        """The i-th model, built on first use (the embedded library's are also shared by every
+        set naming them: their builders are memoised, being pure functions of the name)."""
+        if i not in self._built:
+            self._built[i] = self.loaders[i]()
+        return self._built[i]
 
     def sample(self, rng: np.random.Generator, n: int) -> list[ObjectModel]:
         """``n`` distinct models drawn uniformly (with replacement only when the set is smaller)."""
@@ -259,28 +268,17 @@ class ObjectSet:
             self.model(i)
 
 
-_MODEL_CACHE: dict[tuple, ObjectModel] = {}
-
-
-def _cached(loader: Callable[[], ObjectModel]) -> ObjectModel:
-    """Build a model once per process. Loaders are partials of module functions, keyed by
-    function and arguments, so every ObjectSet naming the same object shares one model."""
-    key = (loader.func, loader.args) if isinstance(loader, functools.partial) else (loader, ())
-    if key not in _MODEL_CACHE:
-        _MODEL_CACHE[key] = loader()
-    return _MODEL_CACHE[key]
-
-
 def library_model(name: str) -> ObjectModel:
     """An embedded-library object by name (``random_urdfs/017``, ``box/12``), cached."""
     kind, _, index = name.partition("/")
     if kind == "random_urdfs" and index.isdigit() and int(index) < RANDOM_URDF_COUNT:
-        return _cached(functools.partial(_random_urdf_model, int(index)))
+        return _random_urdf_model(int(index))
     if kind in PROCEDURAL_KINDS and index.isdigit():
-        return _cached(functools.partial(procedural_model, kind, int(index)))
+        return procedural_model(kind, int(index))
     raise ObjectSetError(f"unknown object {name!r}: not in the embedded library")
 
 
+@functools.cache  # a pure function of the packaged mesh's index, as procedural_model
 def _random_urdf_model(index: int) -> ObjectModel:
     import pybullet_data
 

@@ -38,7 +38,7 @@ import torch.nn.functional as F
 from tqdm import tqdm
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
-from unveiler.core.records import write_text_atomic
+from unveiler.core.records import atomic_path, write_text_atomic
 from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
@@ -360,10 +360,9 @@ def _plot(curves: dict[str, list[float]], path: Path) -> None:
         ax.set_title(key)
         ax.set_xlabel("epoch")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=90)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)  # named: the temporary file's suffix is not .png
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], progress: bool = True, command: str = "") -> dict[str, Any]:
@@ -478,12 +477,17 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
                 train_command=command,
                 seed=config.seed,
             )
-        tmp = out / ".state.pt.tmp"
-        torch.save(
-            {"config": asdict(config), "model": network.state_dict(), "optimiser": optimiser.state_dict(), "epoch": epoch + 1, "curves": curves, "best": best},
-            tmp,
-        )
-        os.replace(tmp, state_path)
+        snapshot = {
+            "config": asdict(config),
+            "model": network.state_dict(),
+            "optimiser": optimiser.state_dict(),
+            "epoch": epoch + 1,
+            "curves": curves,
+            "best": best,
+        }
+        # through an open file, so the archive's inner folder is torch's fixed "archive", not the temporary name
+        with atomic_path(state_path) as tmp, open(tmp, "wb") as handle:
+            torch.save(snapshot, handle)
         write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
         _plot(curves, out / "curves.png")
         if progress:

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from unveiler.core.records import portable_path, write_text_atomic
+from unveiler.core.records import atomic_path, portable_path, write_text_atomic
 from unveiler.core.seeding import split_seed, torch_state_kept
 from unveiler.core.types import Observation, Outcome
 from unveiler.core.workers import WorkerPool
@@ -373,9 +373,9 @@ def _value_parameters(network: SRENetwork) -> list[torch.nn.Parameter]:
 
 
 def _save_state(path: Path, state: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
+    # through an open file, so the archive's inner folder is torch's fixed "archive", not the temporary name
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        torch.save(state, handle)
 
 
 def _plot(curves: dict[str, list], path: Path) -> None:
@@ -391,10 +391,9 @@ def _plot(curves: dict[str, list], path: Path) -> None:
         ax.set_title(key.replace("_", " "))
         ax.set_xlabel("environment steps")
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=90)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)  # named: the temporary file's suffix is not .png
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def train_ppo(
