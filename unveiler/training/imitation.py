@@ -47,6 +47,7 @@ from unveiler.nn.checkpoints import save_checkpoint
 from unveiler.perception.rotation import rotated_scene, to_bin_frame
 from unveiler.selectors.sre import KIND as SRE_KIND
 from unveiler.selectors.sre import SREConfig, SRENetwork, sre_config, sre_inputs, stack_inputs
+from unveiler.training.curves import plot_curves
 from unveiler.training.data import Demonstration, as_observation, load_demonstrations, split_by_scene
 
 COMPONENTS = ("sre", "decoder")
@@ -347,24 +348,6 @@ def weights_name(config: TrainConfig) -> str:
     return f"{SRE_KIND if config.component == 'sre' else FCN_KIND}-{config.model}.safetensors"
 
 
-def _plot(curves: dict[str, list[float]], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    keys = [k for k in curves if k != "epoch"]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3))
-    for ax, key in zip(np.atleast_1d(axes), keys):
-        ax.plot(curves["epoch"], curves[key], marker="o")
-        ax.set_title(key)
-        ax.set_xlabel("epoch")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)  # named: the temporary file's suffix is not .png
-    plt.close(fig)
-
-
 def train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], progress: bool = True, command: str = "") -> dict[str, Any]:
     """Train (or resume training) one component; returns the final curves. Torch runs on
     ``config.threads`` threads and its random generator is seeded from ``config.seed`` for the
@@ -489,7 +472,7 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
         with atomic_path(state_path) as tmp, open(tmp, "wb") as handle:
             torch.save(snapshot, handle)
         write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
-        _plot(curves, out / "curves.png")
+        plot_curves(curves, "epoch", [k for k in curves if k != "epoch"], out / "curves.png", "epoch", marker="o")
         if progress:
             print(
                 f"epoch {epoch + 1}: train {curves['train_loss'][-1]:.4f}, val {val_loss:.4f}, "

@@ -50,7 +50,11 @@ from unveiler.core.workers import WorkerPool
 from unveiler.nn.checkpoints import load_checkpoint, save_checkpoint, sha256
 from unveiler.selectors.sre import KIND as SRE_KIND
 from unveiler.selectors.sre import LEGACY_FIELDS, SREConfig, SRENetwork, default_weights, sre_config, sre_inputs, stack_inputs
+from unveiler.training.curves import plot_curves
 from unveiler.training.selection_env import TRANSITIONS, MDPConfig, RewardConfig, SelectionEnv
+
+PLOTTED = ("return", "success", "episode_length", "entropy", "approx_kl", "clip_fraction")
+"""The curves a run's curves.png shows, against environment steps."""
 
 CURVE_KEYS = (
     "iteration",
@@ -378,24 +382,6 @@ def _save_state(path: Path, state: dict[str, Any]) -> None:
         torch.save(state, handle)
 
 
-def _plot(curves: dict[str, list], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    keys = ("return", "success", "episode_length", "entropy", "approx_kl", "clip_fraction")
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6))
-    for ax, key in zip(axes.flat, keys):
-        ax.plot(curves["env_steps"], curves[key])
-        ax.set_title(key.replace("_", " "))
-        ax.set_xlabel("environment steps")
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)  # named: the temporary file's suffix is not .png
-    plt.close(fig)
-
-
 def train_ppo(
     config: PPOConfig,
     out: str | os.PathLike[str],
@@ -583,7 +569,7 @@ def _train_ppo(
                 },
             )
             write_text_atomic(out / "curves.json", json.dumps(curves, indent=1))
-            _plot(curves, out / "curves.png")
+            plot_curves(curves, "env_steps", PLOTTED, out / "curves.png", "environment steps", columns=3)
             if progress:
                 print(
                     f"iter {iteration + 1}/{config.iterations}: steps {env_steps}, return {row['return']:.3f}, success {row['success']:.2f}, "
