@@ -62,6 +62,14 @@ def test_demo_runs_simulated_episodes(capsys, tmp_path):
     assert "episode 0 [2-6-partial" in out and "| heuristic+analytic | 2-6-full |" in out
     records = EpisodeStore(tmp_path / "episodes.jsonl.gz").read()
     assert [r.info["condition"] for r in records] == ["2-6-partial", "2-6-full"] and list((tmp_path / "episode-0").glob("step-*.png"))
+    # A rerun into the same folder resumes: nothing is run again and no record is duplicated.
+    assert main(["demo", "--episodes", "3", "--max-steps", "4", "--selector", "heuristic", "--executor", "analytic", "--out", str(tmp_path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert sum("(already in" in line for line in lines) == 2
+    assert any(line.startswith("episode 2 [6-9-partial") and "(already in" not in line for line in lines)
+    contents = EpisodeStore(tmp_path / "episodes.jsonl.gz").scan()
+    assert contents.members == 1 and [r.info["condition"] for r in contents.records] == ["2-6-partial", "2-6-full", "6-9-partial"]
+    assert [r.to_dict() for r in contents.records[:2]] == [r.to_dict() for r in records]
 
 
 @pytest.mark.sim

@@ -1,10 +1,13 @@
 import gzip
 import json
+import os
+import subprocess
+import sys
 
 import pytest
 
 from tests.core.test_records import make_episode
-from unveiler.core.episode_store import EpisodeStore
+from unveiler.core.episode_store import EpisodeStore, StoreBusyError
 from unveiler.core.records import EpisodeRecord, RecordError
 
 
@@ -85,3 +88,41 @@ def test_a_bad_record_in_an_intact_member_names_the_file(tmp_path):
     path.write_bytes(path.read_bytes() + gzip.compress(b'{"schema": 99}\n'))
     with pytest.raises(RecordError, match=r"p\.jsonl\.gz, gzip member 2, line 1: .*schema 99"):
         EpisodeStore(path).read()
+
+
+def test_members_longer_than_one_feed_are_read_and_cut_offs_in_them_dropped(tmp_path):
+    # A member of ~100 kB (random hex) spans several of scan()'s doubling feeds.
+    path = tmp_path / "p.jsonl.gz"
+    big = EpisodeRecord("big", 1, 15, (), None, {"case": "big.json", "noise": os.urandom(100_000).hex()})
+    EpisodeStore(path).append([episode("a")])
+    intact = path.stat().st_size  # where "a"'s member ends
+    EpisodeStore(path).append([big])
+    big_member = path.stat().st_size - intact
+    EpisodeStore(path).append([episode("b")])
+    contents = EpisodeStore(path).scan()
+    assert ids(contents.records) == ["a", "big", "b"] and contents.members == 3 and contents.records[1].info == big.info
+    data = path.read_bytes()
+    assert big_member > (1 << 14) * 3
+    for cut in (1, 1 << 14, (1 << 14) * 3 + 5, big_member - 1):  # inside the big member, at and across feed boundaries
+        path.write_bytes(data[: intact + cut])
+        contents = EpisodeStore(path).scan()
+        assert ids(contents.records) == ["a"] and contents.valid_bytes == intact and contents.dropped_bytes == cut
+
+
+def test_a_second_writer_is_refused_while_one_holds_the_store(tmp_path):
+    path = tmp_path / "p.jsonl.gz"
+    first, second = EpisodeStore(path), EpisodeStore(path)
+    with first.writing():
+        first.append([episode("a")])  # the holder's own writes reuse its lock
+        assert first.lock_path.exists()
+        for write in (lambda: second.append([episode("b")]), second.compact, lambda: second.writing().__enter__()):
+            with pytest.raises(StoreBusyError, match=r"episode store .*p\.jsonl\.gz is being written by another run"):
+                write()
+        assert ids(second.read()) == ["a"]  # reading needs no lock
+        # Another process is refused the same way.
+        code = f"from unveiler.core.episode_store import EpisodeStore; EpisodeStore({str(path)!r}).compact()"
+        result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert result.returncode != 0 and "StoreBusyError" in result.stderr and "another run" in result.stderr
+    # Released on leaving the block (and the lock file removed): the other writer may go on.
+    second.append([episode("b")])
+    assert ids(first.read()) == ["a", "b"] and [p.name for p in tmp_path.iterdir()] == ["p.jsonl.gz"]

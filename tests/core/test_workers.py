@@ -73,3 +73,29 @@ def test_stopping_early_stops_the_busy_workers():
         results.close()  # the caller stops iterating: workers still on a task are stopped
         assert all(w.task is None and w.process.is_alive() for w in pool._workers) and len(pool._workers) <= 1
         assert [r.value[2] for r in run(pool, ["d", "e"])] == ["d", "e"]  # fresh workers take their place
+
+
+class Built:
+    """Counts the states built in this process (``processes=0``)."""
+
+    count = 0
+
+    def __init__(self) -> None:
+        Built.count += 1
+
+
+def test_no_state_is_built_without_tasks(monkeypatch):
+    monkeypatch.setattr(Built, "count", 0)
+    with WorkerPool(Built, 0) as pool:
+        assert list(pool.results(count, [])) == [] and Built.count == 0  # e.g. a fully resumed run
+    with WorkerPool(Counter, 2) as pool:
+        assert list(pool.results(count, [])) == [] and pool._workers == []
+
+
+def test_a_dead_worker_is_replaced_only_when_a_task_is_left_for_it():
+    with WorkerPool(Counter, 1) as pool:
+        (result,) = run(pool, ["die"])
+        assert result.error == f"{WORKER_DIED} (exit code 3)"
+        assert not any(w.process.is_alive() for w in pool._workers)  # no fresh worker started for nothing
+        results = run(pool, ["a", "die", "b"])  # a fresh worker takes the slot for the next tasks
+        assert results[0].value[2] == "a" and results[1].error is not None and results[2].value[2] == "b"

@@ -3,10 +3,11 @@ import os
 
 import pytest
 
-from unveiler.core.episode_store import EpisodeStore
+import unveiler.sim.pool
+from unveiler.core.episode_store import EpisodeStore, StoreBusyError
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.eval.cases import shipped_cases
-from unveiler.eval.rollouts import Job, _failed, case_files, load_finished, run_jobs, store_path
+from unveiler.eval.rollouts import Job, _failed, case_files, load_finished, record_key, run_jobs, store_path
 from unveiler.sim.scenes import SceneCase
 
 pytestmark = pytest.mark.sim
@@ -64,11 +65,40 @@ def test_a_record_counts_only_for_its_own_case_condition_and_cap(tmp_path):
         Job(policy, cases[0], store, 6, {"condition": "2-6-partial"}),  # another step cap
         Job(policy, cases[0], store, 4, {"condition": "2-6-full"}),  # the same file name in another condition
         Job(PolicySpec.parse("random+analytic"), cases[0], store, 4, {"condition": "2-6-partial"}),  # another policy
+        Job(PolicySpec.parse("heuristic+analytic", fallback=False), cases[0], store, 4, {"condition": "2-6-partial"}),  # --no-fallback
     ]
     EpisodeStore(store).append([_failed(other, "stand-in") for other in others])
     assert load_finished(job) is None
     EpisodeStore(store).append([_failed(job, "stand-in")])
     assert load_finished(job).episode_id == job.episode_id and load_finished(job).error == "stand-in"
+    assert [record_key(r) for r in EpisodeStore(store).read()] == [j.key for j in [*others, job]]
+
+
+class CountedEnv:
+    """Stands in for ClutterEnv in the simulator pool: counts the simulators built."""
+
+    built = 0
+
+    def __init__(self) -> None:
+        CountedEnv.built += 1
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_fully_resumed_run_builds_no_simulator_and_a_second_writer_is_refused(tmp_path, monkeypatch):
+    policy = PolicySpec.parse("heuristic+analytic")
+    jobs = [Job(policy, case, store_path(tmp_path, policy), 4, {"condition": "2-6-partial"}) for case in case_files(shipped_cases() / "2-6-partial")[:2]]
+    EpisodeStore(jobs[0].store).append([_failed(job, "stand-in") for job in jobs])
+    monkeypatch.setattr(unveiler.sim.pool, "ClutterEnv", CountedEnv)
+    monkeypatch.setattr(CountedEnv, "built", 0)
+    assert [r.error for r in run_jobs(jobs, workers=1, progress=False)] == ["stand-in"] * 2 and CountedEnv.built == 0
+    # Another run writing the same store: refused before anything runs, the store untouched.
+    before = jobs[0].store.read_bytes()
+    with EpisodeStore(jobs[0].store).writing():
+        with pytest.raises(StoreBusyError, match="being written by another run"):
+            run_jobs(jobs, workers=1, progress=False)
+    assert jobs[0].store.read_bytes() == before
 
 
 class ExitingSelector:

@@ -3,7 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from unveiler.training.demonstrations import DemoConfig, collect, load_demonstrations, shard_meta
+from unveiler.training.data import load_demonstrations, shard_meta
+from unveiler.training.demonstrations import DemoConfig, collect
 
 pytestmark = pytest.mark.sim
 

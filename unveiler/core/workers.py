@@ -5,7 +5,8 @@ keeps what it returns (e.g. a ``ClutterEnv``) in its own scope, then runs tasks 
 as ``work(state, task)`` and sends the result back to the parent. Nothing is kept in module
 globals. The parent hands a worker its next task only when the last one is back, so it knows
 which task a worker was running when it died: that task gets an error result, a fresh worker
-takes the slot, and the other tasks go on. An exception in a task is that task's error result.
+takes the slot when a task is left for it, and the other tasks go on. An exception in a task
+is that task's error result.
 
 With ``processes=0`` the tasks run in the calling process, on one state built there.
 
@@ -182,6 +183,8 @@ class WorkerPool(Generic[S]):
             yield from self._run_in_workers(work, tasks)
 
     def _run_here(self, work: Callable[[S, T], R], tasks: Sequence[T]) -> Iterator[TaskResult[R]]:
+        if not tasks:
+            return  # nothing to run (e.g. a fully resumed run): no state is built for it
         if self._local is None:
             try:
                 self._local = (self.setup(), None)
@@ -251,7 +254,8 @@ class WorkerPool(Generic[S]):
                     except (EOFError, OSError):
                         worker.process.join(_JOIN_S)  # its pipe closed as it exited: reap it for the exit code
                         code = worker.process.exitcode
-                        worker = self._replace(worker)
+                        # Stopped, not replaced: hand_out starts a fresh one only if a task is left for it.
+                        worker.stop(graceful=False)
                         yield TaskResult(index, None, f"{WORKER_DIED} (exit code {code})")
                     else:
                         yield TaskResult(got, value, error)

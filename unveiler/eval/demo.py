@@ -81,37 +81,52 @@ def run_demo(
 ) -> str:
     """Simulated retrievals: episode k runs on the (k // 6)-th shipped case of the grid's
     condition k mod 6, so a few episodes cover every density and occlusion, all on one simulator.
-    Appends each record to the episode store ``out/episodes.jsonl.gz`` (a rerun appends again;
-    :func:`unveiler.eval.rollouts.load_finished` reads the latest), writes
-    ``out/episode-<k>/step-<nn>.png`` (the decision overlay of each step), passes one line per
-    episode to ``report``, and returns the summary table (markdown) with a closing line on the
-    time taken."""
+    Appends each record to the episode store ``out/episodes.jsonl.gz`` and compacts it at the end;
+    a rerun into the same ``out`` resumes like ``unveiler eval``: an episode the store already
+    holds (same policy, fallback, case and step cap) is reported from it, not run again. Writes
+    ``out/episode-<k>/step-<nn>.png`` (the decision overlay of each step of an episode it runs),
+    passes one line per episode to ``report``, and returns the summary table (markdown) with a
+    closing line on the time taken."""
     from unveiler.core.policy_spec import PolicySpec
     from unveiler.eval.conditions import GRID
     from unveiler.eval.metrics import summarise
-    from unveiler.eval.rollouts import Job, case_files, run_job
+    from unveiler.eval.rollouts import Job, RunStores, case_files, play_job
     from unveiler.eval.tables import summary_table
     from unveiler.overlay import write_overlay
     from unveiler.sim.env import ClutterEnv
 
     out = Path(out)
     policy = PolicySpec.parse(f"{selector}+{executor}", fallback=fallback)
+    store = out / "episodes.jsonl.gz"
+    jobs = []
+    for k in range(episodes):
+        condition = GRID[k % len(GRID)]
+        jobs.append(Job(policy, case_files(Path(cases) / condition.name)[k // len(GRID)], store, max_steps, {"condition": condition.name}))
     rows, start = [], time.perf_counter()
-    env = ClutterEnv()
+    env: ClutterEnv | None = None  # built at the first episode the store does not hold
     try:
-        for k in range(episodes):
-            condition = GRID[k % len(GRID)]
-            case = case_files(Path(cases) / condition.name)[k // len(GRID)]
-            job = Job(policy, case, out / "episodes.jsonl.gz", max_steps, {"condition": condition.name})
-            frames = out / f"episode-{k}"
+        with RunStores(jobs, progress=False) as stores:
+            for k, job in enumerate(jobs):
+                condition_name = job.info["condition"]
+                record = stores.finished.get(job.key)
+                resumed = record is not None
+                if record is None:
+                    frames = out / f"episode-{k}"
+                    for stale in frames.glob("step-*.png"):  # a rerun's images replace an earlier episode's
+                        stale.unlink()
 
-            def draw(obs: Observation, decision: Decision, step: Any, frames: Path = frames) -> None:
-                write_overlay(frames / f"step-{step.step:02d}.png", obs, decision)
+                    def draw(obs: Observation, decision: Decision, step: Any, frames: Path = frames) -> None:
+                        write_overlay(frames / f"step-{step.step:02d}.png", obs, decision)
 
-            record = run_job(job, on_step=draw, env=env)
-            outcomes = " ".join(s.outcome.value for s in record.steps)
-            report(f"episode {k} [{condition.name}, {case.name}]: {'retrieved' if record.success else 'not retrieved'} in {record.n_steps} steps: {outcomes}")
-            rows.append((policy.label, condition.name, summarise([record])))
+                    env = env or ClutterEnv()
+                    record = play_job(job, env, on_step=draw)
+                    stores.add(job, record)  # on disk now; the store is compacted once every episode is in
+                outcomes = " ".join(s.outcome.value for s in record.steps)
+                result = "retrieved" if record.success else "not retrieved"
+                note = f" (already in {store})" if resumed else ""
+                report(f"episode {k} [{condition_name}, {job.case.name}]: {result} in {record.n_steps} steps: {outcomes}{note}")
+                rows.append((policy.label, condition_name, summarise([record])))
     finally:
-        env.close()
+        if env is not None:
+            env.close()
     return f"{summary_table(rows)}\n{episodes} episodes in {time.perf_counter() - start:.0f} s; records and step images in {out}/"

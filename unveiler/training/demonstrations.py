@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -35,13 +34,11 @@ from tqdm import tqdm
 
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.policy_spec import PolicySpec
-from unveiler.core.records import StepRecord, to_jsonable, write_text_atomic
+from unveiler.core.records import StepRecord, atomic_path, to_jsonable, write_text_atomic
 from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.runner import Policy, run_episode
 from unveiler.core.seeding import as_split, split_seed
 from unveiler.core.types import Decision, Observation, Outcome
-from unveiler.core.workers import WorkerPool
-from unveiler.training.data import load_demonstrations as load_demonstrations  # re-exported: shards are read in training.data
 from unveiler.training.data import shard_meta
 
 if TYPE_CHECKING:
@@ -123,16 +120,10 @@ def _save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, 
             arrays[f"{key}_offsets"] = np.cumsum([0] + [len(s[key]) for s in steps])
         arrays["reference_shapes"] = np.array([s["target_reference"].shape for s in steps], dtype=np.int32)
         arrays["target_reference"] = np.concatenate([s["target_reference"].ravel() for s in steps])
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as handle:
-            # allow_pickle is numpy's default, named so that mypy does not match the **arrays to it
-            np.savez_compressed(handle, allow_pickle=True, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    # an open file: given a path, numpy would append .npz to the temporary name
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        # allow_pickle is numpy's default, named so that mypy does not match the **arrays to it
+        np.savez_compressed(handle, allow_pickle=True, **arrays)
 
 
 class _LabelledLearner:
@@ -204,13 +195,6 @@ def _collect_in_worker(env: ClutterEnv, task: tuple[DemoConfig, int, Path]) -> d
     return collect_episode(env, *task)
 
 
-def _one_torch_thread() -> None:
-    """The worker processes share the cores: a learner acting in each uses one torch thread."""
-    import torch
-
-    torch.set_num_threads(1)
-
-
 def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1, progress: bool = True) -> dict[str, Any]:
     """Collect (or resume collecting) demonstrations into ``folder``; returns the manifest."""
     folder = Path(folder)
@@ -234,11 +218,9 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
     start = time.perf_counter()
     with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"{config.teacher} demos", unit="ep", disable=not progress) as bar:
         # Each worker (or this process, with one worker) owns one simulator for the whole collection.
-        from unveiler.sim.env import ClutterEnv
+        from unveiler.sim.pool import simulator_pool
 
-        processes = workers if workers > 1 else 0
-        initializer = _one_torch_thread if processes else None
-        with WorkerPool(ClutterEnv, processes, initializer=initializer, teardown=ClutterEnv.close) as pool:
+        with simulator_pool(workers) as pool:
             for result in pool.results(_collect_in_worker, [(config, seed, folder) for seed in todo]):
                 seed = todo[result.index]
                 # One bad episode (or a dead worker) must not stop the collection; its shard is not written, so a rerun retries it.

@@ -1,0 +1,26 @@
+"""Worker processes that each own one simulator for their lifetime: the pool behind evaluations
+(:func:`unveiler.eval.rollouts.run_jobs`) and demonstration collection
+(:func:`unveiler.training.demonstrations.collect`)."""
+
+from __future__ import annotations
+
+from unveiler.core.workers import WorkerPool
+from unveiler.sim.env import ClutterEnv
+
+
+def one_torch_thread() -> None:
+    """A worker process's initializer: the workers already use every core between them, so each
+    runs torch (a learned component) on one thread rather than oversubscribing the CPU."""
+    import torch
+
+    torch.set_num_threads(1)
+
+
+def simulator_pool(workers: int) -> WorkerPool[ClutterEnv]:
+    """A :class:`~unveiler.core.workers.WorkerPool` whose tasks run as ``work(env, task)`` on a
+    ``ClutterEnv`` built once per worker (and closed when the pool closes): ``workers`` processes
+    with one torch thread each, or with ``workers <= 1`` this process on one simulator (its torch
+    threads left as they are). The simulator is built at the first task, so a run with nothing
+    left to do builds none."""
+    processes = workers if workers > 1 else 0
+    return WorkerPool(ClutterEnv, processes, initializer=one_torch_thread if processes else None, teardown=ClutterEnv.close)
