@@ -39,7 +39,7 @@ def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=15)
     p.add_argument("--no-fallback", action="store_true", help="do not fall back to the next object when the executor finds no push-grasp")
     add_cases_flag(p)
-    p.add_argument("--out", default="runs/demo")
+    p.add_argument("--out", default="runs/demo", help="records and step images (a rerun resumes it; default runs/demo)")
 
 
 def demo(args: argparse.Namespace) -> int:
