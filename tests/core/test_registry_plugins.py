@@ -179,3 +179,38 @@ def test_a_plugin_selector_runs_in_unveiler_eval(plugin, tmp_path):
     assert set(rows) == set(policies)
     for row in rows.values():  # a policy that failed to build would leave an episode without steps
         assert row["episodes"] == 1 and sum(row["outcomes"].values()) >= 1 and row["faults"] == 0
+
+
+@pytest.mark.sim
+def test_a_plugin_selector_runs_in_an_experiment_spec(plugin, tmp_path):
+    from unveiler.cli import main
+
+    out = tmp_path / "experiment"
+    spec = tmp_path / "plugin.toml"
+    spec.write_text(
+        textwrap.dedent(
+            f"""
+            [experiment]
+            name = "plugin"
+            table = "main"
+            episodes = 1
+            max_steps = 2
+            conditions = ["2-6-partial"]
+            out = "{out.as_posix()}"
+
+            [[methods]]
+            name = "Largest (entry point)"
+            policy = "largest+wider"
+
+            [[methods]]
+            name = "Largest (module:Class)"
+            policy = "{MODULE}:LargestSelector+analytic"
+            """
+        )
+    )
+    assert main(["experiment", str(spec)]) == 0
+    table = (out / "table.md").read_text()
+    assert "Largest (entry point)" in table and "Largest (module:Class)" in table
+    rows = {r["policy"]: r for r in json.loads((out / "results.json").read_text())["rows"]}
+    assert set(rows) == {"largest+wider", f"{MODULE}:LargestSelector+analytic"}
+    assert all(r["episodes"] == 1 and r["faults"] == 0 for r in rows.values())
