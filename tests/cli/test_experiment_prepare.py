@@ -54,4 +54,17 @@ def test_prepare_runs_train_through_its_own_flags(monkeypatch, tmp_path, capsys)
     assert (config.epochs, config.lr_schedule, config.model_options, data) == (10, "cosine", {"binary_masks": True}, ["data/a", "data/b"])
     assert recorded == command and target.exists() and f"preparing {target}" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="ran but did not make"):
-        prepare(command, tmp_path / "elsewhere.safetensors", "spec.toml")
+        prepare(command, tmp_path / "run" / "other.safetensors", "spec.toml")
+
+
+def test_prepare_writes_only_into_the_requirements_own_folder_outside_the_package(tmp_path):
+    """issue 17, finding 8: a preparation cannot write into the package or away from its requirement."""
+    import unveiler
+
+    package = Path(unveiler.__file__).resolve().parent
+    into_package = f"unveiler tiny-clip --out {package / 'assets' / 'weights'}"
+    with pytest.raises(SystemExit, match="never writes into the package"):
+        prepare(into_package, package / "assets" / "weights" / "config.json", "spec.toml")
+    with pytest.raises(SystemExit, match="not inside the --out folder"):
+        prepare(f"unveiler tiny-clip --out {tmp_path / 'a'}", tmp_path / "b" / "config.json", "spec.toml")
+    assert not (tmp_path / "a").exists() and not (package / "assets" / "weights" / "config.json").exists()

@@ -8,6 +8,7 @@ import shlex
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import unveiler
 from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions, parse_command
 from unveiler.cli.data import COMMANDS as DATA_COMMANDS
 from unveiler.cli.misc import COMMANDS as MISC_COMMANDS
@@ -126,8 +127,17 @@ def prepare(requirement_command: str, path: Path, source: object) -> None:
             f"run it yourself if it is what you want, then rerun without --prepare"
         )
     command = by_name[words[1]]
+    args = parse_command(command, words[2:])
+    # What a preparation writes stays in its own --out folder, which holds the requirement and
+    # lies outside the installed package (whose weights and manifest only ship-weights changes).
+    out = Path(args.out).resolve()
+    package = Path(unveiler.__file__).resolve().parent
+    if out == package or package in out.parents:
+        raise SystemExit(f"{source}: --prepare never writes into the package ({package}); `{requirement_command}` has --out {args.out}")
+    if out not in Path(path).resolve().parents:
+        raise SystemExit(f"{source}: the requirement {path} is not inside the --out folder ({args.out}) of `{requirement_command}`")
     print(f"preparing {path}: {requirement_command}")
-    command.run(parse_command(command, words[2:]))
+    command.run(args)
     if not path.exists():
         raise SystemExit(f"{source}: `{requirement_command}` ran but did not make {path}")
 
