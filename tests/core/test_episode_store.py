@@ -126,3 +126,32 @@ def test_a_second_writer_is_refused_while_one_holds_the_store(tmp_path):
     # Released on leaving the block (and the lock file removed): the other writer may go on.
     second.append([episode("b")])
     assert ids(first.read()) == ["a", "b"] and [p.name for p in tmp_path.iterdir()] == ["p.jsonl.gz"]
+
+
+def test_a_lenient_scan_returns_invalid_lines_and_they_can_be_set_aside(tmp_path):
+    """Issue 17, finding 4: wrong types and non-UTF-8 bytes are returned as rejected lines by
+    scan(strict=False) (strict still raises), kept by set_aside and taken out by rewrite."""
+    path = tmp_path / "p.jsonl.gz"
+    EpisodeStore(path).append([episode("a")])
+    good = episode("b").to_dict()
+    bad = [
+        json.dumps({**good, "max_steps": "15"}).encode(),
+        json.dumps({**good, "seed": 1.5}).encode(),
+        json.dumps({**good, "info": "x"}).encode(),
+        json.dumps({**good, "steps": "none"}).encode(),
+        json.dumps({**good, "episode_id": 7}).encode(),
+        b'{"schema": 1, "episode_id": "\xff"}',
+    ]
+    path.write_bytes(path.read_bytes() + gzip.compress(b"\n".join(bad) + b"\n"))
+    EpisodeStore(path).append([episode("c")])
+    with pytest.raises(RecordError, match="gzip member 2, line 1: .*'max_steps' must be an integer"):
+        EpisodeStore(path).scan()
+    store = EpisodeStore(path)
+    contents = store.scan(strict=False)
+    assert ids(contents.records) == ["a", "c"] and [r.line for r in contents.rejected] == bad
+    assert all("gzip member 2, line" in r.reason for r in contents.rejected)
+    aside = store.set_aside([r.line for r in contents.rejected])
+    assert aside == tmp_path / "p.rejected.jsonl.gz" and gzip.decompress(aside.read_bytes()).splitlines() == bad
+    store.rewrite(contents.records)
+    assert ids(EpisodeStore(path).read()) == ["a", "c"] and EpisodeStore(path).scan().members == 1
+    assert EpisodeStore(path).rejected_path == aside

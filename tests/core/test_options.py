@@ -1,7 +1,8 @@
 import pytest
 
-from unveiler.core.options import OptionsError, format_component, parse_component, parse_options, parse_value, split_outside_brackets
+from unveiler.core.options import format_component, parse_component, parse_options, parse_value, split_outside_brackets
 from unveiler.core.policy_spec import PolicySpec
+from unveiler.core.validation import OptionError
 
 
 def test_values_read_as_bools_numbers_lists_then_text():
@@ -10,7 +11,7 @@ def test_values_read_as_bools_numbers_lists_then_text():
     assert parse_value("0.25") == 0.25 and parse_value("1e-3") == 0.001
     assert parse_value("[8,16,32]") == [8, 16, 32]
     assert parse_value("runs/sre.safetensors") == "runs/sre.safetensors"
-    with pytest.raises(OptionsError, match="JSON"):
+    with pytest.raises(OptionError, match="JSON"):
         parse_value("[8,16")
 
 
@@ -29,7 +30,7 @@ def test_components_parse_and_format_back_unchanged():
     [("[x=1]", "needs a name"), ("sre[x=1", "in brackets"), ("sre[x]", "not key=value"), ("sre[x=1,x=2]", "twice"), ("sre[=1]", "not key=value")],
 )
 def test_malformed_components_name_what_is_wrong(bad, message):
-    with pytest.raises(OptionsError, match=message):
+    with pytest.raises(OptionError, match=message):
         parse_component(bad)
 
 
@@ -50,3 +51,38 @@ def test_a_policy_splits_at_the_first_plus_outside_brackets():
     for bad in ("heuristic", "heuristic+", "+analytic", "vlm[model=a+b]"):
         with pytest.raises(ValueError, match="selector\\+executor"):
             PolicySpec.parse(bad)
+
+
+class DeclaresSecret:
+    """A selector declaring an option secret whose name alone does not say so."""
+
+    secret_options = ("session",)
+
+    def __init__(self, session: str = "", temperature: float = 1.0) -> None:
+        self.session = session
+
+    def select(self, obs):
+        raise NotImplementedError
+
+
+def test_secret_options_are_redacted_in_labels_and_masked_in_text():
+    """Issue 17, finding 1: api_key, *_key, *_token, *secret, *password and declared options are
+    *** in a policy's label (and so in its path name); the real value stays in the config."""
+    from unveiler.core.options import REDACTED, is_secret_option, mask_secrets, redact_options
+
+    for name in ("api_key", "openai_key", "hf_token", "client_secret", "db_password", "API_KEY"):
+        assert is_secret_option(name)
+    for name in ("keys", "monkey", "weights", "token_count", "model"):
+        assert not is_secret_option(name)
+    assert redact_options({"api_key": "sk-1", "model": "m", "hf_token": None}) == {"api_key": REDACTED, "model": "m", "hf_token": None}
+    spec = PolicySpec.parse("vlm[client=stub,api_key=sk-live-abcdef123456]+analytic")
+    assert spec.label == "vlm[api_key=***,client=stub]+analytic" and spec.selector_config["api_key"] == "sk-live-abcdef123456"
+    assert "sk-live" not in spec.path_name and spec.secrets() == ["sk-live-abcdef123456"]
+    declared = PolicySpec.parse(f"{__name__}:DeclaresSecret[session=abc123,temperature=0.5]+analytic")
+    assert "session=***" in declared.label and "abc123" not in declared.label and "temperature=0.5" in declared.label
+    assert declared.secrets() == ["abc123"]
+    assert (
+        mask_secrets("unveiler eval --policies 'vlm[api_key=sk-1,model=m]+fcn' --x my_token=zz")
+        == "unveiler eval --policies 'vlm[api_key=***,model=m]+fcn' --x my_token=***"
+    )
+    assert mask_secrets("Bearer sk-live-abcdef12", ["sk-live-abcdef123456"]) == "Bearer ***"  # a cut-off key is masked too

@@ -83,6 +83,51 @@ def test_observation_rejects_bad_fields(field, value, message):
     assert message in str(err.value)
 
 
+def _with(array, at, value):
+    array = np.array(array, copy=True)
+    array[at] = value
+    return array
+
+
+@pytest.mark.parametrize(
+    "field, value, message",
+    [
+        ("heightmap", _with(np.zeros((H, W), np.float32), (3, 3), -0.05), "heightmap has 1 cells below the table top"),
+        ("heightmap", _with(np.zeros((H, W), np.float32), (3, 3), 1000.0), "heightmap has 1 cells above 2 m"),
+        ("heightmap", np.zeros((H, W), dtype="datetime64[s]"), "heightmap must be numeric, got dtype datetime64[s]"),
+        ("heightmap", np.zeros((H, W), dtype="timedelta64[ms]"), "heightmap must be numeric"),
+        ("heightmap", np.zeros((H, W), dtype=object), "heightmap must be numeric"),
+        ("heightmap", np.zeros((H, W), dtype=np.complex64), "heightmap must be real"),
+        ("target_reference", np.full((4, 4), -0.5), "target_reference has 16 cells below the table top"),
+        ("target_reference", np.full((4, 4), 40.0), "target_reference has 16 cells above"),
+        ("target_reference", np.zeros((4, 4), dtype="datetime64[D]"), "target_reference must be numeric"),
+    ],
+)
+def test_observation_rejects_implausible_heights_and_dtypes(field, value, message):
+    """Issue 17, finding 10: negative heights below the noise tolerance, heights of 1,000 m and
+    non-numeric dtypes are an ObservationError naming the field."""
+    kwargs = valid_kwargs()
+    kwargs[field] = value
+    with pytest.raises(ObservationError) as err:
+        Observation(**kwargs)
+    assert message in str(err.value)
+
+
+def test_sensor_noise_and_stacked_objects_are_accepted():
+    """Issue 17, finding 10: validation is not stricter than real data: a few millimetres below the
+    table (depth noise) and heights above the bounds' 0.30 m z range (stacked objects) load."""
+    kwargs = valid_kwargs()
+    heights = np.array(kwargs["heightmap"], np.float32, copy=True)
+    heights[0, 0], heights[1, 1] = -0.008, 0.45
+    kwargs["heightmap"] = heights
+    obs = Observation(**kwargs)
+    assert obs.heightmap[0, 0] == np.float32(-0.008) and obs.heightmap[1, 1] == np.float32(0.45)
+    tall = valid_kwargs()
+    tall["bounds"] = np.array([[-0.25, 0.25], [-0.25, 0.25], [0.0, 3.0]])
+    tall["heightmap"] = _with(np.asarray(tall["heightmap"], np.float32), (2, 2), 2.5)
+    assert Observation(**tall).heightmap[2, 2] == 2.5
+
+
 def test_masks_overlapping_everywhere_are_rejected():
     kwargs = valid_kwargs()
     masks = kwargs["masks"].copy()

@@ -194,7 +194,7 @@ def test_eval_names_policies_one_way_only():
             policies(*bad)
 
 
-def test_components_are_checked_before_any_episode_runs(tmp_path):
+def test_components_are_checked_before_any_episode_runs(tmp_path, capsys):
     """An unknown name, an unimportable module:Class or an option a component does not take is
     one clear error up front, not an error record in every episode."""
     from unveiler.cli import main
@@ -209,6 +209,6 @@ def test_components_are_checked_before_any_episode_runs(tmp_path):
     ):
         with pytest.raises(ValueError, match=message):
             EvalPlan((PolicySpec.parse(bad),), condition, 1, 6, shipped_cases(), decomposition=False).check_components()
-    with pytest.raises(SystemExit, match="nosuch"):
-        main(["eval", "--policies", "nosuch+analytic", "--episodes", "1", "--conditions", "2-6-partial", "--no-decomposition", "--out", str(tmp_path)])
+    assert main(["eval", "--policies", "nosuch+analytic", "--episodes", "1", "--conditions", "2-6-partial", "--no-decomposition", "--out", str(tmp_path)]) == 2
+    assert "nosuch" in capsys.readouterr().err  # one line on stderr, exit status 2 (issue 17, finding 3)
     assert not (tmp_path / "episodes").exists()

@@ -94,7 +94,9 @@ def _samples(n=2):
 
 def test_overlays_are_drawn_from_the_decisions_handed_in(tmp_path):
     samples = _samples()
-    assert samples[0].name == "heuristic+fcn[weights=runs_a_b.safetensors]--2-6-partial--case-0"
+    # A label with "/" is a slug and a hash of the label (issue 17, finding 2).
+    assert samples[0].name == f"{PolicySpec.parse('heuristic+fcn[weights=runs/a/b.safetensors]').path_name}--2-6-partial--case-0"
+    assert samples[0].name.startswith("heuristic+fcn[weights=runs_a_b.safetensors]-")
     paths = write_overlays(samples, tmp_path / "overlays")
     assert [p.name for p in paths] == [f"{s.name}.png" for s in samples]
     image = cv2.imread(str(paths[0]))
@@ -108,7 +110,10 @@ def test_write_report_lists_the_overlays_it_is_handed_and_refuses_a_flag(tmp_pat
     report = write_report(
         result, tmp_path, "unveiler eval --test", "hand-built records", _samples(1), parameters=count_parameters(result.plan.policies), scenes=scenes
     ).read_text()
-    assert "Selection probabilities" in report and "](overlays/heuristic+fcn[weights=runs_a_b.safetensors]--2-6-partial--case-0.png)" in report
+    assert (
+        "Selection probabilities" in report
+        and f"](overlays/{PolicySpec.parse('heuristic+fcn[weights=runs/a/b.safetensors]').path_name}--2-6-partial--case-0.png)" in report
+    )
     assert "| 2-6-partial | 2 | 0.50 | 4.0 | 0.75 |" in report and main_table(result) in report
     assert json.loads((tmp_path / "results.json").read_text())["scenes"] == scenes
     with pytest.raises(TypeError, match="first_decisions"):
@@ -140,3 +145,26 @@ def test_first_decisions_replay_the_first_case_of_each_condition():
     for s in samples:
         assert s.decision.selection.probs.shape == (s.observation.n_objects,) and math.isclose(float(s.decision.selection.probs.sum()), 1.0, rel_tol=1e-5)
     assert [s.name.split("--")[1] for s in first_decisions(plan, conditions=("6-9-partial",))] == ["2-6-full", "2-6-full"]  # none listed: the first
+
+
+def test_a_report_names_the_case_files_it_cannot_read_and_reports_the_rest(tmp_path):
+    """issue 17, finding 5: one unreadable case file lost the whole report (write_report reloaded
+    every case and raised)."""
+    import shutil
+
+    cases = tmp_path / "cases" / "2-6-partial"
+    cases.mkdir(parents=True)
+    good = sorted((shipped_cases() / "2-6-partial").glob("case-*.json"))[0]
+    shutil.copy(good, cases / "case-1.json")
+    (cases / "case-2.json").write_bytes(b"\xff\xfe not json")
+    broken = json.loads(good.read_text())
+    broken["objects"][0]["position"] = [float("nan"), 0.0, 0.02]
+    (cases / "case-3.json").write_text(json.dumps(broken))
+    result = _result()
+    plan = EvalPlan(result.plan.policies, result.plan.conditions, 3, 15, tmp_path / "cases", decomposition=False)
+    result = analyse(plan, [episode([step(0, 0, Outcome.TARGET_RETRIEVED, acceptable=(0,), grasped=0)], plan.policies[0].label, "2-6-partial")] * 3)
+    report = write_report(result, tmp_path / "out", "unveiler eval --test", "hand-built records", parameters={}).read_text()
+    assert "| 2-6-partial | 1 |" in report and "| 2 |\n" in report
+    assert "case-2.json" in report and "case-3.json" in report and "position must be 3 finite" in report
+    scenes = json.loads((tmp_path / "out" / "results.json").read_text())["scenes"]["2-6-partial"]
+    assert scenes["cases"] == 1 and len(scenes["unreadable"]) == 2

@@ -92,7 +92,8 @@ def test_a_fully_resumed_run_builds_no_simulator_and_a_second_writer_is_refused(
     EpisodeStore(jobs[0].store).append([_failed(job, "stand-in") for job in jobs])
     monkeypatch.setattr(unveiler.sim.pool, "ClutterEnv", CountedEnv)
     monkeypatch.setattr(CountedEnv, "built", 0)
-    assert [r.error for r in run_jobs(jobs, workers=1, progress=False)] == ["stand-in"] * 2 and CountedEnv.built == 0
+    # Error records are taken as finished only with keep_errors (by default their episodes run again: issue 17, finding 3).
+    assert [r.error for r in run_jobs(jobs, workers=1, progress=False, keep_errors=True)] == ["stand-in"] * 2 and CountedEnv.built == 0
     # Another run writing the same store: refused before anything runs, the store untouched.
     before = jobs[0].store.read_bytes()
     with EpisodeStore(jobs[0].store).writing():

@@ -247,3 +247,25 @@ def test_building_the_decoder_leaves_torchs_random_state_and_threads_alone(tmp_p
     assert torch.equal(weights[0], weights[1]) and not torch.equal(weights[0], weights[2])  # the seed decides
     with pytest.raises(ValueError, match="unknown decoder option"):
         FCNExecutor(config=TINY, allow_random=True, weights=tmp_path / "none.safetensors", threads=2)  # threads are the caller's
+
+
+def test_a_decoder_checkpoint_with_a_wrong_shaped_tensor_is_named(tmp_path):
+    """Issue 17, finding 10: a tensor of another shape in a decoder checkpoint is a CheckpointError
+    naming the file and the tensor (it was a torch size-mismatch RuntimeError), and `weights=123`
+    names the option."""
+    import json
+
+    import torch
+    from safetensors.torch import save_file
+
+    from unveiler.nn.checkpoints import CheckpointError
+
+    tensors = {name: t.detach().clone().contiguous() for name, t in FCNNetwork(TINY).state_dict().items()}
+    name = next(n for n, t in tensors.items() if t.ndim == 4)
+    tensors[name] = torch.zeros(tensors[name].shape[0] + 2, *tensors[name].shape[1:])
+    path = tmp_path / "fcn-resized.safetensors"
+    save_file(tensors, str(path), metadata={"kind": "fcn", "config": json.dumps(TINY.to_dict())})
+    with pytest.raises(CheckpointError, match=f"fcn-resized.safetensors does not fit the model: .*{name}"):
+        make_executor("fcn", weights=path, config=TINY)
+    with pytest.raises(ValueError, match="weights must be a file path"):
+        make_executor("fcn", weights=123, config=TINY)

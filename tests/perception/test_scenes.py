@@ -75,3 +75,120 @@ def test_eval_selection_reports_accuracy_by_density(exported, tmp_path, capsys):
     assert sum(r["scenes"] for r in summary["results"]["heuristic"].values()) == summary["usable"]
     with pytest.raises(SystemExit, match="no scene folders"):
         main(["eval-selection", "--scenes", str(tmp_path / "nothing"), "--out", str(tmp_path)])
+
+
+def _scene_folder(folder):
+    """A small valid scene folder written by hand (no simulator): a camera 0.6 m above the table
+    looking down, a flat table at 0.6 m depth, a 4 x 4 reference."""
+    folder.mkdir(parents=True, exist_ok=True)
+    pose = [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, 0.6], [0, 0, 0, 1]]
+    spec = {
+        "schema": "unveiler.scene/1",
+        "intrinsics": {"fx": 300.0, "fy": 300.0, "cx": 32.0, "cy": 24.0, "width": 64, "height": 48},
+        "camera_pose": pose,
+        "depth_units": "m",
+        "workspace": {"bounds": [[-0.25, 0.25], [-0.25, 0.25], [0.0, 0.3]], "pixel_size": 0.005},
+        "target": {"reference": "reference.npy", "prior_world": [0.0, 0.0]},
+        "correct_next_world": [[0.0, 0.0]],
+    }
+    (folder / "scene.json").write_text(json.dumps(spec))
+    np.save(folder / "depth.npy", np.full((48, 64), 0.6, np.float32))
+    np.save(folder / "reference.npy", np.full((4, 4), 0.03, np.float32))
+    return folder, spec
+
+
+def test_a_hand_written_scene_loads(tmp_path):
+    """Issue 17, finding 10: the checks below do not refuse a well-formed folder."""
+    folder, _ = _scene_folder(tmp_path / "scene")
+    scene = load_scene(folder)
+    assert scene.depth.shape == (48, 64) and scene.reference.shape == (4, 4) and scene.correct_next_world.shape == (1, 2)
+
+
+@pytest.mark.parametrize("reference", ["ABSOLUTE", "../outside.npy", "sub/../../outside.npy", "..\\outside.npy", 7, ""])
+def test_a_target_reference_outside_the_scene_folder_is_refused(tmp_path, reference):
+    """Issue 17, finding 10: target.reference is a file inside the scene folder, never an absolute
+    path or one that climbs out with '..' (each of these names a readable .npy file outside)."""
+    folder, spec = _scene_folder(tmp_path / "scene")
+    (folder / "sub").mkdir()
+    np.save(tmp_path / "outside.npy", np.zeros((4, 4), np.float32))
+    spec["target"]["reference"] = str(tmp_path / "outside.npy") if reference == "ABSOLUTE" else reference
+    (folder / "scene.json").write_text(json.dumps(spec))
+    with pytest.raises(PerceptionError, match=r"target\.reference"):
+        load_scene(folder)
+
+
+def test_a_link_out_of_the_scene_folder_is_refused(tmp_path):
+    """Issue 17, finding 10: a reference that is a symbolic link to a file outside is refused too."""
+    folder, spec = _scene_folder(tmp_path / "scene")
+    np.save(tmp_path / "outside.npy", np.zeros((4, 4), np.float32))
+    (folder / "linked.npy").symlink_to(tmp_path / "outside.npy")
+    spec["target"]["reference"] = "linked.npy"
+    (folder / "scene.json").write_text(json.dumps(spec))
+    with pytest.raises(PerceptionError, match="leads out of the scene folder"):
+        load_scene(folder)
+
+
+def _damage(folder, spec, how):
+    if how == "json_not_utf8":
+        (folder / "scene.json").write_bytes(b'{"schema": "\xff\xfe"}')
+    elif how == "json_list":
+        (folder / "scene.json").write_text("[1, 2]")
+    elif how == "json_truncated":
+        (folder / "scene.json").write_text(json.dumps(spec)[:40])
+    elif how == "depth_garbage":
+        (folder / "depth.npy").write_bytes(b"not an npy file at all")
+    elif how == "depth_truncated":
+        (folder / "depth.npy").write_bytes((folder / "depth.npy").read_bytes()[:100])
+    elif how == "depth_3d":
+        np.save(folder / "depth.npy", np.zeros((2, 48, 64), np.float32))
+    elif how == "reference_complex":
+        np.save(folder / "reference.npy", np.zeros((4, 4), np.complex64))
+    elif how == "reference_strings":
+        np.save(folder / "reference.npy", np.array([["a", "b"]]))
+    elif how == "reference_missing":
+        (folder / "reference.npy").unlink()
+    else:
+        edits = {
+            "pose_text": ("camera_pose", "identity"),
+            "pose_ragged": ("camera_pose", [[1, 0], [0]]),
+            "target_list": ("target", ["reference.npy"]),
+            "prior_text": ("target", {"reference": "reference.npy", "prior_world": ["x", "y"]}),
+            "correct_odd": ("correct_next_world", [[0.0, 0.0, 0.1]]),
+            "correct_text": ("correct_next_world", "everything"),
+            "units": ("depth_units", "inch"),
+            "intrinsics_text": ("intrinsics", "kinect"),
+        }
+        key, value = edits[how]
+        spec = {**spec, key: value}
+        (folder / "scene.json").write_text(json.dumps(spec))
+
+
+@pytest.mark.parametrize(
+    "how, names",
+    [
+        ("json_not_utf8", "scene.json"),
+        ("json_list", "scene.json"),
+        ("json_truncated", "scene.json"),
+        ("depth_garbage", "depth.npy"),
+        ("depth_truncated", "depth.npy"),
+        ("depth_3d", "depth.npy"),
+        ("reference_complex", "reference.npy"),
+        ("reference_strings", "reference.npy"),
+        ("reference_missing", "reference.npy"),
+        ("pose_text", "camera_pose"),
+        ("pose_ragged", "camera_pose"),
+        ("target_list", "target"),
+        ("prior_text", "prior_world"),
+        ("correct_odd", "correct_next_world"),
+        ("correct_text", "correct_next_world"),
+        ("units", "depth_units"),
+        ("intrinsics_text", "intrinsics"),
+    ],
+)
+def test_malformed_files_are_perception_errors_naming_them(tmp_path, how, names):
+    """Issue 17, finding 10: numpy, JSON and Unicode errors of damaged files, and wrong types in
+    scene.json, are a PerceptionError naming the file or field, never a raw numpy/json error."""
+    folder, spec = _scene_folder(tmp_path / "scene")
+    _damage(folder, spec, how)
+    with pytest.raises(PerceptionError, match=names):
+        load_scene(folder)

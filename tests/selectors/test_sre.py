@@ -160,3 +160,66 @@ def test_building_the_selector_leaves_torchs_random_state_and_threads_alone(tmp_
     assert torch.equal(torch.rand(3), expected) and torch.get_num_threads() == threads
     again = SRESelector(weights=tmp_path / "none.safetensors", config=TINY, allow_random=True, seed=5)
     assert all(torch.equal(a, b) for a, b in zip(first.network.state_dict().values(), again.network.state_dict().values()))
+
+
+def test_a_wrong_shaped_tensor_and_non_json_metadata_are_named(tmp_path):
+    """Issue 17, finding 10: a tensor of another shape and metadata that is not JSON are a
+    CheckpointError naming the file and the tensor or field, not a torch or json error."""
+    import json
+
+    from safetensors.torch import save_file
+
+    from unveiler.nn.checkpoints import read_metadata
+
+    network = SRENetwork(TINY)
+    tensors = {name: t.detach().clone().contiguous() for name, t in network.state_dict().items()}
+    name = next(n for n, t in tensors.items() if t.ndim == 2)
+    tensors[name] = torch.zeros(tensors[name].shape[0] + 1, tensors[name].shape[1])
+    resized = tmp_path / "resized.safetensors"
+    save_file(tensors, str(resized), metadata={"kind": "sre", "config": json.dumps(TINY.to_dict())})
+    with pytest.raises(CheckpointError, match=f"resized.safetensors does not fit the model: 1 tensor\\(s\\) of another shape: {name}"):
+        load_checkpoint(resized, SRENetwork(TINY), "sre", TINY.to_dict())
+
+    good = {n: t.detach().contiguous() for n, t in network.state_dict().items()}
+    not_json = tmp_path / "not-json.safetensors"
+    save_file(good, str(not_json), metadata={"kind": "sre", "config": "{model_dim: 16"})
+    with pytest.raises(CheckpointError, match="not-json.safetensors: metadata field 'config' is not JSON"):
+        read_metadata(not_json)
+    listed = tmp_path / "listed.safetensors"
+    save_file(good, str(listed), metadata={"kind": "sre", "config": "[1, 2]"})
+    with pytest.raises(CheckpointError, match="'config' must be a JSON object"):
+        load_checkpoint(listed, SRENetwork(TINY), "sre", TINY.to_dict())
+
+
+def test_a_damaged_manifest_is_named(tmp_path):
+    """Issue 17, finding 10: a manifest that is not JSON is a CheckpointError naming it."""
+    path = save_checkpoint(tmp_path / "sre-tiny.safetensors", SRENetwork(TINY), "sre", TINY.to_dict())
+    (tmp_path / "manifest.json").write_bytes(b"\xff{not json")
+    with pytest.raises(CheckpointError, match="manifest.json is damaged"):
+        verified(path)
+
+
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"weights": 123}, "weights must be a file path"),
+        ({"seed": "x"}, "seed must be an integer"),
+        ({"allow_random": "yes"}, "allow_random must be true or false"),
+        ({"dropout": "hot"}, "SRE option dropout must be a finite number"),
+        ({"heads": 0}, "SRE option heads must be an integer >= 1"),
+        ({"binary_masks": 1}, "SRE option binary_masks must be true or false"),
+    ],
+)
+def test_sre_option_type_errors_name_the_option(options, message):
+    """Issue 17, finding 10: `weights=123` and options of the wrong type raise a ValueError naming
+    the option and what it takes (they crashed inside pathlib, int() or a comparison)."""
+    with pytest.raises(ValueError, match=message):
+        make_selector("sre", config=TINY, **options)
+
+
+def test_load_for_inference_refuses_a_weights_value_that_is_not_a_path(tmp_path):
+    """Issue 17, finding 10: the loader itself names `weights` (not a pathlib TypeError)."""
+    from unveiler.nn.checkpoints import load_for_inference
+
+    with pytest.raises(CheckpointError, match="weights must be a file path"):
+        load_for_inference(SRENetwork(TINY), 123, tmp_path / "sre.safetensors", "sre", TINY.to_dict(), True, "train")  # type: ignore[arg-type]

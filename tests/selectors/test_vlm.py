@@ -34,10 +34,12 @@ def completion(content=None, refusal=None, finish="stop"):
 class FakeEndpoint:
     """Serves scripted replies in order on 127.0.0.1: ("json", body), ("status", code),
     ("echo", None), a 400 whose body repeats the Authorization header, or ("hang", None), which
-    holds the request until the test ends (the client's timeout fires)."""
+    holds the request until the test ends (the client's timeout fires). A request whose
+    ``response_format`` type is in ``rejects`` gets a 400 naming response_format instead (the
+    script is not advanced), as vLLM and older servers answer a format they do not support."""
 
-    def __init__(self, script):
-        self.script, self.requests = list(script), []
+    def __init__(self, script, rejects=()):
+        self.script, self.requests, self.rejects = list(script), [], set(rejects)
         self.release = threading.Event()
         endpoint = self
 
@@ -48,13 +50,19 @@ class FakeEndpoint:
             def do_POST(self):
                 body = json.loads(self.rfile.read(int(self.headers["Content-Length"])))
                 endpoint.requests.append({"path": self.path, "auth": self.headers.get("Authorization"), "body": body})
-                kind, value = endpoint.script.pop(0) if endpoint.script else ("status", 500)
+                requested = (body.get("response_format") or {}).get("type")
+                if requested in endpoint.rejects:
+                    kind, value = "rejected", f"response_format type {requested!r} is not supported by this model"
+                else:
+                    kind, value = endpoint.script.pop(0) if endpoint.script else ("status", 500)
                 if kind == "hang":
                     endpoint.release.wait(10)
                     return
                 if kind == "echo":
                     kind, value = "status", 400
                     payload = json.dumps({"error": f"bad request with {self.headers.get('Authorization')}"}).encode()
+                elif kind == "rejected":
+                    kind, value, payload = "status", 400, json.dumps({"error": {"message": value, "param": "response_format"}}).encode()
                 else:
                     payload = json.dumps(value).encode() if kind == "json" else b'{"error": "scripted"}'
                 self.send_response(200 if kind == "json" else value)
@@ -79,8 +87,8 @@ class FakeEndpoint:
 def endpoint():
     made = []
 
-    def make(*script):
-        made.append(FakeEndpoint(script))
+    def make(*script, rejects=()):
+        made.append(FakeEndpoint(script, rejects))
         return made[-1]
 
     yield make
@@ -207,3 +215,108 @@ def test_the_scene_image_numbers_every_object():
     url = build_messages(obs)[0]["content"][0]["image_url"]["url"]
     decoded = cv2.imdecode(np.frombuffer(base64.b64decode(url.split(",", 1)[1]), np.uint8), cv2.IMREAD_COLOR)
     assert decoded.shape == (400, 400, 3)
+
+
+def test_structured_output_is_asked_for_and_an_answer_in_prose_is_accepted(endpoint):
+    """Issue 17, finding 9: the request carries the answer's JSON schema as response_format, and
+    exactly one object of the schema inside prose is the answer, recorded as "embedded"."""
+    e = endpoint(("json", completion('Sure! The answer is {"object": 2, "reason": "it covers the target"} because nothing lies on it.')))
+    sel = vlm(e.base_url).select(obs4())
+    assert sel.index == 2 and sel.info["fallback"] is None
+    (attempt,) = sel.info["attempts"]
+    assert attempt["outcome"] == "ok" and attempt["parsed"] == "embedded" and attempt["response_format"] == "json_schema"
+    requested = e.requests[0]["body"]["response_format"]
+    assert requested["type"] == "json_schema" and requested["json_schema"]["schema"]["required"] == ["object", "reason"]
+    assert sel.info["response_format"] == "json_schema" and sel.info["response_format_rejected"] == []
+
+
+def test_an_endpoint_that_rejects_json_schema_gets_json_mode_then_none_and_it_is_remembered(endpoint):
+    """Issue 17, finding 9: a 400 naming response_format moves the client to plain JSON mode, then
+    to no response_format, at once and for every later decision of the same selector."""
+    e = endpoint(("json", completion('{"object": 1}')), ("json", completion('{"object": 3}')), rejects=("json_schema",))
+    selector = vlm(e.base_url)
+    first, second = selector.select(obs4()), selector.select(obs4())
+    assert (first.index, second.index) == (1, 3)
+    assert [(r["body"].get("response_format") or {}).get("type") for r in e.requests] == ["json_schema", "json_object", "json_object"]
+    assert first.info["attempts"][0]["response_format"] == "json_object" and first.info["attempts"][0]["parsed"] == "json"
+    assert second.info["response_format_rejected"] == ["json_schema"] and len(second.info["attempts"]) == 1
+
+    e2 = endpoint(("json", completion('```json\n{"object": 0}\n```')), rejects=("json_schema", "json_object"))
+    sel = vlm(e2.base_url).select(obs4())
+    assert sel.index == 0 and "response_format" not in e2.requests[-1]["body"] and len(e2.requests) == 3
+    assert sel.info["attempts"][0] | {"latency_s": 0} == {
+        "outcome": "ok",
+        "latency_s": 0,
+        "prompt_tokens": 812,
+        "completion_tokens": 9,
+        "response_format": "none",
+        "parsed": "fenced",
+    }
+    assert sel.info["response_format_rejected"] == ["json_schema", "json_object"]
+    fresh = vlm(e2.base_url, response_format="none")
+    assert fresh.client.response_format == "none"
+
+
+def test_an_other_400_is_not_a_format_rejection(endpoint):
+    """Issue 17, finding 9: only a 400 that names response_format changes the format; any other
+    400 is the failed attempt it was (not retried)."""
+    e = endpoint(("status", 400))
+    sel = vlm(e.base_url).select(obs4())
+    assert [a["outcome"] for a in sel.info["attempts"]] == ["http_400"] and len(e.requests) == 1
+    assert sel.info["response_format"] == "json_schema" and sel.info["response_format_rejected"] == []
+
+
+@pytest.mark.parametrize(
+    "content, index, parsed",
+    [
+        ('Sure! The answer is {"object": 2} because it is free.', 2, "embedded"),
+        ('I pick {"object": 1, "reason": "on top"}. Again: {"object": 1, "reason": "on top"}', 1, "embedded"),
+        ('Considering {"note": "a"} I answer {"object": 3}', 3, "embedded"),
+        ('{"object": 0}', 0, "json"),
+    ],
+)
+def test_one_object_of_the_schema_in_prose_is_the_answer(content, index, parsed):
+    """Issue 17, finding 9: one object of the schema (equal repeats once) in prose is accepted."""
+    from unveiler.selectors.vlm import parse_reply
+
+    assert parse_reply(ChatReply(content), 4) == (index, parsed)
+
+
+@pytest.mark.parametrize(
+    "content, outcome",
+    [
+        ('Either {"object": 1} or {"object": 2}, both work.', "malformed"),
+        ("I think object 2 {because} it is on top", "malformed"),
+        ('The answer is {"answer": {"object": 2}}', "malformed"),
+        ('Sure: {"object": 7}', "out_of_range"),
+        ('Sure: {"object": "2"}', "malformed"),
+    ],
+)
+def test_two_objects_or_none_in_prose_are_still_unparseable(content, outcome):
+    """Issue 17, finding 9: two different objects, none, or one out of range are rejected as before."""
+    from unveiler.selectors.vlm import AttemptFailed
+
+    with pytest.raises(AttemptFailed) as info:
+        parse_answer(ChatReply(content), 4)
+    assert info.value.outcome == outcome
+
+
+def test_prose_answers_are_retried_when_unparseable(endpoint):
+    """Issue 17, finding 9: an ambiguous prose answer is retried as a malformed one always was."""
+    e = endpoint(("json", completion('{"object": 1} or maybe {"object": 2}')), ("json", completion('OK: {"object": 2}')))
+    sel = vlm(e.base_url).select(obs4())
+    assert [a["outcome"] for a in sel.info["attempts"]] == ["malformed", "ok"] and sel.index == 2
+
+
+def test_vlm_option_types_are_checked():
+    """Issue 17, finding 10: option type errors name the option (not a comparison TypeError)."""
+    for options, name in [
+        ({"timeout": "soon"}, "timeout"),
+        ({"scale": 2.5}, "scale"),
+        ({"retry_backoff_s": "x"}, "retry_backoff_s"),
+        ({"response_format": "xml"}, "response_format"),
+        ({"model": 4}, "model must be text"),
+        ({"fallback": 3}, "fallback must be a selector name"),
+    ]:
+        with pytest.raises(ValueError, match=name):
+            make_selector("vlm", client="stub", **options)

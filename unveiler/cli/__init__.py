@@ -20,7 +20,8 @@ import sys
 from collections.abc import Sequence
 
 from unveiler.cli import data, evaluate, misc, reports, run, train
-from unveiler.cli.common import Command, command_line
+from unveiler.cli.common import Command, ConfigurationError, command_line
+from unveiler.core.options import mask_secrets
 
 COMMANDS: tuple[Command, ...] = (*run.COMMANDS, *evaluate.COMMANDS, *data.COMMANDS, *train.COMMANDS, *reports.COMMANDS, *misc.COMMANDS)
 
@@ -40,12 +41,18 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``unveiler ARGV`` (default: ``sys.argv[1:]``); returns the exit status."""
+    """Run ``unveiler ARGV`` (default: ``sys.argv[1:]``); returns the exit status: 2 for a
+    configuration error (:class:`~unveiler.cli.common.ConfigurationError`: one line on stderr,
+    nothing run or written), as for a malformed command line."""
     words = list(sys.argv[1:] if argv is None else argv)
     known = {c.name for c in COMMANDS}
     args = build_parser(only=words[0] if words and words[0] in known else None).parse_args(words)
-    args.command_line = command_line(words)  # written into reports
-    return int(args.func(args))
+    args.command_line = mask_secrets(command_line(words))  # written into reports: api_key=... and the like redacted
+    try:
+        return int(args.func(args))
+    except ConfigurationError as exc:
+        print(f"unveiler {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 __all__ = ["COMMANDS", "build_parser", "main"]

@@ -13,6 +13,20 @@ from unveiler.eval.conditions import GRID, Condition
 T = TypeVar("T")
 
 
+class ConfigurationError(SystemExit):
+    """A command's configuration is wrong (an unknown component, a missing weights file, an
+    unreadable case file, ...), found before anything runs or is written: :func:`unveiler.cli.main`
+    prints the message as one line on stderr and returns exit status 2 (raised past ``main`` it
+    exits with status 2 too). ``str(error)`` is the message."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(2)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
 @dataclass(frozen=True)
 class Command:
     """One subcommand: its name and one-line help, the function that adds its arguments to a

@@ -9,10 +9,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import unveiler
-from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions, parse_command
+from unveiler.cli.common import Command, ConfigurationError, add_cases_flag, add_conditions_flag, conditions, parse_command
 from unveiler.cli.data import COMMANDS as DATA_COMMANDS
 from unveiler.cli.misc import COMMANDS as MISC_COMMANDS
 from unveiler.cli.train import COMMANDS as TRAIN_COMMANDS
+from unveiler.core.options import mask_secrets
 from unveiler.core.policy_spec import PolicySpec
 
 if TYPE_CHECKING:
@@ -39,6 +40,7 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--delta-rates", nargs="+", type=float, default=[0.25, 0.5], help="wrong-pick injection rates for Delta")
     p.add_argument("--no-overlays", action="store_true", help="skip the selection-probability figures")
     p.add_argument("--no-fallback", action="store_true")
+    p.add_argument("--keep-errors", action="store_true", help="take stored error records as finished (default: run their episodes again)")
     add_cases_flag(p)
     p.add_argument("--out", default="runs/eval")
 
@@ -48,15 +50,15 @@ def eval_policies(args: argparse.Namespace) -> list[PolicySpec]:
     fallback = not args.no_fallback
     modes = [bool(args.selector or args.executor), bool(args.policies), bool(args.grid)]
     if sum(modes) != 1:
-        raise SystemExit("name the policies one way: --selector S --executor E, or --policies S+E ..., or --grid --selectors ... --executors ...")
+        raise ConfigurationError("name the policies one way: --selector S --executor E, or --policies S+E ..., or --grid --selectors ... --executors ...")
     if args.grid:
         if not args.selectors or not args.executors:
-            raise SystemExit("--grid needs --selectors and --executors")
+            raise ConfigurationError("--grid needs --selectors and --executors")
         return [PolicySpec.parse(f"{s}+{e}", fallback=fallback) for s in args.selectors for e in args.executors]
     if args.policies:
         return [PolicySpec.parse(p, fallback=fallback) for p in args.policies]
     if not (args.selector and args.executor):
-        raise SystemExit("--selector and --executor go together")
+        raise ConfigurationError("--selector and --executor go together")
     return [PolicySpec.parse(f"{args.selector}+{args.executor}", fallback=fallback)]
 
 
@@ -78,6 +80,7 @@ def evaluate(args: argparse.Namespace) -> int:
     from unveiler.eval.protocol import evaluate as run_evaluation
     from unveiler.eval.report import main_table
 
+    policies: list[PolicySpec] = []
     try:
         policies, chosen = eval_policies(args), conditions(args.conditions)
         plan = EvalPlan(
@@ -90,12 +93,13 @@ def evaluate(args: argparse.Namespace) -> int:
             delta_rates=tuple(args.delta_rates),
             fallback=not args.no_fallback,
         )
-        plan.check_components()
+        plan.check(build=True)
         jobs = plan.jobs(Path(args.out))
     except (ValueError, FileNotFoundError) as exc:
-        raise SystemExit(str(exc)) from None
+        raise ConfigurationError(mask_secrets(str(exc), [s for p in policies for s in p.secrets()])) from None
+    args.command_line = mask_secrets(args.command_line, [s for p in policies for s in p.secrets()])
     print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(chosen)} conditions x {args.episodes}), max steps {args.max_steps}")
-    result = run_evaluation(plan, args.out, workers=args.workers, backend=args.backend)
+    result = run_evaluation(plan, args.out, workers=args.workers, backend=args.backend, keep_errors=args.keep_errors)
     report = write_eval_report(result, Path(args.out), args.command_line, describe_cases(args.cases), overlays=not args.no_overlays)
     print(main_table(result))
     print(f"Report: {report} ({result.wall_s:.0f} s)")
@@ -153,7 +157,7 @@ def experiment(args: argparse.Namespace) -> int:
     try:
         spec = load_experiment(args.spec)
     except ExperimentError as exc:
-        raise SystemExit(str(exc)) from None
+        raise ConfigurationError(str(exc)) from None
     for requirement in spec.missing():
         if not args.prepare:
             raise SystemExit(f"{spec.source}: {requirement.path} is missing; make it with `{requirement.command}` (or rerun with --prepare)")
@@ -163,10 +167,10 @@ def experiment(args: argparse.Namespace) -> int:
     out = Path(args.out or spec.out)
     try:
         plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(args.cases), decomposition=False)
-        plan.check_components()
+        plan.check(build=True)
         jobs = plan.jobs(out)
     except (ValueError, FileNotFoundError) as exc:
-        raise SystemExit(f"{spec.source}: {exc}") from None
+        raise ConfigurationError(mask_secrets(f"{spec.source}: {exc}", [s for m in spec.methods for s in m.policy.secrets()])) from None
     print(f"{spec.title}: {len(jobs)} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {max_steps}")
     result = run_evaluation(plan, out, workers=args.workers)
     cases = describe_cases(args.cases)

@@ -66,10 +66,25 @@ class StoreContents:
     members: int
     valid_bytes: int
     dropped_bytes: int
+    rejected: tuple[RejectedLine, ...] = ()
 
 
-def _parse_member(text: bytes, where: str) -> list[EpisodeRecord]:
-    """The records of one intact member: JSON lines, UTF-8."""
+@dataclass(frozen=True)
+class RejectedLine:
+    """A line of an intact member that is not a valid episode record (``scan(strict=False)``).
+
+    Attributes:
+        line: the line's bytes as stored (without its newline; they may not be UTF-8).
+        reason: why it was rejected, naming the file, member, line and field.
+    """
+
+    line: bytes
+    reason: str
+
+
+def _parse_member(text: bytes, where: str, rejected: list[RejectedLine] | None) -> list[EpisodeRecord]:
+    """The records of one intact member: JSON lines, UTF-8. A line that is not a record raises
+    RecordError, or is added to ``rejected`` when that is a list."""
     records = []
     for number, line in enumerate(text.split(b"\n"), start=1):
         if not line.strip():
@@ -77,7 +92,10 @@ def _parse_member(text: bytes, where: str) -> list[EpisodeRecord]:
         try:
             records.append(EpisodeRecord.from_json(line.decode("utf-8")))
         except (RecordError, UnicodeDecodeError) as exc:
-            raise RecordError(f"{where}, line {number}: {exc}") from None
+            reason = f"{where}, line {number}: {exc}"
+            if rejected is None:
+                raise RecordError(reason) from None
+            rejected.append(RejectedLine(line, reason))
     return records
 
 
@@ -186,16 +204,26 @@ class EpisodeStore:
         finally:
             os.close(fd)  # closing the last descriptor releases the lock
 
-    def scan(self) -> StoreContents:
+    @property
+    def rejected_path(self) -> Path:
+        """Where :meth:`set_aside` keeps lines taken out of the store: ``<name>.rejected.jsonl.gz``
+        beside it (``sre+fcn.jsonl.gz`` -> ``sre+fcn.rejected.jsonl.gz``)."""
+        stem = self.path.name[: -len(STORE_SUFFIX)] if self.path.name.endswith(STORE_SUFFIX) else self.path.name
+        return self.path.with_name(f"{stem}.rejected{STORE_SUFFIX}")
+
+    def scan(self, strict: bool = True) -> StoreContents:
         """Read the file: the records of its intact members, and where an unreadable tail (a cut
-        off append) starts. A missing file is an empty store. Raises RecordError when an intact
-        member holds something that is not an episode record."""
+        off append) starts. A missing file is an empty store. When an intact member holds a line
+        that is not an episode record (a wrong type, bytes that are not UTF-8, ...), ``strict``
+        raises RecordError naming it; otherwise the line is returned in ``rejected``. A store
+        that cannot be read (a folder at its path, no permission) raises RecordError either way."""
         try:
             data = self.path.read_bytes()
         except FileNotFoundError:
             return StoreContents((), 0, 0, 0)
         except OSError as exc:
             raise RecordError(f"cannot read episode store {self.path}: {exc}") from None
+        rejected: list[RejectedLine] | None = None if strict else []
         records: list[EpisodeRecord] = []
         position, members = 0, 0
         view = memoryview(data)
@@ -216,10 +244,10 @@ class EpisodeStore:
             if not member.eof:
                 break  # the member stops before its end: an append cut off by a kill
             members += 1
-            records += _parse_member(b"".join(pieces), f"{self.path}, gzip member {members}")
+            records += _parse_member(b"".join(pieces), f"{self.path}, gzip member {members}", rejected)
             position = fed - len(member.unused_data)
         self._end = position
-        return StoreContents(tuple(records), members, position, len(data) - position)
+        return StoreContents(tuple(records), members, position, len(data) - position, tuple(rejected or ()))
 
     def read(self) -> list[EpisodeRecord]:
         """Every readable record, in the order they were appended (an unreadable tail is skipped)."""
@@ -237,7 +265,7 @@ class EpisodeStore:
             return
         payload = _encode(records)
         with self.writing():
-            end = self._end if self._end is not None and self._size() == self._end else self.scan().valid_bytes
+            end = self._end if self._end is not None and self._size() == self._end else self.scan(strict=False).valid_bytes
             self.path.parent.mkdir(parents=True, exist_ok=True)
             created = not self.path.exists()
             with open(self.path, "ab") as handle:
@@ -260,6 +288,28 @@ class EpisodeStore:
                 return StoreContents((), 0, 0, 0)
             if order is not None:
                 records.sort(key=order)
+            payload = _encode(records)
+            write_bytes_atomic(self.path, payload)
+            self._end = len(payload)
+            return StoreContents(tuple(records), 1, len(payload), 0)
+
+    def set_aside(self, lines: Sequence[bytes]) -> Path:
+        """Append ``lines`` (stored lines, e.g. :attr:`RejectedLine.line` or a record's
+        ``to_json()`` encoded) as one gzip member to :attr:`rejected_path` and flush it, before
+        they are taken out of the store with :meth:`rewrite`. Returns that path."""
+        path = self.rejected_path
+        if lines:
+            with self.writing():
+                with open(path, "ab") as handle:
+                    handle.write(gzip.compress(b"".join(line.rstrip(b"\n") + b"\n" for line in lines), compresslevel=9, mtime=0))
+                    handle.flush()
+                    os.fsync(handle.fileno())
+        return path
+
+    def rewrite(self, records: Sequence[EpisodeRecord]) -> StoreContents:
+        """Replace the whole file by one gzip member holding exactly ``records`` (atomically):
+        what a run does after :meth:`set_aside` moved invalid or mismatching lines out."""
+        with self.writing():
             payload = _encode(records)
             write_bytes_atomic(self.path, payload)
             self._end = len(payload)

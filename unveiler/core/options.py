@@ -11,11 +11,11 @@ as text. :func:`format_component` writes the canonical form (keys sorted) that
 from __future__ import annotations
 
 import json
+import re
+from collections.abc import Iterable, Mapping
 from typing import Any
 
-
-class OptionsError(ValueError):
-    """A component name or its options do not follow ``name[key=value,...]``."""
+from unveiler.core.validation import OptionError
 
 
 def parse_value(text: str) -> Any:
@@ -33,7 +33,7 @@ def parse_value(text: str) -> Any:
         try:
             return json.loads(text)
         except json.JSONDecodeError:
-            raise OptionsError(f"option value {text!r} starts like a list but is not one (write it as JSON, e.g. [8,16,32])") from None
+            raise OptionError(f"option value {text!r} starts like a list but is not one (write it as JSON, e.g. [8,16,32])") from None
     return text
 
 
@@ -61,9 +61,9 @@ def parse_options(body: str, where: str | None = None) -> dict[str, Any]:
         key, eq, value = item.partition("=")
         key = key.strip()
         if not eq or not key:
-            raise OptionsError(f"option {item.strip()!r} in {where or body!r} is not key=value")
+            raise OptionError(f"option {item.strip()!r} in {where or body!r} is not key=value")
         if key in options:
-            raise OptionsError(f"option {key!r} is given twice in {where or body!r}")
+            raise OptionError(f"option {key!r} is given twice in {where or body!r}")
         options[key] = parse_value(value)
     return options
 
@@ -75,11 +75,11 @@ def parse_component(text: str, where: str | None = None) -> tuple[str, dict[str,
     name, bracket, rest = text.strip().partition("[")
     name = name.strip()
     if not name:
-        raise OptionsError(f"a component needs a name before its options, e.g. 'heuristic[temperature=0.25]', got {where!r}")
+        raise OptionError(f"a component needs a name before its options, e.g. 'heuristic[temperature=0.25]', got {where!r}")
     if not bracket:
         return name, {}
     if not rest.endswith("]"):
-        raise OptionsError(f"component options go in brackets after the name, e.g. 'sre+fcn[collision_check=false]', got {where!r}")
+        raise OptionError(f"component options go in brackets after the name, e.g. 'sre+fcn[collision_check=false]', got {where!r}")
     return name, parse_options(rest[:-1], where)
 
 
@@ -97,3 +97,46 @@ def format_component(name: str, options: dict[str, Any]) -> str:
     if not options:
         return name
     return name + "[" + ",".join(f"{k}={format_value(v)}" for k, v in sorted(options.items())) + "]"
+
+
+REDACTED = "***"
+"""What a secret option's value is written as in every label, path, record, report and log line."""
+
+_SHORTEST_MASKED_PREFIX = 8  # characters: a secret's prefix this long or longer is masked too
+_SECRET_NAME = re.compile(r"^(api_key|.*_key|.*_token|.*secret|.*password)$", re.IGNORECASE)
+_SECRET_ASSIGNMENT = re.compile(
+    r"(?i)(?<![A-Za-z0-9_])((?:api_key|[A-Za-z0-9_]*_key|[A-Za-z0-9_]*_token|[A-Za-z0-9_]*secret|[A-Za-z0-9_]*password)=)([^,\]\s'\"]+)"
+)
+
+
+def is_secret_option(name: str, declared: Iterable[str] = ()) -> bool:
+    """Whether option ``name`` holds a secret: ``api_key``, a name ending in ``_key`` or
+    ``_token``, or in ``secret`` / ``password`` (any case), or one the component declares
+    (its ``secret_options``, :func:`unveiler.core.registry.declared_secret_options`)."""
+    return name in set(declared) or bool(_SECRET_NAME.match(name))
+
+
+def redact_options(options: Mapping[str, Any], declared: Iterable[str] = ()) -> dict[str, Any]:
+    """``options`` with the value of every secret option (:func:`is_secret_option`) replaced by
+    :data:`REDACTED`; an option set to None (no secret given) is kept as it is."""
+    declared = tuple(declared)
+    return {k: (REDACTED if v is not None and is_secret_option(k, declared) else v) for k, v in options.items()}
+
+
+def secret_values(options: Mapping[str, Any], declared: Iterable[str] = ()) -> list[str]:
+    """The text of every secret option's value in ``options`` (what :func:`mask_secrets` masks)."""
+    declared = tuple(declared)
+    return [format_value(v) for k, v in options.items() if v is not None and is_secret_option(k, declared) and format_value(v)]
+
+
+def mask_secrets(text: str, secrets: Iterable[str] = ()) -> str:
+    """``text`` with every occurrence of each of ``secrets`` replaced by :data:`REDACTED`, and
+    the value of every ``name=value`` whose name marks a secret (``api_key=...``) too, and any
+    first 8 or more characters of a secret (text cut to a length may end inside one): what a
+    command line, a log line or a stored reply goes through before it is written."""
+    for secret in sorted({s for s in secrets if s}, key=len, reverse=True):
+        text = text.replace(secret, REDACTED)
+        # A reply cut to a length for a record may end inside a secret: its first characters go too.
+        for length in range(len(secret) - 1, min(_SHORTEST_MASKED_PREFIX, len(secret)) - 1, -1):
+            text = text.replace(secret[:length], REDACTED)
+    return _SECRET_ASSIGNMENT.sub(lambda m: m.group(1) + REDACTED, text)

@@ -7,15 +7,21 @@ environment (:meth:`PolicySpec.build`).
 
 from __future__ import annotations
 
+import hashlib
 import re
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
-from unveiler.core.options import format_component, parse_component, split_outside_brackets
+from unveiler.core.options import format_component, parse_component, redact_options, secret_values, split_outside_brackets
 from unveiler.core.policy import FactorisedPolicy
-from unveiler.core.registry import make_executor, make_selector
+from unveiler.core.registry import declared_secret_options, make_executor, make_selector
 
-_UNSAFE_IN_PATHS = re.compile(r'[\\/:*?"<>|\x00-\x1f]')
+_PLAIN_PATH_NAME = re.compile(r"[A-Za-z0-9_+=,.\[\]-]{1,160}")
+"""A label that is one file name on any file system as it is (its path name is the label itself)."""
+_NOT_PLAIN = re.compile(r"[^A-Za-z0-9_+=,.\[\]-]+")
+_SLUG_LENGTH = 100  # characters of the slug before the hash: far below the 255-byte name limit
+_HASH_LENGTH = 12  # hex digits of sha256(label) after the slug
 
 
 @dataclass(frozen=True)
@@ -35,17 +41,47 @@ class PolicySpec:
     executor_config: dict[str, Any] = field(default_factory=dict)
     fallback: bool = True
 
-    @property
+    @cached_property
     def label(self) -> str:
-        """The canonical ``selector[options]+executor[options]`` text (:meth:`parse` reads it back)."""
-        return f"{format_component(self.selector, self.selector_config)}+{format_component(self.executor, self.executor_config)}"
+        """The canonical ``selector[options]+executor[options]`` text, secrets redacted: the
+        value of every secret option (``api_key``, ``*_key``, ``*_token``, ``*secret``,
+        ``*password``, and what a component declares in ``secret_options``) is written ``***``.
+        This is the name of the policy in every record, report, figure and log line; without
+        secrets :meth:`parse` reads it back to an equal spec. The real values are only in
+        ``selector_config`` / ``executor_config``, which reach the components. Computed once
+        per spec (finding a component's declared secrets may import its module)."""
+        return f"{self._component_label('selector')}+{self._component_label('executor')}"
+
+    def _component_label(self, kind: str) -> str:
+        name, options = (self.selector, self.selector_config) if kind == "selector" else (self.executor, self.executor_config)
+        declared = declared_secret_options("selector" if kind == "selector" else "executor", name) if options else ()
+        return format_component(name, redact_options(options, declared))
+
+    def secrets(self) -> list[str]:
+        """The values of the spec's secret options (see :attr:`label`), for masking them in text
+        a component returns (:func:`unveiler.core.options.mask_secrets`)."""
+        found: list[str] = []
+        for kind, name, options in (("selector", self.selector, self.selector_config), ("executor", self.executor, self.executor_config)):
+            if options:
+                found += secret_values(options, declared_secret_options("selector" if kind == "selector" else "executor", name))
+        return found
 
     @property
     def path_name(self) -> str:
-        """:attr:`label` as one file or folder name on any file system: path separators, ``:``
-        (a ``module:Class`` component) and the other characters Windows refuses become ``_``;
-        every built-in label is unchanged."""
-        return _UNSAFE_IN_PATHS.sub("_", self.label)
+        """:attr:`label` as one safe, stable file or folder name on any file system.
+
+        A plain label (letters, digits and ``_+=,.[]-``, not starting with ``.`` or ``-``, at
+        most 160 characters: every built-in policy) is its own path name. Any other label
+        becomes a slug, each run of other characters (``/``, ``:``, spaces, ...) one ``_``, cut
+        to 100 characters, then ``-`` and the first 12 hex digits of the sha256 of the label:
+        two labels that differ only where the slug replaced characters get different names,
+        and no name holds a path separator or starts a hidden or relative name. Secrets are
+        redacted before (the label is the redacted one)."""
+        label = self.label
+        if _PLAIN_PATH_NAME.fullmatch(label) and label[0] not in ".-":
+            return label
+        slug = _NOT_PLAIN.sub("_", label)[:_SLUG_LENGTH].lstrip(".-") or "policy"
+        return f"{slug}-{hashlib.sha256(label.encode('utf-8')).hexdigest()[:_HASH_LENGTH]}"
 
     @classmethod
     def parse(cls, text: str, fallback: bool = True) -> PolicySpec:

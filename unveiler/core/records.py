@@ -63,6 +63,17 @@ def _float_from_json(value: Any) -> float:
     return float(value)
 
 
+def _is_int(value: Any) -> bool:
+    """A JSON integer (not a bool, not a float)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _shown(value: Any) -> str:
+    """``value``'s type and a short repr, for an error message."""
+    text = repr(value)
+    return f"{type(value).__name__} {text[:60]}{'...' if len(text) > 60 else ''}"
+
+
 def _require(data: Mapping[str, Any], key: str, where: str) -> Any:
     if key not in data:
         raise RecordError(f"{where}: missing key {key!r}")
@@ -283,15 +294,37 @@ class EpisodeRecord:
         schema = data.get("schema")
         if schema != SCHEMA_VERSION:
             raise RecordError(f"episode record schema {schema!r} is not the supported version {SCHEMA_VERSION}")
+        episode_id = _require(data, "episode_id", "episode")
+        if not isinstance(episode_id, str) or not episode_id:
+            raise RecordError(f"episode: 'episode_id' must be a non-empty string, got {episode_id!r}")
         seed = data.get("seed")
-        return cls(
-            episode_id=str(_require(data, "episode_id", "episode")),
-            seed=None if seed is None else int(seed),
-            max_steps=int(_require(data, "max_steps", "episode")),
-            steps=tuple(StepRecord.from_dict(s) for s in _require(data, "steps", "episode")),
-            error=data.get("error"),
-            info=data.get("info", {}),
-        )
+        if seed is not None and not _is_int(seed):
+            raise RecordError(f"episode {episode_id!r}: 'seed' must be an integer or null, got {seed!r}")
+        max_steps = _require(data, "max_steps", "episode")
+        if not _is_int(max_steps) or max_steps < 1:
+            raise RecordError(f"episode {episode_id!r}: 'max_steps' must be an integer >= 1, got {max_steps!r}")
+        steps = _require(data, "steps", "episode")
+        if not isinstance(steps, list) or not all(isinstance(step, Mapping) for step in steps):
+            raise RecordError(f"episode {episode_id!r}: 'steps' must be a list of step objects, got {_shown(steps)}")
+        if len(steps) > max_steps:
+            raise RecordError(f"episode {episode_id!r}: {len(steps)} steps exceed its step cap 'max_steps' = {max_steps}")
+        error = data.get("error")
+        if error is not None and not isinstance(error, str):
+            raise RecordError(f"episode {episode_id!r}: 'error' must be a string or null, got {_shown(error)}")
+        info = data.get("info", {})
+        if not isinstance(info, Mapping):
+            raise RecordError(f"episode {episode_id!r}: 'info' must be a JSON object, got {_shown(info)}")
+        parsed = []
+        for number, step in enumerate(steps):
+            if not _is_int(step.get("step")) or step.get("step") != number:
+                raise RecordError(f"episode {episode_id!r}, step {number}: 'step' must be the integer {number}, got {step.get('step')!r}")
+            try:
+                parsed.append(StepRecord.from_dict(step))
+            except RecordError as exc:
+                raise RecordError(f"episode {episode_id!r}, step {number}: {exc}") from None
+            except Exception as exc:  # noqa: BLE001 - a value the typed constructors refuse, e.g. probabilities not summing to 1
+                raise RecordError(f"episode {episode_id!r}, step {number}: {type(exc).__name__}: {exc}") from None
+        return cls(episode_id=episode_id, seed=seed, max_steps=max_steps, steps=tuple(parsed), error=error, info=info)
 
     def to_json(self, indent: int | None = None) -> str:
         return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
@@ -300,7 +333,7 @@ class EpisodeRecord:
     def from_json(cls, text: str) -> EpisodeRecord:
         try:
             data = json.loads(text)
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, RecursionError) as exc:
             raise RecordError(f"episode record is not valid JSON: {exc}") from None
         return cls.from_dict(data)
 

@@ -201,6 +201,26 @@ def _factory_needs_env(kind: Kind, name: str, factory: Factory) -> bool:
     return flag
 
 
+def declared_secret_options(kind: Kind, name: str) -> tuple[str, ...]:
+    """The option names component ``name`` (no options) declares secret, its class or function
+    attribute ``secret_options`` (e.g. ``("api_key",)``), read here and nowhere else; labels,
+    paths, records and reports redact them (:func:`unveiler.core.options.redact_options`), on
+    top of the names that mark a secret by themselves (``api_key``, ``*_token``, ...).
+
+    Imports the component's module; a name that does not resolve declares nothing (building it
+    raises the registry's own error)."""
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    try:
+        factory = _resolve(kind, name)
+    except Exception:  # noqa: BLE001 - an unknown or broken component is reported when it is built
+        return ()
+    declared = getattr(factory, "secret_options", ())
+    if isinstance(declared, str) or not isinstance(declared, (tuple, list, frozenset, set)) or not all(isinstance(d, str) for d in declared):
+        raise TypeError(f"{kind} {name!r}: secret_options must be a tuple of option names, got {declared!r}")
+    return tuple(declared)
+
+
 def needs_env(kind: Kind, spec: str) -> bool:
     """Whether the component ``spec`` names (options allowed) is built with the environment.
 

@@ -27,6 +27,14 @@ from unveiler.core.geometry import (
 
 _T = TypeVar("_T")
 
+HEIGHT_TOLERANCE_M = 0.01
+"""How far below the table top (metres) an observed height may lie: depth noise and a table
+plane fitted a few millimetres off; anything lower is not a height above the table."""
+MAX_HEIGHT_M = 2.0
+"""The highest plausible height above the table top (metres) when the bounds' z range is lower
+(a heightmap cell holds the highest point above it, and stacked objects may rise above the
+workspace's z range); a larger value is a unit error (millimetres) or garbage."""
+
 
 class ObservationError(ValueError):
     """An observation (or another core value) is malformed; the message names the field."""
@@ -67,7 +75,7 @@ def _as_array(value: Any, name: str, dtype: Any, error: type[Exception] = Observ
         array = np.asarray(value)
     except (TypeError, ValueError) as exc:
         raise error(f"{name} must be an array: {exc}") from None
-    if array.dtype == object or array.dtype.kind in "USV":
+    if array.dtype == object or array.dtype.kind in "USVMm":
         raise error(f"{name} must be numeric, got dtype {array.dtype}")
     if exact:
         if array.dtype != np.dtype(dtype):
@@ -77,6 +85,21 @@ def _as_array(value: Any, name: str, dtype: Any, error: type[Exception] = Observ
         raise error(f"{name} must be real, got dtype {array.dtype}")
     with np.errstate(over="ignore", invalid="ignore"):  # out-of-range values become inf and are rejected later
         return array.astype(dtype, copy=False)
+
+
+def _check_heights(heights: np.ndarray, name: str, highest: float) -> None:
+    """Raise ObservationError unless every height (metres above the table top) lies in
+    [-HEIGHT_TOLERANCE_M, ``highest``]."""
+    low, high = float(heights.min()), float(heights.max())
+    if low < -HEIGHT_TOLERANCE_M:
+        count = int(np.count_nonzero(heights < -HEIGHT_TOLERANCE_M))
+        raise ObservationError(
+            f"{name} has {count} cells below the table top (lowest {low:.4g} m; at most {HEIGHT_TOLERANCE_M} m below is sensor noise): "
+            "heights are metres above the table top"
+        )
+    if high > highest:
+        count = int(np.count_nonzero(heights > highest))
+        raise ObservationError(f"{name} has {count} cells above {highest:g} m (highest {high:.4g} m): heights are metres above the table top, not millimetres")
 
 
 def _finite_scalar(value: Any, name: str, error: type[Exception] = ObservationError) -> float:
@@ -100,11 +123,14 @@ class Observation:
 
     Attributes:
         heightmap: (H, W) float32, height above the table top in metres, heightmap frame
-            (DESIGN section 3). Finite everywhere.
+            (DESIGN section 3). Finite everywhere, from a real (bool, integer or float) dtype,
+            and within [-HEIGHT_TOLERANCE_M, max(MAX_HEIGHT_M, the bounds' z range)]
+            (-0.01 m to 2 m by default): depth noise just below the table is kept, a height in
+            millimetres or below the table is an error.
         masks: (N, H, W) bool, one mask per visible object in the segmenter's order, N >= 1.
             Every mask has at least one pixel no other mask claims.
         target_reference: (h, w) float32 top-down depth crop (heights in metres) of the target
-            seen alone: what the user asks for.
+            seen alone: what the user asks for. Checked like ``heightmap``.
         target_prior_px: (row, col) float, approximate target location inside the heightmap
             (always given; where the target was last seen or is believed to be).
         target_index: index into ``masks`` of the target, or None when it is not visible.
@@ -148,6 +174,8 @@ class Observation:
                 f"heightmap shape {heightmap.shape} does not cover bounds {workspace.bounds[:2].tolist()} "
                 f"at pixel_size {pixel_size} m, which give {workspace.shape}"
             )
+        highest = max(MAX_HEIGHT_M, float(workspace.bounds[2, 1] - workspace.bounds[2, 0]))
+        _check_heights(heightmap, "heightmap", highest)
 
         masks = _as_array(self.masks, "masks", np.bool_, exact=True)
         if masks.ndim != 3 or masks.shape[1:] != (h, w):
@@ -167,6 +195,7 @@ class Observation:
             raise ObservationError(f"target_reference must be a non-empty (h, w) depth crop, got shape {reference.shape}")
         if not np.all(np.isfinite(reference)):
             raise ObservationError("target_reference has NaN or infinite values")
+        _check_heights(reference, "target_reference", highest)
 
         prior = _as_array(self.target_prior_px, "target_prior_px", np.float64)
         if prior.shape != (2,):

@@ -9,6 +9,7 @@ import concurrent.futures as futures
 import os
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from tqdm import tqdm
 
@@ -95,16 +96,31 @@ def generate_grid_cases(
     return {name: len(tries) / sum(tries) for name, tries in attempts.items()}
 
 
-def case_statistics(folder: str | os.PathLike[str], n: int | None = None) -> dict[str, float]:
-    """Figures of the first ``n`` case files of a folder: acceptance rate (cases / attempts
-    recorded in the files), mean object count and mean visible fraction of the target."""
+def case_statistics(folder: str | os.PathLike[str], n: int | None = None) -> dict[str, Any]:
+    """Figures of the first ``n`` case files of a folder: the readable ones' count
+    (``cases``), acceptance rate (cases / attempts recorded in the files), mean object count and
+    mean visible fraction of the target (None when no case is readable), and ``unreadable``:
+    "file: reason" for each file that does not load (:meth:`SceneCase.load`), so that one bad
+    case file costs its own row of the report, not the report. A missing folder counts as no
+    cases, named in ``unreadable``."""
     from unveiler.eval.rollouts import case_files
-    from unveiler.sim.scenes import SceneCase
+    from unveiler.sim.scenes import SceneCase, SceneError
 
-    cases = [SceneCase.load(p) for p in case_files(folder)[:n]]
+    cases, unreadable = [], []
+    try:
+        files = case_files(folder)[:n]
+    except (OSError, ValueError) as exc:
+        files, unreadable = [], [f"{folder}: {exc}"]
+    for path in files:
+        try:
+            cases.append(SceneCase.load(path))
+        except SceneError as exc:
+            unreadable.append(str(exc))
+    attempts = sum(c.attempts for c in cases)
     return {
         "cases": len(cases),
-        "acceptance_rate": len(cases) / sum(c.attempts for c in cases),
-        "mean_objects": sum(len(c.objects) for c in cases) / len(cases),
-        "mean_visible_fraction": sum(c.visible_fraction for c in cases) / len(cases),
+        "acceptance_rate": len(cases) / attempts if attempts else None,
+        "mean_objects": sum(len(c.objects) for c in cases) / len(cases) if cases else None,
+        "mean_visible_fraction": sum(c.visible_fraction for c in cases) / len(cases) if cases else None,
+        "unreadable": unreadable,
     }

@@ -35,7 +35,8 @@ class DecisionSample:
 
 def overlay_name(policy: PolicySpec, condition: str, case_stem: str) -> str:
     """The file stem of a report's overlay: ``<policy>--<condition>--<case>``, the policy by its
-    :attr:`~PolicySpec.path_name` (a ``/`` in a weights path becomes ``_``)."""
+    :attr:`~PolicySpec.path_name` (one safe file name: a label with ``/`` or other unsafe
+    characters becomes a slug and a hash of the label, secrets redacted)."""
     return f"{policy.path_name}--{condition}--{case_stem}"
 
 

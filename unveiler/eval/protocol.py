@@ -11,21 +11,56 @@ the same cases is run once.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from unveiler.core.options import format_component
+from unveiler.core.options import format_component, mask_secrets
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord
-from unveiler.core.registry import Kind, check_component
+from unveiler.core.registry import Kind, check_component, make_executor, make_selector, needs_env
+from unveiler.core.workers import WorkerPool
 from unveiler.eval.conditions import Condition
 from unveiler.eval.decomposition import BoundCheck, DeltaEstimate, check_bound, estimate_delta
 from unveiler.eval.metrics import Summary, summarise
 from unveiler.eval.rollouts import Job, case_files, run_jobs, store_path
 
 DEFAULT_DELTA_RATES = (0.25, 0.5)
+
+FILE_OPTIONS = ("weights", "model_dir")
+"""Component options that name a file or folder which must exist before an evaluation starts."""
+
+
+def _no_state() -> None:
+    """The state of the worker that builds components to check them: none."""
+    return None
+
+
+def _build_component(state: None, component: tuple[Kind, str, dict[str, Any]]) -> bool:
+    """Build one component (``(kind, spec, options)``) in the checking worker and drop it;
+    raises what building it raises."""
+    kind, spec, options = component
+    (make_selector if kind == "selector" else make_executor)(spec, **options)
+    return True
+
+
+def missing_file_option(kind: str, spec: str, options: Mapping[str, Any]) -> str | None:
+    """What is wrong with a :data:`FILE_OPTIONS` option of component ``spec`` (None: nothing):
+    a value that is not a path, or one that names neither an existing file or folder (from the
+    working directory) nor, as a bare file name, a weights file shipped with the package."""
+    for key in FILE_OPTIONS:
+        value = options.get(key)
+        if value is None:
+            continue
+        if not isinstance(value, str) or not value.strip():
+            return f"{kind} {spec!r}: option {key} must be a file path, got {value!r}"
+        path = Path(value)
+        shipped = Path(str(resources.files("unveiler.assets") / "weights")) / path.name
+        if not path.exists() and not (path.name == value and shipped.exists()):
+            return f"{kind} {spec!r}: option {key}={value!r} names nothing: no such path from {Path.cwd()}, and no shipped weights file of that name"
+    return None
 
 
 def oracle_policy(executor: PolicySpec, fallback: bool) -> PolicySpec:
@@ -99,10 +134,21 @@ class EvalPlan:
                 out.append(policy)
         return out
 
-    def check_components(self) -> None:
+    def check_components(self, build: bool = False) -> None:
         """Raise a ValueError naming the policy when one of its components is unknown, fails to
-        import or does not take its options, before any episode runs (otherwise every episode
-        of it would end in the same error record)."""
+        import or does not take its options, or when an option naming a weights file or model
+        folder (:data:`FILE_OPTIONS`) names nothing (neither a path nor a shipped weights file),
+        before any episode runs (otherwise every episode of it would end in the same error
+        record). Without ``build`` nothing is built: no weights are loaded, no environment is
+        needed. With it, every distinct component that does not read the simulator
+        (``needs_env``) is also built once, in a short-lived worker process (so that this
+        process starts no torch threads its evaluation workers would inherit), and an
+        exception there (a bad option value, a damaged checkpoint, ...) is the ValueError."""
+        self._check_bindings()
+        if build:
+            self._check_builds()
+
+    def _check_bindings(self) -> None:
         for policy in self.all_policies():
             components: tuple[tuple[Kind, str, dict[str, Any]], ...] = (
                 ("selector", policy.selector, policy.selector_config),
@@ -114,19 +160,69 @@ class EvalPlan:
                 except (KeyError, TypeError, ValueError, ImportError) as exc:
                     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
                     raise ValueError(f"policy {policy.label!r}: {message}") from None
+                missing = missing_file_option(kind, spec, options)
+                if missing is not None:
+                    raise ValueError(f"policy {policy.label!r}: {missing}")
+
+    def _check_builds(self) -> None:
+        todo: dict[str, tuple[PolicySpec, Kind, str, dict[str, Any]]] = {}
+        for policy in self.all_policies():
+            components: tuple[tuple[Kind, str, dict[str, Any]], ...] = (
+                ("selector", policy.selector, policy.selector_config),
+                ("executor", policy.executor, policy.executor_config),
+            )
+            for kind, spec, options in components:
+                if not needs_env(kind, spec):
+                    todo.setdefault(repr((kind, spec, sorted(options.items()))), (policy, kind, spec, dict(options)))
+        if not todo:
+            return
+        built = list(todo.values())
+        with WorkerPool(_no_state, processes=1) as pool:
+            for result in pool.results(_build_component, [(kind, spec, options) for _, kind, spec, options in built]):
+                if result.error is not None:
+                    policy, kind, spec, _ = built[result.index]
+                    error = mask_secrets(result.error, policy.secrets())
+                    raise ValueError(f"policy {policy.label!r}: {kind} {spec!r} cannot be built: {error}")
+
+    def case_paths(self) -> list[Path]:
+        """The case files the plan plays, condition by condition, in case order; raises
+        FileNotFoundError / ValueError when a condition's folder has too few of them."""
+        paths = []
+        for condition in self.conditions:
+            files = case_files(self.cases / condition.name)
+            if len(files) < self.episodes:
+                raise ValueError(f"{self.cases / condition.name} has {len(files)} case files, fewer than the {self.episodes} episodes asked for")
+            paths += files[: self.episodes]
+        return paths
+
+    def check_cases(self) -> None:
+        """Load every case file the plan plays (:meth:`SceneCase.load`, which validates it) and
+        raise a ValueError naming the first one that cannot be read or is not a valid case,
+        before any episode runs."""
+        from unveiler.sim.scenes import SceneCase
+
+        for path in self.case_paths():
+            try:
+                SceneCase.load(path)
+            except Exception as exc:  # noqa: BLE001 - any failure to load a case is a configuration error
+                raise ValueError(f"case file {path} cannot be played: {exc}") from None
+
+    def check(self, build: bool = False) -> None:
+        """:meth:`check_components` (``build`` as there) and :meth:`check_cases`: what an
+        evaluation checks before its first episode; a configuration error is a ValueError (or
+        FileNotFoundError) here, never an error record per episode."""
+        self.check_components(build=build)
+        self.check_cases()
 
     def jobs(self, out: Path) -> list[Job]:
         """Every episode of the plan, policy by policy, condition by condition, in case order;
         each policy's records go to ``out/episodes/<policy path name>.jsonl.gz``."""
         jobs = []
+        cases = self.case_paths()
         for policy in self.all_policies():
             store = store_path(out / "episodes", policy)
-            for condition in self.conditions:
-                files = case_files(self.cases / condition.name)
-                if len(files) < self.episodes:
-                    raise ValueError(f"{self.cases / condition.name} has {len(files)} case files, fewer than the {self.episodes} episodes asked for")
-                for case in files[: self.episodes]:
-                    jobs.append(Job(policy, case, store, self.max_steps, {"condition": condition.name}))
+            for case in cases:
+                jobs.append(Job(policy, case, store, self.max_steps, {"condition": case.parent.name}))
         return jobs
 
 
@@ -190,12 +286,16 @@ def analyse(plan: EvalPlan, records: Sequence[EpisodeRecord]) -> EvalResult:
     return result
 
 
-def evaluate(plan: EvalPlan, out: str | Path, workers: int = 1, backend: str = "local", progress: bool = True) -> EvalResult:
-    """Run (or resume) every job of ``plan`` under ``out`` and analyse the records."""
+def evaluate(plan: EvalPlan, out: str | Path, workers: int = 1, backend: str = "local", progress: bool = True, keep_errors: bool = False) -> EvalResult:
+    """Check ``plan`` (:meth:`EvalPlan.check`: a configuration error raises here, before any
+    episode, and writes nothing), then run (or resume) every job of it under ``out`` and
+    analyse the records. ``keep_errors``: take stored error records as finished
+    (:func:`~unveiler.eval.rollouts.run_jobs`); by default their episodes run again."""
     import time
 
     start = time.perf_counter()
-    records = run_jobs(plan.jobs(Path(out)), workers=workers, progress=progress, backend=backend)
+    plan.check()
+    records = run_jobs(plan.jobs(Path(out)), workers=workers, progress=progress, backend=backend, keep_errors=keep_errors)
     result = analyse(plan, records)
     result.wall_s = time.perf_counter() - start
     return result

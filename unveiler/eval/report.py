@@ -20,6 +20,7 @@ from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
+from unveiler.core.options import mask_secrets
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import portable_path, to_jsonable, write_text_atomic
 from unveiler.eval.conditions import DENSITIES, OCCLUSIONS, Condition
@@ -167,10 +168,18 @@ def efficiency_table(rows: Sequence[Mapping[str, Any]]) -> str:
     return markdown_table(["method", "params (M)", "selector params", "executor params", "median ms / decision", "steps timed"], body)
 
 
-def scenes_table(scenes: Mapping[str, Mapping[str, float]]) -> str:
-    """The case files' figures per condition (:func:`unveiler.eval.cases.case_statistics`)."""
-    rows = [[name, st["cases"], fmt(st["acceptance_rate"], 2), fmt(st["mean_objects"], 1), fmt(st["mean_visible_fraction"], 2)] for name, st in scenes.items()]
-    return markdown_table(["condition", "cases", "acceptance rate", "mean objects", "mean visible fraction"], rows)
+def scenes_table(scenes: Mapping[str, Mapping[str, Any]]) -> str:
+    """The case files' figures per condition (:func:`unveiler.eval.cases.case_statistics`),
+    then a list of the case files that could not be read (``unreadable``), if any."""
+    rows = [
+        [name, st["cases"], fmt(st["acceptance_rate"], 2), fmt(st["mean_objects"], 1), fmt(st["mean_visible_fraction"], 2), len(st.get("unreadable", ()))]
+        for name, st in scenes.items()
+    ]
+    table = markdown_table(["condition", "cases", "acceptance rate", "mean objects", "mean visible fraction", "unreadable"], rows)
+    unreadable = [f"- {name}: {problem}" for name, st in scenes.items() for problem in st.get("unreadable", ())]
+    if unreadable:
+        table += "\nCase files that could not be read (left out of the figures above):\n\n" + "\n".join(unreadable) + "\n"
+    return table
 
 
 # -- the report --------------------------------------------------------------------------------
@@ -208,7 +217,7 @@ def write_report(
     overlays: Sequence[DecisionSample] = (),
     *,
     parameters: Mapping[str, ParameterCount] | None = None,
-    scenes: Mapping[str, Mapping[str, float]] | None = None,
+    scenes: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path:
     """Write report.md, results.json, figures/ and overlays/ under ``out``; returns report.md's path.
 
@@ -222,11 +231,13 @@ def write_report(
         parameters: policy label -> learned parameters (:func:`unveiler.eval.efficiency.count_parameters`)
             for the efficiency table; a method without one shows ``-``.
         scenes: condition -> case-file figures; default: read from the plan's case files
-            (:func:`unveiler.eval.cases.case_statistics`).
+            (:func:`unveiler.eval.cases.case_statistics`: a case file that cannot be read is
+            named in the report's scenes section, and the report is written all the same).
     """
     if isinstance(overlays, bool):
         raise TypeError("write_report(overlays=...) takes the decisions to draw (unveiler.eval.replay.first_decisions(plan)), not a flag; pass () for none")
     out = Path(out)
+    command = mask_secrets(command, [secret for policy in result.plan.all_policies() for secret in policy.secrets()])  # issue 17: no key in a report
     plan = result.plan
     if scenes is None:
         from unveiler.eval.cases import case_statistics

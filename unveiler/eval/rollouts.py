@@ -8,7 +8,15 @@ for a job only when its episode id, case file, condition, step cap and executor 
 job's. Only this (the parent) process writes, holding each store's writer lock for the run (a
 second run on the same stores is refused): workers send their records back, and each is on disk
 before the next arrives. A store is compacted to one gzip member once it holds every record its
-jobs need.
+jobs need (a record superseded by a rerun of its job is dropped then).
+
+A stored record counts only when it is valid (its schema and types,
+:meth:`~unveiler.core.records.EpisodeRecord.from_dict`) and agrees with its job
+(:func:`record_problem`: episode id, policy label, case file name and sha256, condition, seed,
+step cap, fallback); an invalid line or a mismatching record is moved to
+``<store>.rejected.jsonl.gz`` beside the store and its episode runs again. An error record (a
+fault during the episode) is run again too unless ``keep_errors``. :class:`RunSummary` counts
+what ran again and why; :func:`run_jobs` prints it and returns it with the records.
 
 Every worker process owns one simulator (a ``ClutterEnv``) for its lifetime, built in its own
 scope (:func:`unveiler.sim.pool.simulator_pool`); the step cap of each episode is passed to
@@ -17,6 +25,7 @@ scope (:func:`unveiler.sim.pool.simulator_pool`); the step cap of each episode i
 
 from __future__ import annotations
 
+import hashlib
 import os
 from collections import Counter, deque
 from collections.abc import Callable, Hashable, Sequence
@@ -30,7 +39,7 @@ from tqdm import tqdm
 
 from unveiler.core.episode_store import STORE_SUFFIX, EpisodeStore
 from unveiler.core.policy_spec import PolicySpec
-from unveiler.core.records import EpisodeRecord
+from unveiler.core.records import EpisodeRecord, RecordError
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
 
 if TYPE_CHECKING:
@@ -71,8 +80,41 @@ def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
     return (record.episode_id, record.info.get("case"), record.info.get("condition"), record.max_steps, record.info.get("fallback"))
 
 
+def case_sha256(path: str | os.PathLike[str]) -> str:
+    """The sha256 (hex) of a case file's bytes: kept in a record's ``info["case_sha256"]``, so a
+    record is only taken for the case file it was played on."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def record_problem(job: Job, record: EpisodeRecord, case_hash: str | None) -> str | None:
+    """Why ``record`` cannot be ``job``'s record, or None when it can: its episode id, policy
+    label, case file name, condition, step cap, fallback or seed differ from the job's, or its
+    ``info["case_sha256"]`` differs from ``case_hash`` (the job's case file now; None: the file
+    cannot be read). A record without a case hash (written before they were kept) is taken on
+    the other fields."""
+    meta = job.meta
+    expected: tuple[tuple[str, Any, Any], ...] = (
+        ("episode_id", job.episode_id, record.episode_id),
+        ("policy", meta["policy"], record.info.get("policy")),
+        ("case", meta["case"], record.info.get("case")),
+        ("condition", meta.get("condition"), record.info.get("condition")),
+        ("max_steps", job.max_steps, record.max_steps),
+        ("fallback", job.policy.fallback, record.info.get("fallback")),
+        ("seed", None, record.seed),
+    )
+    for name, want, got in expected:
+        if want != got:
+            return f"{name} {got!r} is not the job's {want!r}"
+    stored = record.info.get("case_sha256")
+    if stored is not None and stored != case_hash:
+        return f"case_sha256 {stored!r} is not that of {job.case} now ({case_hash!r})"
+    return None
+
+
 def store_path(folder: str | os.PathLike[str], policy: PolicySpec) -> Path:
-    """The episode store of ``policy`` in ``folder``: ``folder/<policy path name>.jsonl.gz``."""
+    """The episode store of ``policy`` in ``folder``: ``folder/<policy path name>.jsonl.gz``
+    (:attr:`~unveiler.core.policy_spec.PolicySpec.path_name`: one safe file name, so the store
+    lies in ``folder`` whatever the label holds)."""
     return Path(folder) / f"{policy.path_name}{STORE_SUFFIX}"
 
 
@@ -83,10 +125,16 @@ def _new_env() -> ClutterEnv:
 
 
 def play_job(job: Job, env: ClutterEnv, on_step: Callable[..., None] | None = None) -> EpisodeRecord:
-    """Run one job on ``env`` (under the job's step cap) and return its record; writes nothing."""
+    """Run one job on ``env`` (under the job's step cap) and return its record, the sha256 of
+    the case file it played in ``info["case_sha256"]``; writes nothing."""
     policy = job.policy.build(env)
+    meta = dict(job.meta)
+    try:
+        meta["case_sha256"] = case_sha256(job.case)
+    except OSError:
+        pass  # the episode's reset reports the unreadable case
     return run_episode(
-        policy, env, job.max_steps, options={"case": job.case, "max_steps": job.max_steps}, episode_id=job.episode_id, info=job.meta, on_step=on_step
+        policy, env, job.max_steps, options={"case": job.case, "max_steps": job.max_steps}, episode_id=job.episode_id, info=meta, on_step=on_step
     )
 
 
@@ -96,8 +144,70 @@ def _failed(job: Job, error: str) -> EpisodeRecord:
 
 
 def load_finished(job: Job) -> EpisodeRecord | None:
-    """The job's record when its store holds one (the last appended, if several match)."""
-    return EpisodeStore(job.store).index(record_key).get(job.key)
+    """The job's record when its store holds a valid one that agrees with the job
+    (:func:`record_problem`; the last appended, if several match), else None. Never raises on a
+    damaged record or store: an unreadable store, or one with invalid lines, reads as what is
+    valid in it (nothing for a folder at its path)."""
+    try:
+        records = EpisodeStore(job.store).scan(strict=False).records
+    except RecordError:
+        return None
+    try:
+        case_hash: str | None = case_sha256(job.case)
+    except OSError:
+        case_hash = None
+    found = [r for r in records if record_key(r) == job.key and record_problem(job, r, case_hash) is None]
+    return found[-1] if found else None
+
+
+@dataclass
+class RunSummary:
+    """What a run found in its stores and what it ran again, and why.
+
+    Attributes:
+        jobs: distinct jobs of the run.
+        resumed: jobs whose stored record was taken (not run again).
+        rerun: jobs run, by reason: ``"no record"`` (never run, cut off, or its line was
+            invalid), ``"error record"`` (a fault during the episode, without ``keep_errors``),
+            ``"mismatching record"`` (:func:`record_problem`).
+        invalid_lines: lines of the stores that were not valid records, moved aside.
+        set_aside: the files the invalid and mismatching lines were moved to.
+        notes: one line per store-level repair (a cut-off append dropped, a folder moved away).
+    """
+
+    jobs: int = 0
+    resumed: int = 0
+    rerun: Counter[str] = field(default_factory=Counter)
+    invalid_lines: int = 0
+    set_aside: list[Path] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def line(self) -> str:
+        """The summary as one line, e.g. ``4 episodes: 1 resumed, 3 run (2 no record, 1 error record)``."""
+        reasons = ", ".join(f"{n} {why}" for why, n in sorted(self.rerun.items()) if n)
+        text = f"{self.jobs} episodes: {self.resumed} resumed, {sum(self.rerun.values())} run" + (f" ({reasons})" if reasons else "")
+        if self.invalid_lines:
+            text += f"; {self.invalid_lines} invalid stored lines"
+        if self.set_aside:
+            text += f"; set aside in {', '.join(str(p) for p in self.set_aside)}"
+        return text
+
+
+class RunRecords(list[EpisodeRecord]):
+    """The records :func:`run_jobs` returns (a list, in job order), with the run's
+    :class:`RunSummary` as ``summary``."""
+
+    def __init__(self, records: Sequence[EpisodeRecord], summary: RunSummary) -> None:
+        super().__init__(records)
+        self.summary = summary
+
+
+def _unique_beside(path: Path, suffix: str) -> Path:
+    """``path`` with ``suffix`` appended to its name, numbered when that name is taken."""
+    candidate, number = path.with_name(path.name + suffix), 1
+    while candidate.exists():
+        candidate, number = path.with_name(f"{path.name}{suffix}-{number}"), number + 1
+    return candidate
 
 
 class RunStores:
@@ -109,25 +219,72 @@ class RunStores:
     context manager, the locks go on leaving it. ``finished`` maps a job key to its stored record.
     A store whose jobs all have records is compacted (one gzip member, the records in job order)
     when it has more than one member.
+
+    Every stored record is checked (module docstring): invalid lines and records that claim a
+    job's key but disagree with it are moved to the store's ``.rejected.jsonl.gz`` file and the
+    store rewritten without them; error records are not taken unless ``keep_errors``. A folder at
+    a store's path is renamed ``<name>.rejected-folder`` (reported). ``summary`` says what was
+    found (:class:`RunSummary`).
     """
 
-    def __init__(self, jobs: Sequence[Job], progress: bool) -> None:
+    def __init__(self, jobs: Sequence[Job], progress: bool, keep_errors: bool = False) -> None:
         self.stores = {path: EpisodeStore(path) for path in dict.fromkeys(j.store for j in jobs)}
         self.position = {j.key: i for i, j in reversed(list(enumerate(jobs)))}
         self.finished: dict[Hashable, EpisodeRecord] = {}
+        self.summary = RunSummary(jobs=len(self.position))
         self._locks = ExitStack()
         try:
             for store in self.stores.values():
                 self._locks.enter_context(store.writing())
             members: dict[Path, int] = {}
+            why: dict[Hashable, str] = {}
+            hashes: dict[Path, str | None] = {}
             for path, store in self.stores.items():
-                contents = store.scan()
-                if contents.dropped_bytes and progress:
-                    tqdm.write(f"{path}: {contents.dropped_bytes} bytes of an interrupted write are dropped (their episodes run again)")
-                members[path] = contents.members
-                by_key = {record_key(r): r for r in contents.records}
-                self.finished.update({j.key: by_key[j.key] for j in jobs if j.store == path and j.key in by_key})
-            self.remaining = Counter(jobs[i].store for i in self.position.values() if jobs[i].key not in self.finished)
+                if path.is_dir():
+                    moved = _unique_beside(path, ".rejected-folder")
+                    path.rename(moved)
+                    self.summary.notes.append(f"{path} was a folder, not an episode store: moved to {moved}")
+                contents = store.scan(strict=False)
+                if contents.dropped_bytes:
+                    self.summary.notes.append(f"{path}: {contents.dropped_bytes} bytes of an interrupted write are dropped (their episodes run again)")
+                mine = {j.key: j for j in jobs if j.store == path}
+                kept: list[EpisodeRecord] = []
+                aside = [line.line for line in contents.rejected]
+                by_key: dict[Hashable, EpisodeRecord] = {}
+                for record in contents.records:
+                    job = mine.get(record_key(record))
+                    if job is not None:
+                        if job.case not in hashes:
+                            try:
+                                hashes[job.case] = case_sha256(job.case)
+                            except OSError:
+                                hashes[job.case] = None
+                        problem = record_problem(job, record, hashes[job.case])
+                        if problem is not None:
+                            aside.append(record.to_json().encode("utf-8"))
+                            why[job.key] = "mismatching record"
+                            self.summary.notes.append(f"{path}: the record of {job.episode_id} is set aside: {problem}")
+                            continue
+                        by_key[job.key] = record
+                    kept.append(record)
+                self.summary.invalid_lines += len(contents.rejected)
+                self.summary.notes += [line.reason for line in contents.rejected]
+                if aside:
+                    self.summary.set_aside.append(store.set_aside(aside))
+                    store.rewrite(kept)
+                members[path] = 1 if aside else contents.members
+                for key, record in by_key.items():
+                    if record.error is not None and not keep_errors:
+                        why[key] = "error record"
+                    else:
+                        self.finished[key] = record
+            todo = [jobs[i] for i in self.position.values() if jobs[i].key not in self.finished]
+            self.summary.resumed = self.summary.jobs - len(todo)
+            self.summary.rerun.update(why.get(j.key, "no record") for j in todo)
+            if progress:
+                for note in self.summary.notes:
+                    tqdm.write(note)
+            self.remaining = Counter(job.store for job in todo)
             for path, store in self.stores.items():
                 if self.remaining[path] == 0 and members[path] > 1:
                     self._compact(store)
@@ -155,8 +312,20 @@ class RunStores:
             self._compact(store)
 
     def _compact(self, store: EpisodeStore) -> None:
+        """One gzip member, the records in job order; of a job's records only the one the run
+        took (a rerun supersedes an error record) is kept, other records as they are."""
         last = len(self.position)
-        store.compact(order=lambda r: self.position.get(record_key(r), last))
+        kept: list[EpisodeRecord] = []
+        seen: set[Hashable] = set()
+        for record in store.scan(strict=False).records:
+            key = record_key(record)
+            if key not in self.finished:
+                kept.append(record)
+            elif key not in seen:
+                seen.add(key)
+                kept.append(self.finished[key])
+        kept.sort(key=lambda r: self.position.get(record_key(r), last))
+        store.rewrite(kept)
 
 
 def _play_in_worker(env: ClutterEnv, job: Job) -> EpisodeRecord:
@@ -220,16 +389,22 @@ def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: 
             ray.shutdown()
 
 
-def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backend: str = "local") -> list[EpisodeRecord]:
-    """Run every job its store does not hold a record for; returns the records in job order
-    (a job listed twice is run once).
+def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backend: str = "local", keep_errors: bool = False) -> RunRecords:
+    """Run every job its store does not hold a valid, agreeing record for (module docstring);
+    returns the records in job order (a job listed twice is run once), with the run's
+    :class:`RunSummary` as ``.summary`` (printed with ``progress``).
 
     ``workers``: processes (1: this process); ``backend``: ``"local"`` (this process, or a pool
-    of ``workers`` processes) or ``"ray"`` (Ray actors; the extra ``unveiler[ray]``). Each record
-    is appended to its store as soon as it is back, so an interrupt loses no finished episode."""
+    of ``workers`` processes) or ``"ray"`` (Ray actors; the extra ``unveiler[ray]``);
+    ``keep_errors``: take stored error records as finished instead of running their episodes
+    again. Each record is appended to its store as soon as it is back, so an interrupt loses no
+    finished episode."""
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    with RunStores(jobs, progress) as stores:
+    with RunStores(jobs, progress, keep_errors=keep_errors) as stores:
+        summary = stores.summary
+        if progress and (summary.resumed or summary.invalid_lines or set(summary.rerun) - {"no record"}):
+            tqdm.write(summary.line())
         todo = [i for i in sorted(set(stores.position.values())) if jobs[i].key not in stores.finished]
         bar = tqdm(total=len(stores.position), initial=len(stores.position) - len(todo), desc="episodes", disable=not progress, unit="ep")
 
@@ -249,7 +424,7 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backe
                         finish(i, result.value if result.value is not None else _failed(jobs[i], str(result.error)))
         finally:
             bar.close()
-        return [stores.finished[job.key] for job in jobs if job.key in stores.finished]
+        return RunRecords([stores.finished[job.key] for job in jobs if job.key in stores.finished], stores.summary)
 
 
 def case_files(folder: str | os.PathLike[str]) -> list[Path]:

@@ -55,7 +55,8 @@ from unveiler.core.geometry import N_ROTATIONS, GripperSpec, angle_bin, bin_angl
 from unveiler.core.registry import register_executor
 from unveiler.core.seeding import observation_rng
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.executors.footprints import BoxSums, CollisionCheck, FingerGeometry
+from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, positive_number
+from unveiler.executors.footprints import BoxSums, CollisionCheck, FingerGeometry, capture_hits, too_low_reason
 from unveiler.executors.memory import TriedStarts
 from unveiler.perception.masks import mask_contours
 from unveiler.perception.rotation import rotate_from_bin, rotated_scene, to_bin_frame
@@ -106,24 +107,16 @@ class AnalyticExecutor:
         seed: int = 0,
         avoid_repeats: bool = True,
     ) -> None:
-        if variant not in VARIANTS:
-            raise ValueError(f"analytic executor variant must be one of {VARIANTS}, got {variant!r}")
-        if not side_margin >= 0:
-            raise ValueError(f"side_margin must be >= 0 metres, got {side_margin}")
-        if not temperature > 0:
-            raise ValueError(f"temperature must be positive, got {temperature}")
-        self.variant = variant
+        self.variant = one_of("analytic executor variant", variant, VARIANTS)
+        if gripper is not None and not isinstance(gripper, GripperSpec):
+            raise OptionError(f"gripper must be a GripperSpec or None, got {gripper!r} ({type(gripper).__name__})")
         self.gripper = gripper or GripperSpec()
-        self.side_margin = float(side_margin)
-        self.temperature = float(temperature)
-        if not descent_margin >= 0:
-            raise ValueError(f"descent_margin must be >= 0 metres, got {descent_margin}")
-        self.descent_margin = float(descent_margin)
-        if intruder_tolerance_px < 0:
-            raise ValueError(f"intruder_tolerance_px must be >= 0, got {intruder_tolerance_px}")
-        self.intruder_tolerance_px = int(intruder_tolerance_px)
-        self.seed = int(seed)
-        self.tried = TriedStarts() if avoid_repeats and variant == "clearance" else None
+        self.side_margin = non_negative_number("side_margin (metres)", side_margin)
+        self.temperature = positive_number("temperature", temperature)
+        self.descent_margin = non_negative_number("descent_margin (metres)", descent_margin)
+        self.intruder_tolerance_px = integer("intruder_tolerance_px", intruder_tolerance_px, minimum=0)
+        self.seed = integer("seed", seed)
+        self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) and variant == "clearance" else None
 
     def reset(self) -> None:
         """A new episode: forget the starts tried."""
@@ -169,8 +162,9 @@ class AnalyticExecutor:
     def _plan_clearance(self, obs: Observation, index: int) -> ExecutionPlan:
         g, s = self.gripper, obs.pixel_size
         mask = obs.masks[index]
-        if float(obs.heightmap[mask].max()) <= g.grasp_height:
-            return ExecutionPlan.no_valid_action(f"object {index} is no taller than the grasp height {g.grasp_height} m", variant="clearance")
+        too_low = too_low_reason(obs.heightmap, mask, index, g)
+        if too_low is not None:
+            return ExecutionPlan.no_valid_action(too_low, variant="clearance")
         scene = rotated_scene(obs)
         padding = scene.padding
         geometry = FingerGeometry.of(g, s, self.descent_margin)
@@ -212,7 +206,7 @@ class AnalyticExecutor:
             on_table = collisions.fingers_inside(inner, outer)
             occupied_sums = BoxSums(occupied, margin, band)
             plough = sum(occupied_sums.box(fr, swept_cols) for fr in finger_rows)
-            capture = BoxSums(graspable, margin, band).box((-inner, inner), end_cols)
+            capture = capture_hits(graspable, geometry, inner, anchor_rows=band)  # the reach check, shared with the fcn decoder
             intruders = BoxSums(others, margin, band).box((-inner, inner), end_cols)
 
             feasible = (descent_hits == 0) & on_table & (capture > 0) & (intruders <= self.intruder_tolerance_px)

@@ -26,6 +26,16 @@ would on a real arm. Measured without it (reports/learned-vs-heuristic), the shi
 argmax often lands a pixel or two off a free start, the fingers hit a neighbour, the scene
 does not change and the same collision repeats until the step cap.
 
+Reach check (on by default, ``reach_check=False`` turns it off): the decoder answers "no valid
+action" (so the policy's fallback can act) for an object no taller than the grasp height (the
+analytic planner's rule), and vetoes the starts from which the push-grasp cannot touch the
+selected object: at the end of the push no cell of the object lies between the finger pads (at
+the aperture predicted there), so the fingers would close on nothing of it
+(:func:`~unveiler.executors.footprints.capture_hits`, the analytic planner's capture term).
+When no collision-free start reaches the object, the plan is "no valid action". Only for the
+object-conditioned decoder: the target-conditioned one (``ppg``) chooses what to push-grasp
+itself. How often it changes the shipped decoder's grasp: ``reach_check`` in :class:`FCNExecutor`.
+
 Edge guard (``edge_margin``, 8 cm by default, 0 turns it off): an object near a table edge is
 not pushed toward that edge. The network's start is sometimes off the object; a push-grasp whose
 fingers close on nothing shoves what is ahead of them, and toward a nearby edge that is off the
@@ -59,7 +69,8 @@ from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.registry import register_executor
 from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.executors.footprints import FingerGeometry, collision_check, finger_sweep_hits
+from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, optional_path
+from unveiler.executors.footprints import FingerGeometry, capture_hits, collision_check, finger_sweep_hits, graspable_cells, too_low_reason
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import load_for_inference, resolve_config
 from unveiler.perception import normalise_heightmap, paste_reference
@@ -313,6 +324,15 @@ class FCNExecutor:
         target_guard_margin: metres; while the visible target comes within it of a workspace
             edge, starts whose fingers would sweep over the target are vetoed (module
             docstring). 0 (default) turns it off.
+        reach_check: "no valid action" for an object no taller than the grasp height, and veto
+            the starts whose fingers would close on none of the selected object (module
+            docstring; object-conditioned decoders only). Measured on the shipped weights,
+            every object of 200 synthetic scenes (``unveiler.synthetic.random_scene``) planned
+            with and without it: 3-12 objects, 30 % hidden targets: 0 of 1,487 grasps changed;
+            8-16 objects, spread 0.09 m, 50 % hidden: 5 of 2,391 changed (0.2 %), none became
+            "no valid action"; sizes scaled 0.4-1.6 and heights 5-90 mm: 187 of 1,487 (12.6 %)
+            became "no valid action" (objects below the 15 mm grasp height), 2 changed. It
+            costs about 1-5 ms per plan.
         overrides: FCNConfig fields changed from the named configuration, e.g.
             ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """
@@ -329,23 +349,23 @@ class FCNExecutor:
         avoid_repeats: bool = True,
         edge_margin: float = 0.08,
         target_guard_margin: float = 0.0,
+        reach_check: bool = True,
         **overrides: Any,
     ) -> None:
         self.config = resolve_config(config, fcn_config, FCNConfig, overrides, "decoder")
+        if gripper is not None and not isinstance(gripper, GripperSpec):
+            raise OptionError(f"gripper must be a GripperSpec or None, got {gripper!r} ({type(gripper).__name__})")
         self.gripper = gripper or GripperSpec()
-        if not isinstance(collision_check, bool):
-            raise ValueError(f"collision_check must be true or false, got {collision_check!r}")
-        if not descent_margin >= 0:
-            raise ValueError(f"descent_margin must be >= 0 metres, got {descent_margin}")
-        self.collision_check = collision_check
-        if not edge_margin >= 0:
-            raise ValueError(f"edge_margin must be >= 0 metres, got {edge_margin}")
-        self.edge_margin = float(edge_margin)
-        if not target_guard_margin >= 0:
-            raise ValueError(f"target_guard_margin must be >= 0 metres, got {target_guard_margin}")
-        self.target_guard_margin = float(target_guard_margin)
-        self.descent_margin = float(descent_margin)
-        self.tried = TriedStarts() if avoid_repeats else None
+        self.collision_check = boolean("collision_check", collision_check)
+        # A target-conditioned decoder (``ppg``) is not told which object to grasp: what it
+        # push-grasps to reach the target is its own call, so there is no selected object to reach.
+        self.reach_check = boolean("reach_check", reach_check) and self.config.condition == "object"
+        self.descent_margin = non_negative_number("descent_margin (metres)", descent_margin)
+        self.edge_margin = non_negative_number("edge_margin (metres)", edge_margin)
+        self.target_guard_margin = non_negative_number("target_guard_margin (metres)", target_guard_margin)
+        self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
+        weights = optional_path("weights", weights)
+        allow_random, seed = boolean("allow_random", allow_random), integer("seed", seed)
         with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
             torch.manual_seed(seed)
             self.network = FCNNetwork(self.config)
@@ -360,18 +380,35 @@ class FCNExecutor:
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
         index = obs.check_index(index)
+        g = self.gripper
+        if self.reach_check:
+            too_low = too_low_reason(obs.heightmap, obs.masks[index], index, g)
+            if too_low is not None:
+                return ExecutionPlan.no_valid_action(too_low, executor="fcn", config=self.config.name)
         scene = rotated_scene(obs)
         scenes, objects, padding = rotated_inputs(obs, index, self.config)
         with torch.inference_mode():
             logits, aperture = self.network(scenes, objects)
-        g = self.gripper
         logits = logits.numpy()
         widths = (g.aperture_min + aperture.numpy() * (g.aperture_max - g.aperture_min)).astype(np.float32)
-        info: dict[str, Any] = {"executor": "fcn", "config": self.config.name, "collision_check": self.collision_check}
+        info: dict[str, Any] = {"executor": "fcn", "config": self.config.name, "collision_check": self.collision_check, "reach_check": self.reach_check}
         if self.collision_check:
             free = self._collision_free(scene, widths, obs.pixel_size)
             info["vetoed_fraction"] = float(1.0 - free.mean())
             logits = np.where(free, logits, -np.inf)
+            if not np.isfinite(logits).any():
+                return ExecutionPlan.no_valid_action("no start in view of the decoder's map is collision-free", **info)
+        if self.reach_check:
+            reaches = self._reaches(graspable_cells(obs.heightmap, obs.masks[index], g), widths, obs.pixel_size)
+            reaching = np.where(reaches, logits, -np.inf)
+            info["reach_vetoed"] = int(np.isfinite(logits).sum() - np.isfinite(reaching).sum())
+            if not np.isfinite(reaching).any():
+                return ExecutionPlan.no_valid_action(
+                    f"no {'collision-free ' if self.collision_check else ''}start of the decoder's map reaches object {index}: "
+                    "at the end of every push its fingers would close on none of it",
+                    **info,
+                )
+            logits = reaching
         if self.edge_margin > 0:
             toward_edge = bins_toward_near_edges(obs.masks[index], obs.pixel_size, self.edge_margin)
             if toward_edge.all():  # an object near every edge keeps every bin
@@ -391,7 +428,9 @@ class FCNExecutor:
         if self.tried is not None:
             maps, info["tried_starts"] = self.tried.veto(obs, maps)
         if not np.isfinite(maps).any():
-            return ExecutionPlan.no_valid_action("every start of the decoder's map collides or was tried on this scene", score_maps=maps, **info)
+            return ExecutionPlan.no_valid_action(
+                "every start of the decoder's map that passes its checks points toward a near table edge or was tried on this scene", score_maps=maps, **info
+            )
         k, r, c = (int(i) for i in np.unravel_index(int(np.argmax(maps)), maps.shape))
         # Only the chosen bin's aperture map is needed: turn that one back.
         aperture_map = padding.crop(rotate_from_bin(widths[k], int(k), "nearest", g.aperture_min))
@@ -400,6 +439,29 @@ class FCNExecutor:
         if self.tried is not None:
             self.tried.remember(obs, grasp)
         return ExecutionPlan(grasp, score_maps=maps, info=info)
+
+    def _reaches(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
+        """(16, P, P) bool in each bin's frame: at the end of the push from that start, at the
+        aperture ``widths`` predicts there, some of ``cells`` ((H, W) bool, the selected object's
+        graspable cells) lies between the finger pads (:func:`capture_hits`)."""
+        geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
+
+        def reaches(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
+            rot_cells = to_bin_frame(cells, k)
+            rows = np.flatnonzero(rot_cells.any(axis=1))
+            result = np.zeros(at.shape, dtype=bool)
+            if rows.size == 0:  # the object vanished under nearest-neighbour rotation
+                return result
+            inner, _ = geometry.finger_rows(apertures)
+            # Only starts on rows within ``inner`` of an object row can close on it: the sums
+            # cover that band of rows alone.
+            size = rot_cells.shape[0]
+            band = (max(0, int(rows[0]) - int(inner.max())), min(size, int(rows[-1]) + int(inner.max()) + 1))
+            near = (at >= band[0] * size) & (at < band[1] * size)
+            result[near] = capture_hits(rot_cells, geometry, inner[near], at[near], anchor_rows=band) > 0
+            return result
+
+        return _test_starts_in_view(cells.shape, widths, reaches)
 
     def _sweeps_over(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: a finger would pass over ``cells`` ((H, W)

@@ -311,3 +311,38 @@ def finger_sweep_hits(
         raise ValueError(f"finger rows inner={int(np.min(inner))}..outer={int(np.max(outer))} are outside 0..{geometry.margin - 1}")
     sums = _RowWindowSums(rot_cells, geometry.swept_cols, geometry.margin)
     return sums.rows(-outer, -inner - 1, at) + sums.rows(inner + 1, outer, at)
+
+
+def graspable_cells(heightmap: np.ndarray, mask: np.ndarray, gripper: GripperSpec) -> np.ndarray:
+    """(H, W) bool: the cells of an object (``mask``, (H, W) bool) taller than the grasp height
+    (``heightmap`` in metres): what fingers descending to the grasp height can close on."""
+    return np.asarray(mask, dtype=bool) & (np.asarray(heightmap) > gripper.grasp_height)
+
+
+def too_low_reason(heightmap: np.ndarray, mask: np.ndarray, index: int, gripper: GripperSpec) -> str | None:
+    """Why object ``index`` cannot be push-grasped at all, or None: no cell of it is taller than
+    the grasp height, so the fingers would pass over it (the rule every planner shares)."""
+    if graspable_cells(heightmap, mask, gripper).any():
+        return None
+    return f"object {index} is no taller than the grasp height {gripper.grasp_height} m"
+
+
+def capture_hits(
+    rot_cells: np.ndarray,
+    geometry: FingerGeometry,
+    inner: np.ndarray | int,
+    at: np.ndarray | None = None,
+    anchor_rows: tuple[int, int] | None = None,
+) -> np.ndarray:
+    """The reach check: cells of ``rot_cells`` ((P, P) bool in a bin's frame, the selected
+    object's :func:`graspable_cells` turned there) that lie between the finger pads at the end
+    of the push from each start (rows ``-inner .. inner``, columns ``end_cols``), i.e. the part
+    of the object the fingers would close on. 0: the push-grasp cannot touch the object.
+
+    ``inner`` (from :meth:`FingerGeometry.finger_rows`) is one int for every start or one per
+    start of ``at`` (flat pixel indices); ``anchor_rows`` as in :class:`CollisionCheck`. Returns
+    int32 (P, P) (or (stop - first, P) with ``anchor_rows``), or one per start of ``at``. Shared
+    by the analytic planner (its capture term) and the learned decoder's reach veto."""
+    if int(np.min(inner)) < 0 or int(np.max(inner)) >= geometry.margin:
+        raise ValueError(f"finger rows inner={int(np.min(inner))}..{int(np.max(inner))} are outside 0..{geometry.margin - 1}")
+    return _RowWindowSums(rot_cells, geometry.end_cols, geometry.margin, anchor_rows).rows(-inner, inner, at)

@@ -22,6 +22,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
 from unveiler.core.records import atomic_path
+from unveiler.core.validation import OptionError, boolean, integer, non_negative_number
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -54,7 +55,18 @@ def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
             raw = handle.metadata() or {}
     except (SafetensorError, OSError, ValueError) as exc:
         raise CheckpointError(f"{path} is damaged or not a safetensors checkpoint ({exc})") from None
-    return {k: (v if k == "kind" else json.loads(v)) for k, v in raw.items()}
+    decoded: dict[str, Any] = {}
+    for key, value in raw.items():
+        if key == "kind":
+            decoded[key] = value
+            continue
+        try:
+            decoded[key] = json.loads(value)
+        except json.JSONDecodeError as exc:
+            raise CheckpointError(f"{path}: metadata field {key!r} is not JSON ({exc}): {value[:80]!r}") from None
+    if not isinstance(decoded.get("config", {}), dict):
+        raise CheckpointError(f"{path}: metadata field 'config' must be a JSON object, got {type(decoded['config']).__name__}")
+    return decoded
 
 
 def load_checkpoint(
@@ -79,6 +91,12 @@ def load_checkpoint(
         tensors = load_file(str(path))
     except (SafetensorError, OSError) as exc:
         raise CheckpointError(f"{path} is damaged ({exc})") from None
+    expected = model.state_dict()
+    wrong = [
+        f"{name} {tuple(t.shape)} (model {tuple(expected[name].shape)})" for name, t in tensors.items() if name in expected and t.shape != expected[name].shape
+    ]
+    if wrong:
+        raise CheckpointError(f"{path} does not fit the model: {len(wrong)} tensor(s) of another shape: {', '.join(wrong[:3])}")
     missing, unexpected = model.load_state_dict(tensors, strict=False)
     if missing or unexpected:
         raise CheckpointError(f"{path} does not fit the model: missing {missing[:3]}, unexpected {unexpected[:3]}")
@@ -102,9 +120,15 @@ def verified(path: Path) -> Path:
     manifest_path = path.parent / MANIFEST
     if not manifest_path.exists():
         return path
-    entry = json.loads(manifest_path.read_text()).get("files", {}).get(path.name)
+    try:
+        manifest = json.loads(manifest_path.read_text(encoding="utf-8"))
+        entry = manifest.get("files", {}).get(path.name)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError) as exc:
+        raise CheckpointError(f"{manifest_path} is damaged ({type(exc).__name__}: {exc}); it cannot vouch for {path.name}") from None
     if entry is None:
         return path
+    if not isinstance(entry, dict) or not isinstance(entry.get("sha256"), str):
+        raise CheckpointError(f"{manifest_path}: the entry of {path.name} has no 'sha256' text")
     actual = sha256(path)
     if actual != entry["sha256"]:
         raise CheckpointError(f"{path} does not match its SHA-256 in {manifest_path} (damaged or replaced): {actual[:16]}... != {entry['sha256'][:16]}...")
@@ -127,6 +151,8 @@ def load_for_inference(
     batch statistics). Without a file, ``allow_random`` keeps the random initialisation;
     otherwise CheckpointError says how to make the weights. ``legacy`` as in
     :func:`load_checkpoint`."""
+    if weights is not None and not (isinstance(weights, os.PathLike) or (isinstance(weights, str) and weights.strip())):
+        raise CheckpointError(f"weights must be a file path (text) or None, got {weights!r} ({type(weights).__name__})")
     path = Path(weights) if weights is not None else default
     if weights is not None and not path.is_file() and path.name == str(weights) and (default.parent / path.name).is_file():
         path = default.parent / path.name
@@ -148,4 +174,28 @@ def resolve_config(config: str | ConfigT, named: Callable[..., ConfigT], config_
     unknown = sorted(set(overrides) - set(fields))
     if unknown:
         raise ValueError(f"unknown {component} option(s) {unknown}; {config_type.__name__} fields: {fields}")
-    return replace(config, **overrides) if isinstance(config, config_type) else named(config, **overrides)
+    defaults = config_type()  # type: ignore[call-arg]  # every configuration field has a default
+    checked = {key: _checked_field(f"{component} option {key}", value, getattr(defaults, key)) for key, value in overrides.items()}
+    return replace(config, **checked) if isinstance(config, config_type) else named(config, **checked)
+
+
+def _checked_field(name: str, value: Any, default: Any) -> Any:
+    """``value`` for a configuration field whose default is ``default``, in the default's type:
+    a bool, an integer >= 1 (sizes, counts, strides), a number >= 0 (rates, metres), text, or a
+    tuple of integers >= 1 of the default's length (a list from an option is turned into one);
+    anything else is an :class:`~unveiler.core.validation.OptionError` naming the option."""
+    if isinstance(default, bool):
+        return boolean(name, value)
+    if isinstance(default, int):
+        return integer(name, value, minimum=1)
+    if isinstance(default, float):
+        return non_negative_number(name, value)
+    if isinstance(default, str):
+        if not isinstance(value, str):
+            raise OptionError(f"{name} must be text, got {value!r} ({type(value).__name__})")
+        return value
+    if isinstance(default, tuple):
+        if not isinstance(value, (list, tuple)) or len(value) != len(default):
+            raise OptionError(f"{name} must be a list of {len(default)} integers, e.g. {list(default)}, got {value!r}")
+        return tuple(integer(f"{name}[{i}]", v, minimum=1) for i, v in enumerate(value))
+    return value

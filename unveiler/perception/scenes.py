@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from pathlib import Path
+from pathlib import Path, PurePath, PureWindowsPath
 from typing import Any
 
 import cv2
@@ -57,41 +57,99 @@ class LabelledScene:
     meta: dict[str, Any]
 
 
-def _need(data: dict[str, Any], key: str, where: Path) -> Any:
+DEPTH_UNITS = ("mm", "m")
+_READ_ERRORS = (OSError, ValueError, EOFError, UnicodeError)
+"""What numpy and json raise on a damaged file (a truncated .npy is an EOFError or a ValueError)."""
+
+
+def _need(data: Any, key: str, where: Path, what: str = "scene.json") -> Any:
+    if not isinstance(data, dict):
+        raise PerceptionError(f"{where}: {what} must be a JSON object, got {type(data).__name__}")
     if key not in data:
         raise PerceptionError(f"{where}: missing {key!r}")
     return data[key]
 
 
+def _floats(value: Any, where: Path, name: str) -> np.ndarray:
+    """``value`` (from scene.json) as a finite float64 array, or PerceptionError naming ``name``."""
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise PerceptionError(f"{where}: {name} must be numbers, got {value!r} ({exc})") from None
+    if not np.all(np.isfinite(array)):
+        raise PerceptionError(f"{where}: {name} must be finite, got {value!r}")
+    return array
+
+
+def _npy(path: Path, what: str) -> np.ndarray:
+    """A 2-D real array from a .npy file (no pickles), or PerceptionError naming the file."""
+    try:
+        array = np.load(path, allow_pickle=False)
+    except FileNotFoundError:
+        raise PerceptionError(f"{path}: {what} not found") from None
+    except _READ_ERRORS as exc:
+        raise PerceptionError(f"{path}: {what} could not be read ({type(exc).__name__}: {exc})") from None
+    if not isinstance(array, np.ndarray) or array.dtype.kind not in "biuf" or array.ndim != 2 or array.size == 0:
+        shape, dtype = getattr(array, "shape", None), getattr(array, "dtype", type(array).__name__)
+        raise PerceptionError(f"{path}: {what} must be a non-empty 2-D array of real numbers, got shape {shape} dtype {dtype}")
+    return array
+
+
+def _inside(folder: Path, name: Any, where: Path, field: str) -> Path:
+    """``folder / name`` for a relative file name that stays in ``folder`` (no absolute path, no
+    ``..``, no link out of it); else PerceptionError naming ``field``."""
+    if not isinstance(name, str) or not name.strip():
+        raise PerceptionError(f"{where}: {field} must be a file name in the scene folder, got {name!r}")
+    relative = PurePath(name)
+    if relative.is_absolute() or PureWindowsPath(name).is_absolute() or ".." in relative.parts or ".." in PureWindowsPath(name).parts:
+        raise PerceptionError(f"{where}: {field} must be a file name in the scene folder (relative, without '..'), got {name!r}")
+    path = folder / relative
+    if not path.resolve().is_relative_to(folder.resolve()):
+        raise PerceptionError(f"{where}: {field} {name!r} leads out of the scene folder {folder} (a link)")
+    return path
+
+
 def load_scene(folder: str | Path) -> LabelledScene:
-    """Read one scene folder; any missing or malformed part is a PerceptionError naming it."""
+    """Read one scene folder; any missing or malformed part is a PerceptionError naming the file
+    and the field (damaged JSON, .npy or PNG files, text that is not UTF-8, wrong types). The
+    target reference must be a file inside the folder: an absolute path or one with ``..`` is
+    refused."""
     folder = Path(folder)
     spec_path = folder / "scene.json"
     try:
-        data = json.loads(spec_path.read_text())
+        data = json.loads(spec_path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise PerceptionError(f"{folder}: no scene.json (not a scene folder)") from None
+    except UnicodeDecodeError as exc:
+        raise PerceptionError(f"{spec_path}: not UTF-8 text ({exc})") from None
     except json.JSONDecodeError as exc:
         raise PerceptionError(f"{spec_path}: not valid JSON ({exc})") from None
+    except OSError as exc:
+        raise PerceptionError(f"{spec_path}: could not be read ({exc})") from None
+    if not isinstance(data, dict):
+        raise PerceptionError(f"{spec_path}: must hold a JSON object, got {type(data).__name__}")
     if data.get("schema") != SCHEMA:
         raise PerceptionError(f"{spec_path}: schema must be {SCHEMA!r}, got {data.get('schema')!r}")
     k = _need(data, "intrinsics", spec_path)
     try:
         intrinsics = CameraIntrinsics(float(k["fx"]), float(k["fy"]), float(k["cx"]), float(k["cy"]), int(k["width"]), int(k["height"]))
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise PerceptionError(f"{spec_path}: intrinsics need fx, fy, cx, cy, width, height ({exc})") from None
-    pose = check_pose(np.array(_need(data, "camera_pose", spec_path), dtype=np.float64), f"{spec_path} camera_pose")
+    pose = check_pose(_floats(_need(data, "camera_pose", spec_path), spec_path, "camera_pose"), f"{spec_path} camera_pose")
     ws = _need(data, "workspace", spec_path)
     try:
         workspace = Workspace(np.array(ws["bounds"], dtype=np.float64), float(ws["pixel_size"]))
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise PerceptionError(f"{spec_path}: workspace needs bounds (3 x 2) and pixel_size ({exc})") from None
+    depth_units = data.get("depth_units", "mm")
+    if depth_units not in DEPTH_UNITS:
+        raise PerceptionError(f"{spec_path}: depth_units must be one of {list(DEPTH_UNITS)}, got {depth_units!r}")
     if (folder / "depth.png").exists():
         depth = cv2.imread(str(folder / "depth.png"), cv2.IMREAD_UNCHANGED)
-        if depth is None or depth.dtype != np.uint16:
-            raise PerceptionError(f"{folder / 'depth.png'}: not a 16-bit depth PNG")
+        if depth is None or depth.dtype != np.uint16 or depth.ndim != 2:
+            raise PerceptionError(f"{folder / 'depth.png'}: not a 16-bit single-channel depth PNG")
     elif (folder / "depth.npy").exists():
-        depth = np.load(folder / "depth.npy", allow_pickle=False)
+        depth = _npy(folder / "depth.npy", "the depth image")
     else:
         raise PerceptionError(f"{folder}: no depth.png or depth.npy")
     color = None
@@ -101,18 +159,18 @@ def load_scene(folder: str | Path) -> LabelledScene:
             raise PerceptionError(f"{folder / 'color.png'}: unreadable")
         color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
     target = _need(data, "target", spec_path)
-    reference_path = folder / str(_need(target, "reference", spec_path))
-    try:
-        reference = np.load(reference_path, allow_pickle=False).astype(np.float32)
-    except (FileNotFoundError, ValueError) as exc:
-        raise PerceptionError(f"{reference_path}: the target reference could not be read ({exc})") from None
-    prior = np.array(_need(target, "prior_world", spec_path), dtype=np.float64)
-    correct = np.array(_need(data, "correct_next_world", spec_path), dtype=np.float64).reshape(-1, 2)
-    if prior.shape != (2,) or not np.all(np.isfinite(prior)):
+    reference_path = _inside(folder, _need(target, "reference", spec_path, "target"), spec_path, "target.reference")
+    reference = _npy(reference_path, "the target reference").astype(np.float32)
+    prior = _floats(_need(target, "prior_world", spec_path, "target"), spec_path, "target.prior_world")
+    correct = _floats(_need(data, "correct_next_world", spec_path), spec_path, "correct_next_world")
+    if prior.shape != (2,):
         raise PerceptionError(f"{spec_path}: target.prior_world must be [x, y] metres, got {target['prior_world']!r}")
+    if correct.size % 2 or (correct.size and correct.shape[-1] != 2):
+        raise PerceptionError(f"{spec_path}: correct_next_world must be a list of [x, y] points in metres, got {data['correct_next_world']!r}")
+    correct = correct.reshape(-1, 2)
     if len(correct) == 0:
         raise PerceptionError(f"{spec_path}: correct_next_world is empty (label at least one object)")
-    return LabelledScene(folder, depth, color, intrinsics, pose, str(data.get("depth_units", "mm")), workspace, reference, prior, correct, data)
+    return LabelledScene(folder, depth, color, intrinsics, pose, str(depth_units), workspace, reference, prior, correct, data)
 
 
 def observation_from_scene(scene: LabelledScene, segmenter: Segmenter | None = None, matcher: TargetMatcher | None = None) -> tuple[Observation, list[int]]:

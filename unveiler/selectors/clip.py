@@ -38,6 +38,7 @@ import numpy as np
 from unveiler.core.registry import register_selector
 from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation, Selection
+from unveiler.core.validation import OptionError, integer, positive_number
 from unveiler.perception import object_crops
 
 ENV_VAR = "UNVEILER_CLIP_DIR"
@@ -121,6 +122,9 @@ class ClipSelector:
         window_px: int = 48,
         max_height: float = 0.30,
     ) -> None:
+        window_px, max_height = integer("window_px", window_px, minimum=8), positive_number("max_height (metres)", max_height)
+        if model_dir is not None and not isinstance(model_dir, (str, os.PathLike)):
+            raise OptionError(f"model_dir must be a folder path (text), got {model_dir!r} ({type(model_dir).__name__})")
         transformers = _transformers()
         import torch
 
@@ -134,10 +138,6 @@ class ClipSelector:
         path = Path(model_dir)
         if not (path / "config.json").is_file():
             raise ClipUnavailableError(f"{path}: not a saved CLIP model directory (no config.json)")
-        if not window_px >= 8:
-            raise ValueError(f"window_px must be at least 8 pixels, got {window_px}")
-        if not max_height > 0:
-            raise ValueError(f"max_height must be positive metres, got {max_height}")
         if prompt is not None and not (isinstance(prompt, str) and prompt.strip()):
             raise ValueError(f"prompt must be a non-empty string or None, got {prompt!r}")
         self._torch = torch

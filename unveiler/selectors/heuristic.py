@@ -32,6 +32,7 @@ import numpy as np
 
 from unveiler.core.registry import register_selector
 from unveiler.core.types import Observation, Selection
+from unveiler.core.validation import integer, positive_number
 from unveiler.perception.masks import boundary_distance, mask_centroids
 from unveiler.selectors.common import one_hot, softmin, target_isolated
 
@@ -55,15 +56,9 @@ class HeuristicSelector:
     """
 
     def __init__(self, temperature: float = 0.1, direct_grasp_max_objects: int = 3, clearance_px: int = 6) -> None:
-        if not temperature > 0:
-            raise ValueError(f"temperature must be positive, got {temperature}")
-        if direct_grasp_max_objects < 1:
-            raise ValueError(f"direct_grasp_max_objects must be >= 1, got {direct_grasp_max_objects}")
-        if clearance_px < 0:
-            raise ValueError(f"clearance_px must be >= 0, got {clearance_px}")
-        self.temperature = float(temperature)
-        self.direct_grasp_max_objects = int(direct_grasp_max_objects)
-        self.clearance_px = int(clearance_px)
+        self.temperature = positive_number("temperature", temperature)
+        self.direct_grasp_max_objects = integer("direct_grasp_max_objects", direct_grasp_max_objects, minimum=1)
+        self.clearance_px = integer("clearance_px", clearance_px, minimum=0)
 
     def _direct_rule(self, obs: Observation, d_edge: np.ndarray) -> str | None:
         t = obs.target_index

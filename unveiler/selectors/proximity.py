@@ -8,6 +8,7 @@ import numpy as np
 
 from unveiler.core.registry import register_selector
 from unveiler.core.types import Observation, Selection
+from unveiler.core.validation import integer, positive_number
 from unveiler.perception.masks import mask_centroids
 from unveiler.selectors.common import one_hot, softmin, target_isolated
 
@@ -24,12 +25,8 @@ class ProximitySelector:
     """
 
     def __init__(self, temperature: float = 2.0, clearance_px: int = 6) -> None:
-        if not temperature > 0:
-            raise ValueError(f"temperature must be positive, got {temperature}")
-        if clearance_px < 0:
-            raise ValueError(f"clearance_px must be >= 0, got {clearance_px}")
-        self.temperature = float(temperature)
-        self.clearance_px = int(clearance_px)
+        self.temperature = positive_number("temperature", temperature)
+        self.clearance_px = integer("clearance_px", clearance_px, minimum=0)
 
     def select(self, obs: Observation) -> Selection:
         n, t = obs.n_objects, obs.target_index

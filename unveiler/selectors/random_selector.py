@@ -7,6 +7,7 @@ import numpy as np
 from unveiler.core.registry import register_selector
 from unveiler.core.seeding import observation_rng
 from unveiler.core.types import Observation, Selection
+from unveiler.core.validation import integer
 
 
 @register_selector("random")
@@ -19,9 +20,7 @@ class RandomSelector:
     """
 
     def __init__(self, seed: int = 0) -> None:
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-        self.seed = int(seed)
+        self.seed = integer("seed", seed, minimum=0)
 
     def select(self, obs: Observation) -> Selection:
         rng = observation_rng(self.seed, obs)

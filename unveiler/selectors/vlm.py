@@ -20,6 +20,18 @@ are not retried. When no attempt gives a valid answer, the ``fallback`` selector
 record says so: ``info["fallback"] = {"reason", "selector"}``. Every attempt's outcome,
 latency and token counts (``usage``) go into ``info["attempts"]``, with totals beside them.
 
+Structured output: the HTTP client asks for the schema as ``response_format``
+(``{"type": "json_schema", ...}``, :data:`ANSWER_SCHEMA`). An endpoint that rejects it (HTTP 400
+whose body names ``response_format``) is asked again at once in plain JSON mode
+(``{"type": "json_object"}``), then without ``response_format``; the client remembers what its
+endpoint accepted, so later decisions start there (``info["response_format"]``, and
+``info["response_format_rejected"]`` lists what the endpoint refused). A model that still wraps
+its JSON in prose (``Sure! The answer is {"object": 2} because ...``) is accepted when the text
+holds exactly one JSON object of the schema (equal repeats count once); the attempt's
+``parsed`` says how the answer was read: ``"json"`` (the whole text), ``"fenced"`` (one
+```json fence) or ``"embedded"`` (found in prose). Two different objects of the schema, or
+none, are ``malformed`` and retried.
+
 The API key comes from ``api_key`` or the ``UNVEILER_VLM_API_KEY`` / ``OPENAI_API_KEY``
 environment variables. It is sent only as ``Authorization: Bearer``; it is not kept in
 ``info``, in error messages or in the selector's ``repr``.
@@ -43,14 +55,25 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
+from unveiler.core.options import mask_secrets
 from unveiler.core.registry import make_selector, register_selector
 from unveiler.core.types import Observation, Selection
+from unveiler.core.validation import OptionError, integer, non_negative_number, one_of, positive_number
 from unveiler.perception.masks import mask_centroids
 from unveiler.selectors.common import one_hot
 
 KEY_VARIABLES = ("UNVEILER_VLM_API_KEY", "OPENAI_API_KEY")
 INSTALL_HINT = "pip install 'unveiler[vlm]'"
 RETRYABLE_STATUS = frozenset({408, 409, 429, 500, 502, 503, 504})
+RESPONSE_FORMATS = ("json_schema", "json_object", "none")
+"""What the HTTP client asks for, best first: each is tried after the endpoint rejects the one before."""
+ANSWER_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "properties": {"object": {"type": "integer", "description": "the number of the object to remove next"}, "reason": {"type": "string"}},
+    "required": ["object", "reason"],
+    "additionalProperties": False,
+}
+"""The JSON schema of an answer (``reason`` is optional for the parser, required of the model)."""
 QUESTION = (
     "You are planning for a robot that must retrieve a target object from a cluttered table. "
     "Image 1 is a top-down view of the table; every visible object is outlined and numbered 0 to {last}. "
@@ -76,6 +99,16 @@ class ChatReply:
     finish_reason: str | None = None
     prompt_tokens: int | None = None
     completion_tokens: int | None = None
+    response_format: str | None = None  # the one of RESPONSE_FORMATS the request used; None: not an HTTP reply
+
+
+def response_format_field(mode: str) -> dict[str, Any] | None:
+    """The request's ``response_format`` for one of :data:`RESPONSE_FORMATS` (None: leave it out)."""
+    if mode == "json_schema":
+        return {"type": "json_schema", "json_schema": {"name": "next_removal", "strict": True, "schema": ANSWER_SCHEMA}}
+    if mode == "json_object":
+        return {"type": "json_object"}
+    return None
 
 
 class AttemptFailed(Exception):
@@ -99,7 +132,9 @@ class HTTPChatClient:
     """POST ``{base_url}/chat/completions`` with httpx (the OpenAI wire format, which vLLM,
     Ollama, LM Studio, llama.cpp's server and the hosted APIs all speak)."""
 
-    def __init__(self, base_url: str, model: str, api_key: str | None, timeout: float, max_tokens: int = 200) -> None:
+    def __init__(
+        self, base_url: str, model: str, api_key: str | None, timeout: float, max_tokens: int = 200, response_format: str = RESPONSE_FORMATS[0]
+    ) -> None:
         try:
             import httpx
         except ImportError as exc:
@@ -109,6 +144,10 @@ class HTTPChatClient:
         self.model, self.max_tokens = model, int(max_tokens)
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self._client = httpx.Client(timeout=timeout, headers=headers)
+        if response_format not in RESPONSE_FORMATS:
+            raise ValueError(f"response_format must be one of {list(RESPONSE_FORMATS)}, got {response_format!r}")
+        self.response_format = response_format  # what this endpoint is asked for now (module docstring)
+        self.rejected_formats: list[str] = []  # what it refused, in order
         self._key = api_key
 
     def __repr__(self) -> str:
@@ -122,7 +161,7 @@ class HTTPChatClient:
         httpx = self._httpx
         body = {"model": self.model, "messages": messages, "temperature": 0, "max_tokens": self.max_tokens}
         try:
-            response = self._client.post(self.url, json=body)
+            response = self._post(body)
         except httpx.TimeoutException as exc:
             raise AttemptFailed("timeout", type(exc).__name__) from None
         except httpx.HTTPError as exc:
@@ -137,8 +176,25 @@ class HTTPChatClient:
         except (ValueError, KeyError, IndexError, TypeError, AttributeError):
             raise AttemptFailed("malformed", "the response is not a chat completion") from None
         return ChatReply(
-            message.get("content"), message.get("refusal"), choice.get("finish_reason"), usage.get("prompt_tokens"), usage.get("completion_tokens")
+            message.get("content"),
+            message.get("refusal"),
+            choice.get("finish_reason"),
+            usage.get("prompt_tokens"),
+            usage.get("completion_tokens"),
+            self.response_format,
         )
+
+    def _post(self, body: dict[str, Any]) -> Any:
+        """POST ``body`` with the best ``response_format`` the endpoint has not rejected; a 400
+        that names ``response_format`` moves to the next of :data:`RESPONSE_FORMATS` (kept for
+        later calls) and sends again at once. Returns the httpx response."""
+        while True:
+            requested = response_format_field(self.response_format)
+            response = self._client.post(self.url, json=body if requested is None else {**body, "response_format": requested})
+            if not (response.status_code == 400 and requested is not None and "response_format" in response.text):
+                return response
+            self.rejected_formats.append(self.response_format)
+            self.response_format = RESPONSE_FORMATS[RESPONSE_FORMATS.index(self.response_format) + 1]
 
 
 class StubChatClient:
@@ -209,40 +265,85 @@ def build_messages(obs: Observation, scale: int = 4, max_height: float = 0.30) -
 _FENCE = re.compile(r"^```(?:json)?\s*(.*?)\s*```$", re.DOTALL)
 
 
-def parse_answer(reply: ChatReply, n_objects: int) -> int:
-    """The object index of a reply, against the schema ``{"object": int, "reason": str?}``;
-    anything else raises :class:`AttemptFailed` (``refusal``, ``malformed``, ``out_of_range``)."""
+def _of_schema(answer: Any) -> bool:
+    """True when ``answer`` is ``{"object": int, "reason": str?}`` and nothing else (range not checked)."""
+    if not isinstance(answer, dict) or "object" not in answer or set(answer) - {"object", "reason"}:
+        return False
+    index, reason = answer["object"], answer.get("reason", "")
+    return not isinstance(index, bool) and isinstance(index, int) and isinstance(reason, str)
+
+
+def embedded_answers(text: str) -> list[dict[str, Any]]:
+    """The distinct JSON objects of the answer schema in ``text`` (prose around them), in order
+    of appearance; an object nested in another JSON value is not counted on its own."""
+    decoder = json.JSONDecoder()
+    found: list[dict[str, Any]] = []
+    at = text.find("{")
+    while at >= 0:
+        try:
+            value, end = decoder.raw_decode(text, at)
+        except json.JSONDecodeError:
+            at = text.find("{", at + 1)
+            continue
+        if _of_schema(value) and value not in found:
+            found.append(value)
+        at = text.find("{", end)
+    return found
+
+
+def parse_reply(reply: ChatReply, n_objects: int) -> tuple[int, str]:
+    """The object index of a reply, against the schema ``{"object": int, "reason": str?}``, and
+    how it was read: ``"json"`` (the whole text), ``"fenced"`` (one ```json fence) or
+    ``"embedded"`` (exactly one object of the schema in prose; module docstring). Anything else
+    raises :class:`AttemptFailed` (``refusal``, ``malformed``, ``out_of_range``)."""
     if reply.refusal or reply.finish_reason == "content_filter":
         raise AttemptFailed("refusal", (reply.refusal or "content filter")[:200], reply=reply)
     if not isinstance(reply.content, str) or not reply.content.strip():
         raise AttemptFailed("malformed", "empty answer", reply=reply)
     text = reply.content.strip()
     fenced = _FENCE.match(text)
-    text = fenced.group(1) if fenced else text
+    text, parsed = (fenced.group(1), "fenced") if fenced else (text, "json")
     try:
         answer = json.loads(text)
     except json.JSONDecodeError:
-        raise AttemptFailed("malformed", f"not JSON: {text[:80]!r}", reply=reply) from None
+        candidates = embedded_answers(text)
+        if len(candidates) != 1:
+            what = "no JSON object of the schema" if not candidates else f"{len(candidates)} different JSON objects of the schema"
+            raise AttemptFailed("malformed", f"not JSON, and {what} in it: {text[:80]!r}", reply=reply) from None
+        answer, parsed = candidates[0], "embedded"
     if not isinstance(answer, dict) or "object" not in answer or set(answer) - {"object", "reason"}:
         raise AttemptFailed("malformed", f"expected {{'object': int, 'reason': str}}, got {text[:80]!r}", reply=reply)
-    index, reason = answer["object"], answer.get("reason", "")
-    if isinstance(index, bool) or not isinstance(index, int) or not isinstance(reason, str):
+    if not _of_schema(answer):
         raise AttemptFailed("malformed", f"'object' must be an integer and 'reason' a string, got {text[:80]!r}", reply=reply)
+    index = answer["object"]
     if not 0 <= index < n_objects:
         raise AttemptFailed("out_of_range", f"object {index} is not one of 0..{n_objects - 1}", reply=reply)
-    return index
+    return index, parsed
+
+
+def parse_answer(reply: ChatReply, n_objects: int) -> int:
+    """The object index of a reply (:func:`parse_reply` without how it was read)."""
+    return parse_reply(reply, n_objects)[0]
 
 
 @dataclass
 class _Tally:
-    attempts: list[dict[str, Any]] = field(default_factory=list)
+    """The attempts of one decision; ``secrets`` (the configured API keys) are masked in every
+    detail before it is kept (an endpoint's reply, a 200 one too, may echo the request's headers)."""
 
-    def add(self, outcome: str, latency: float, reply: ChatReply | None, detail: str = "") -> None:
+    attempts: list[dict[str, Any]] = field(default_factory=list)
+    secrets: tuple[str, ...] = ()
+
+    def add(self, outcome: str, latency: float, reply: ChatReply | None, detail: str = "", parsed: str | None = None) -> None:
         entry: dict[str, Any] = {"outcome": outcome, "latency_s": round(latency, 4)}
         if reply is not None:
             entry.update(prompt_tokens=reply.prompt_tokens, completion_tokens=reply.completion_tokens)
+            if reply.response_format is not None:
+                entry["response_format"] = reply.response_format
+        if parsed is not None:
+            entry["parsed"] = parsed
         if detail:
-            entry["detail"] = detail
+            entry["detail"] = mask_secrets(detail, self.secrets)[:200]
         self.attempts.append(entry)
 
     def totals(self) -> dict[str, Any]:
@@ -258,6 +359,9 @@ class _Tally:
 class VLMSelector:
     """A VLM asked which object to remove (module docstring).
 
+    ``api_key`` is declared secret (:attr:`secret_options`): policy labels, paths, records and
+    reports show it as ``***``, and every stored reply detail has it masked.
+
     Args:
         base_url: the endpoint's base, e.g. ``http://127.0.0.1:8000/v1`` (``/chat/completions``
             is appended); required unless ``client="stub"``.
@@ -271,7 +375,14 @@ class VLMSelector:
         client: ``"http"`` or ``"stub"`` (offline, deterministic; module docstring), or any
             object with the :class:`ChatClient` method.
         scale: image enlargement factor (the 100 x 100 heightmap becomes 400 x 400).
+        max_height: metres drawn as white in the grey depth images.
+        response_format: the structured output the HTTP client asks for first, one of
+            :data:`RESPONSE_FORMATS` (``"json_schema"``; an endpoint that rejects it is asked for
+            the next one; ``"none"`` never sends ``response_format``).
     """
+
+    secret_options = ("api_key",)
+    """Options redacted wherever the policy is named (read by the registry)."""
 
     def __init__(
         self,
@@ -285,19 +396,21 @@ class VLMSelector:
         client: str | ChatClient = "http",
         scale: int = 4,
         max_height: float = 0.30,
+        response_format: str = RESPONSE_FORMATS[0],
     ) -> None:
-        if not timeout > 0:
-            raise ValueError(f"timeout must be positive seconds, got {timeout}")
-        if not (isinstance(max_retries, int) and max_retries >= 0):
-            raise ValueError(f"max_retries must be an integer >= 0, got {max_retries!r}")
-        if not retry_backoff_s >= 0:
-            raise ValueError(f"retry_backoff_s must be >= 0 seconds, got {retry_backoff_s}")
-        if not (isinstance(scale, int) and scale >= 1):
-            raise ValueError(f"scale must be a positive integer, got {scale!r}")
-        self.max_retries, self.retry_backoff_s = max_retries, float(retry_backoff_s)
-        self.scale, self.max_height = scale, float(max_height)
+        timeout = positive_number("timeout (seconds)", timeout)
+        self.max_retries = integer("max_retries", max_retries, minimum=0)
+        self.retry_backoff_s = non_negative_number("retry_backoff_s (seconds)", retry_backoff_s)
+        self.scale, self.max_height = integer("scale", scale, minimum=1), positive_number("max_height (metres)", max_height)
+        response_format = one_of("response_format", response_format, RESPONSE_FORMATS)
+        if not isinstance(fallback, str):
+            raise OptionError(f"fallback must be a selector name, got {fallback!r} ({type(fallback).__name__})")
+        for name, text in (("base_url", base_url), ("model", model)):
+            if text is not None and not isinstance(text, str):
+                raise OptionError(f"{name} must be text, got {text!r} ({type(text).__name__})")
         self.fallback_name = fallback
         self.fallback = make_selector(fallback)
+        self._secrets = tuple(k for k in (api_key, *(os.environ.get(v) for v in KEY_VARIABLES)) if isinstance(k, str) and k)
         if client == "stub":
             self.client: ChatClient = StubChatClient()
             self.model = "stub"
@@ -309,7 +422,7 @@ class VLMSelector:
             if not model:
                 raise VLMError("the vlm selector needs model (the name the endpoint serves, e.g. gpt-4o)")
             key = api_key or next((os.environ[v] for v in KEY_VARIABLES if os.environ.get(v)), None)
-            self.client = HTTPChatClient(base_url, model, key, float(timeout))
+            self.client = HTTPChatClient(base_url, model, key, timeout, response_format=response_format)
             self.model = model
         elif isinstance(client, str):
             raise ValueError(f"client must be 'http', 'stub' or a ChatClient, got {client!r}")
@@ -319,9 +432,16 @@ class VLMSelector:
     def __repr__(self) -> str:
         return f"VLMSelector(client={self.client!r}, model={self.model!r}, max_retries={self.max_retries}, fallback={self.fallback_name!r})"
 
+    def _format_info(self) -> dict[str, Any]:
+        """``response_format`` (what the HTTP client asks its endpoint for now) and
+        ``response_format_rejected`` (what the endpoint refused); empty for other clients."""
+        if not isinstance(self.client, HTTPChatClient):
+            return {}
+        return {"response_format": self.client.response_format, "response_format_rejected": list(self.client.rejected_formats)}
+
     def select(self, obs: Observation) -> Selection:
         messages = build_messages(obs, self.scale, self.max_height)
-        tally = _Tally()
+        tally = _Tally(secrets=self._secrets)
         failure: AttemptFailed | None = None
         for attempt in range(self.max_retries + 1):
             if attempt and self.retry_backoff_s:
@@ -330,15 +450,15 @@ class VLMSelector:
             reply = None
             try:
                 reply = self.client.complete(messages, obs)
-                index = parse_answer(reply, obs.n_objects)
+                index, parsed = parse_reply(reply, obs.n_objects)
             except AttemptFailed as exc:
-                tally.add(exc.outcome, time.perf_counter() - start, exc.reply or reply, exc.detail[:200])
+                tally.add(exc.outcome, time.perf_counter() - start, exc.reply or reply, exc.detail)
                 failure = exc
                 if not exc.retryable:
                     break
                 continue
-            tally.add("ok", time.perf_counter() - start, reply)
-            info = {"rule": "vlm", "model": self.model, "answer": index, "attempts": tally.attempts, "fallback": None, **tally.totals()}
+            tally.add("ok", time.perf_counter() - start, reply, parsed=parsed)
+            info = {"rule": "vlm", "model": self.model, "answer": index, "attempts": tally.attempts, "fallback": None, **tally.totals(), **self._format_info()}
             return Selection(probs=one_hot(obs.n_objects, index), index=index, info=info)
         chosen = self.fallback.select(obs)
         reason = failure.outcome if failure is not None else "no attempt"
@@ -349,5 +469,6 @@ class VLMSelector:
             "attempts": tally.attempts,
             "fallback": {"reason": reason, "selector": self.fallback_name},
             **tally.totals(),
+            **self._format_info(),
         }
         return Selection(probs=chosen.probs, index=chosen.index, scores=chosen.scores, info=info)

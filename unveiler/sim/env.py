@@ -12,6 +12,13 @@ follow the primitive (``COLLISION``, ``GRASP_MISSED``, ``MULTI_OBJECT_GRASP``, `
 The episode ends on the target retrieved, the target lost (off the table), or a simulator
 fault (``SIM_FAULT``: NaN poses, objects through the table); it is truncated at ``max_steps``.
 Reward: 1 for the retrieval, 0 otherwise (training code shapes its own).
+
+Actions (one documented rule): a push-grasp whose start (x, y) or aperture lies outside
+``action_space`` (the workspace bounds, the gripper's aperture limits; 1e-6 of float slack) is
+rejected with :class:`~unveiler.core.types.ActionError`, nothing is executed and no step is
+counted; the angle may be any finite number of radians and is wrapped into [0, 2 pi). Once an
+episode has terminated or been truncated, every ``step*`` call raises :class:`EpisodeOverError`
+until ``reset()``; after ``close()`` every call raises it for good.
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ from gymnasium import spaces
 
 from unveiler.core.geometry import GripperSpec, Workspace
 from unveiler.core.runner import DEFAULT_MAX_STEPS
-from unveiler.core.types import Observation, Outcome, PushGrasp
+from unveiler.core.types import ActionError, Observation, Outcome, PushGrasp
 from unveiler.perception import target_crop
 from unveiler.sim.cameras import SimCamera, default_cameras
 from unveiler.sim.gripper import Gripper
@@ -52,6 +59,12 @@ _STATUS_OUTCOME = {
     "multi": Outcome.MULTI_OBJECT_GRASP,
     "slipped": Outcome.SLIPPED,
 }
+ACTION_SLACK = 1e-6
+"""Metres a push-grasp's start or aperture may lie outside ``action_space`` (float32 bounds)."""
+
+
+class EpisodeOverError(RuntimeError):
+    """The environment was stepped after its episode ended (call ``reset()``) or after ``close()``."""
 
 
 class ClutterEnv(gym.Env):
@@ -59,7 +72,7 @@ class ClutterEnv(gym.Env):
 
     Args:
         scene: the :class:`SceneSpec` scenes are built from when reset gets no case.
-        max_steps: truncation limit (the evaluation cap; DESIGN default 15).
+        max_steps: truncation limit, an integer >= 1 (the evaluation cap; DESIGN default 15).
         degradation: optional segmentation errors (the paper's mismatch).
         cameras: the RGB-D rig (default: top and front, 256 x 256).
         gui: open the PyBullet GUI.
@@ -84,6 +97,7 @@ class ClutterEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         super().__init__()
+        _check_arguments(scene, max_steps, degradation, cameras, gui, object_set, gripper, render_mode)
         self.scene_spec = scene or SceneSpec()
         self.max_steps = int(max_steps)
         self.step_cap = self.max_steps  # the current episode's truncation limit (reset's "max_steps" option)
@@ -117,16 +131,24 @@ class ClutterEnv(gym.Env):
         self._obs: Observation | None = None
         self._groups: list[tuple[int, ...]] = []
         self._labels: OracleLabels | None = None
+        self._ended: str | None = "no episode has started: call reset() before step()"
 
     # -- gymnasium API -------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[GymObservation, dict[str, Any]]:
+        if self._ended == "closed":
+            raise EpisodeOverError("ClutterEnv was closed: make a new ClutterEnv")
+        self._ended = "the last reset() failed"  # until this one succeeds, there is no episode to step
         super().reset(seed=seed)
         options = options or {}
         case = options.get("case")
         if isinstance(case, (str, os.PathLike)):
             case = SceneCase.load(case)
+        if case is not None and not isinstance(case, SceneCase):
+            raise TypeError(f"reset option 'case' must be a SceneCase or a case file path, got {type(case).__name__}")
         spec = options.get("scene", self.scene_spec)
+        if not isinstance(spec, SceneSpec):
+            raise TypeError(f"reset option 'scene' must be a SceneSpec, got {type(spec).__name__}")
         step_cap = options.get("max_steps", self.max_steps)
         if isinstance(step_cap, bool) or not isinstance(step_cap, (int, np.integer)) or step_cap < 1:
             raise ValueError(f"reset option max_steps must be a positive integer, got {step_cap!r}")
@@ -144,12 +166,15 @@ class ClutterEnv(gym.Env):
         self.step_cap = int(step_cap)
         self._mask_rng = np.random.default_rng([case.seed or 0, 99])
         self._observe()
+        self._ended = None
         return self._gym_obs(), self._info()
 
     def step(self, action: PushGrasp | np.ndarray | Sequence[float]) -> StepResult:
-        if self.case is None:
-            raise RuntimeError("call reset() before step()")
-        grasp = action if isinstance(action, PushGrasp) else PushGrasp.from_array(np.asarray(action, dtype=np.float64), self.workspace)
+        """Run one push-grasp (a :class:`PushGrasp` or its array form [x, y, angle, aperture]).
+        Raises ActionError for an action outside ``action_space`` (module docstring) and
+        EpisodeOverError after the episode ended or ``close()``."""
+        self._check_running("step")
+        grasp = self._checked_action(action)
         acceptable_before = set(self._labels.acceptable) if self._labels else set()
         self.steps += 1
         extra: dict[str, Any] = {}
@@ -157,6 +182,7 @@ class ClutterEnv(gym.Env):
             result = execute_push_grasp(self.world, self.gripper, grasp, self.gripper_spec)
             self.world.check_state()
         except (SimulationFault, ArithmeticError) as exc:
+            self._ended = "the episode terminated on a simulator fault"
             return self._gym_obs(), 0.0, True, False, self._info(Outcome.SIM_FAULT, {"error": f"{type(exc).__name__}: {exc}"})
         if result.status == "grasped":
             if result.grasped == self.target_body:
@@ -177,11 +203,13 @@ class ClutterEnv(gym.Env):
     def step_without_action(self, reason: str | None = None) -> StepResult:
         """Count a step in which nothing was executed (the executor found no push-grasp):
         outcome ``NO_VALID_ACTION``, the scene unchanged. Returns the five gymnasium values."""
-        if self.case is None:
-            raise RuntimeError("call reset() before step_without_action()")
+        self._check_running("step_without_action")
         self.steps += 1
         info = self._info(Outcome.NO_VALID_ACTION, {"reason": reason} if reason else None)
-        return self._gym_obs(), 0.0, False, self.steps >= self.step_cap, info
+        truncated = self.steps >= self.step_cap
+        if truncated:
+            self._ended = f"the episode was truncated at its step cap ({self.step_cap} steps)"
+        return self._gym_obs(), 0.0, False, truncated, info
 
     def step_ideal(self, mask_index: int, obstacle_fit: bool = False) -> StepResult:
         """The fast ideal-removal transition (for training the selector; no gripper moves).
@@ -201,8 +229,9 @@ class ClutterEnv(gym.Env):
         ``MULTI_OBJECT_GRASP`` (the mask covers several bodies). Returns the five gymnasium
         values; ``info["transition"]`` is ``"ideal"``.
         """
-        if self.case is None or self._obs is None:
-            raise RuntimeError("call reset() before step_ideal()")
+        self._check_running("step_ideal")
+        if self._obs is None:
+            raise EpisodeOverError("no observation to act on: call reset()")
         if not 0 <= int(mask_index) < self._obs.n_objects:
             raise ValueError(f"mask_index {mask_index} is not one of the {self._obs.n_objects} visible objects")
         acceptable_before = set(self._labels.acceptable) if self._labels else set()
@@ -226,6 +255,7 @@ class ClutterEnv(gym.Env):
                     self.world.settle()
                     self.world.check_state()
         except (SimulationFault, ArithmeticError) as exc:
+            self._ended = "the episode terminated on a simulator fault"
             return self._gym_obs(), 0.0, True, False, self._info(Outcome.SIM_FAULT, {**extra, "error": f"{type(exc).__name__}: {exc}"})
         return self._finish_step(outcome, extra, observe="grasped_body" in extra)
 
@@ -242,6 +272,10 @@ class ClutterEnv(gym.Env):
                 outcome, terminated = Outcome.SIM_FAULT, True
                 extra["error"] = "no object visible"
         truncated = not terminated and self.steps >= self.step_cap
+        if terminated:
+            self._ended = f"the episode terminated ({outcome.value})"
+        elif truncated:
+            self._ended = f"the episode was truncated at its step cap ({self.step_cap} steps)"
         reward = 1.0 if outcome is Outcome.TARGET_RETRIEVED else 0.0
         return self._gym_obs(), reward, terminated, truncated, self._info(outcome, extra)
 
@@ -250,7 +284,27 @@ class ClutterEnv(gym.Env):
         return self.cameras[0].render(self.world)[1]
 
     def close(self) -> None:
+        """Disconnect the simulator; the env cannot be reset or stepped afterwards (closing twice is fine)."""
+        self._ended = "closed"
         self.world.close()
+
+    def _check_running(self, call: str) -> None:
+        """Raise EpisodeOverError when there is no running episode to ``call`` into."""
+        if self._ended == "closed":
+            raise EpisodeOverError(f"{call}() on a closed ClutterEnv: make a new ClutterEnv")
+        if self._ended is not None or self.case is None:
+            raise EpisodeOverError(f"{call}() with no running episode ({self._ended or 'never reset'}): call reset() to start a new one")
+
+    def _checked_action(self, action: PushGrasp | np.ndarray | Sequence[float]) -> PushGrasp:
+        """The action as a PushGrasp (angle wrapped into [0, 2 pi)), or ActionError when its
+        start or aperture lies outside ``action_space`` by more than ACTION_SLACK."""
+        grasp = action if isinstance(action, PushGrasp) else PushGrasp.from_array(np.asarray(action, dtype=np.float64), self.workspace)
+        b, g = self.workspace.bounds, self.gripper_spec
+        limits = (("x", grasp.position[0], b[0]), ("y", grasp.position[1], b[1]), ("aperture", grasp.aperture, (g.aperture_min, g.aperture_max)))
+        for name, value, (low, high) in limits:
+            if not low - ACTION_SLACK <= value <= high + ACTION_SLACK:
+                raise ActionError(f"action {name} = {value:.6g} m is outside the action space [{low:.6g}, {high:.6g}] m; nothing was executed")
+        return grasp
 
     # -- internals -----------------------------------------------------------------------------
 
@@ -323,3 +377,23 @@ class ClutterEnv(gym.Env):
             "target_reference": np.clip(target_crop(obs.target_reference, REFERENCE_SIZE), 0.0, self.workspace.bounds[2, 1]).astype(np.float32),
             "target_prior": np.asarray(obs.target_prior_px, dtype=np.float32),
         }
+
+
+def _check_arguments(scene: Any, max_steps: Any, degradation: Any, cameras: Any, gui: Any, object_set: Any, gripper: Any, render_mode: Any) -> None:
+    """ClutterEnv's constructor arguments, checked before a simulator is started."""
+    if scene is not None and not isinstance(scene, SceneSpec):
+        raise TypeError(f"ClutterEnv scene must be a SceneSpec or None, got {type(scene).__name__}")
+    if isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or max_steps < 1:
+        raise ValueError(f"ClutterEnv max_steps must be an integer >= 1, got {max_steps!r}")
+    if degradation is not None and not isinstance(degradation, MaskDegradation):
+        raise TypeError(f"ClutterEnv degradation must be a MaskDegradation or None, got {type(degradation).__name__}")
+    if cameras is not None and (not isinstance(cameras, (tuple, list)) or not cameras or not all(isinstance(c, SimCamera) for c in cameras)):
+        raise TypeError(f"ClutterEnv cameras must be a non-empty tuple of SimCamera (the first is the top camera), got {cameras!r}")
+    if not isinstance(gui, bool):
+        raise TypeError(f"ClutterEnv gui must be True or False, got {gui!r}")
+    if object_set is not None and not isinstance(object_set, ObjectSet):
+        raise TypeError(f"ClutterEnv object_set must be an ObjectSet or None, got {type(object_set).__name__}")
+    if gripper is not None and not isinstance(gripper, GripperSpec):
+        raise TypeError(f"ClutterEnv gripper must be a GripperSpec or None, got {type(gripper).__name__}")
+    if render_mode is not None and render_mode not in ClutterEnv.metadata["render_modes"]:
+        raise ValueError(f"ClutterEnv render_mode must be one of {ClutterEnv.metadata['render_modes']} or None, got {render_mode!r}")

@@ -44,6 +44,17 @@ CASE_SCHEMA = 1
 MIN_TOP_HEIGHT = 0.025
 """Objects whose top is lower than this (metres) after settling are removed: with fingertips at
 the 0.015 m grasp height, a parallel gripper cannot hold them."""
+CASE_XY_LIMIT = 0.25 + 0.05
+"""A case's object centres must lie within this many metres of the table centre in x and y
+(the 0.5 m table's half size plus a 5 cm margin: a settled object may overhang an edge)."""
+CASE_Z_RANGE = (-0.05, 0.5)
+"""Metres: the range a case's object centre heights must lie in (on or just into the table top,
+at most half a metre above it)."""
+QUATERNION_TOLERANCE = 1e-2
+"""A case's orientation quaternions must have a norm within this of 1 (they are normalised
+when off by more than 1e-6); a zero or far-from-unit quaternion is rejected."""
+MIN_CENTRE_GAP = 1e-3
+"""Metres: two objects of a case whose centres are closer than this are one pose, rejected."""
 
 
 class SceneError(RuntimeError):
@@ -133,6 +144,9 @@ class SceneCase:
     attempts: int = 1
     rejections: dict[str, int] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "objects", checked_objects(self.objects, self.target, "SceneCase"))
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "schema": CASE_SCHEMA,
@@ -151,21 +165,32 @@ class SceneCase:
         try:
             if data.get("schema") != CASE_SCHEMA:
                 raise SceneError(f"{where}: case schema {data.get('schema')!r} is not {CASE_SCHEMA}")
-            objects = tuple(PlacedObject.of(o["name"], o["position"], o["orientation"]) for o in data["objects"])
-            target = int(data["target"])
-            if not 0 <= target < len(objects):
-                raise SceneError(f"{where}: target {target} is not one of the {len(objects)} objects")
+            if not isinstance(data["objects"], list):
+                raise SceneError(f"{where}: 'objects' must be a list of objects, got {type(data['objects']).__name__}")
+            objects = tuple(_placed(o, i, where) for i, o in enumerate(data["objects"]))
+            target = data["target"]
+            if isinstance(target, bool) or not isinstance(target, int):
+                raise SceneError(f"{where}: 'target' must be an integer index into the objects, got {target!r}")
+            objects = checked_objects(objects, target, where)
+            reference = np.asarray(data["target_reference"], dtype=np.float32)
+            if reference.ndim != 2 or reference.size == 0 or not np.all(np.isfinite(reference)):
+                raise SceneError(f"{where}: 'target_reference' must be a non-empty 2-D array of finite heights in metres, got shape {reference.shape}")
+            visible = float(data["visible_fraction"])
+            if not 0.0 <= visible <= 1.5:  # a settled target can show slightly more than its footprint alone
+                raise SceneError(f"{where}: 'visible_fraction' must be a finite fraction in [0, 1.5], got {data['visible_fraction']!r}")
             return cls(
                 objects,
                 target,
-                np.asarray(data["target_reference"], dtype=np.float32),
-                float(data["visible_fraction"]),
+                reference,
+                visible,
                 data.get("spec", {}),
                 data.get("seed"),
                 int(data.get("attempts", 1)),
                 dict(data.get("rejections", {})),
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except SceneError:
+            raise
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
             raise SceneError(f"{where}: malformed case ({type(exc).__name__}: {exc})") from None
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -176,9 +201,68 @@ class SceneCase:
         path = Path(path)
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
             raise SceneError(f"cannot read case file {path}: {exc}") from None
+        if not isinstance(data, dict):
+            raise SceneError(f"{path}: a case file holds a JSON object, got {type(data).__name__}")
         return cls.from_dict(data, where=str(path))
+
+
+def _placed(entry: Any, i: int, where: str) -> PlacedObject:
+    """Object ``i`` of a case file's ``objects`` list: a name, a 3-vector and a 4-vector."""
+    if not isinstance(entry, dict):
+        raise SceneError(f"{where}: object {i} must be a JSON object with name, position and orientation, got {type(entry).__name__}")
+    name, position, orientation = entry.get("name"), entry.get("position"), entry.get("orientation")
+    if not isinstance(name, str) or not name:
+        raise SceneError(f"{where}: object {i} needs a non-empty string 'name', got {name!r}")
+    for field_name, value, size in (("position", position, 3), ("orientation", orientation, 4)):
+        if not isinstance(value, list) or len(value) != size or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
+            raise SceneError(f"{where}: object {i} ({name}): {field_name!r} must be a list of {size} numbers, got {value!r}")
+    return PlacedObject.of(name, position, orientation)
+
+
+def checked_objects(objects: Sequence[PlacedObject], target: int, where: str) -> tuple[PlacedObject, ...]:
+    """The case's objects, checked physically, with their quaternions normalised.
+
+    Each centre must be finite and inside the workspace (|x|, |y| <= :data:`CASE_XY_LIMIT`,
+    z in :data:`CASE_Z_RANGE`, metres); each quaternion (xyzw) finite with a norm within
+    :data:`QUATERNION_TOLERANCE` of 1 (normalised when off by more than 1e-6, so that stored
+    cases replay bit for bit); no two centres closer than :data:`MIN_CENTRE_GAP`; ``target`` an
+    index into ``objects``. Raises :class:`SceneError` naming ``where`` and the object."""
+    if not objects:
+        raise SceneError(f"{where}: a case needs at least one object")
+    if isinstance(target, bool) or not isinstance(target, (int, np.integer)) or not 0 <= int(target) < len(objects):
+        raise SceneError(f"{where}: target {target!r} is not an index of one of the {len(objects)} objects (0..{len(objects) - 1})")
+    checked = []
+    for i, placed in enumerate(objects):
+        label = f"{where}: object {i} ({placed.name})"
+        position = np.asarray(placed.position, dtype=np.float64)
+        quaternion = np.asarray(placed.orientation, dtype=np.float64)
+        if position.shape != (3,) or not np.all(np.isfinite(position)):
+            raise SceneError(f"{label}: position must be 3 finite numbers of metres, got {list(placed.position)}")
+        if np.any(np.abs(position[:2]) > CASE_XY_LIMIT):
+            raise SceneError(f"{label}: position x, y {position[:2].tolist()} is off the table (|x|, |y| <= {CASE_XY_LIMIT} m)")
+        if not CASE_Z_RANGE[0] <= position[2] <= CASE_Z_RANGE[1]:
+            raise SceneError(f"{label}: position z {position[2]} m is outside [{CASE_Z_RANGE[0]}, {CASE_Z_RANGE[1]}] m")
+        if quaternion.shape != (4,) or not np.all(np.isfinite(quaternion)):
+            raise SceneError(f"{label}: orientation must be 4 finite numbers (quaternion xyzw), got {list(placed.orientation)}")
+        norm = float(np.linalg.norm(quaternion))
+        if abs(norm - 1.0) > QUATERNION_TOLERANCE:
+            raise SceneError(f"{label}: orientation {quaternion.tolist()} is not a unit quaternion (norm {norm:.6g}, expected 1 +- {QUATERNION_TOLERANCE})")
+        if abs(norm - 1.0) > 1e-6:
+            placed = PlacedObject.of(placed.name, position, quaternion / norm)
+        checked.append(placed)
+    centres = np.array([p.position for p in checked], dtype=np.float64)
+    gaps = np.linalg.norm(centres[:, None] - centres[None], axis=-1)
+    np.fill_diagonal(gaps, np.inf)
+    close = np.argwhere(np.triu(gaps < MIN_CENTRE_GAP))
+    if close.size:
+        a, b = (int(v) for v in close[0])
+        raise SceneError(
+            f"{where}: objects {a} ({checked[a].name}) and {b} ({checked[b].name}) are at one pose (centres {gaps[a, b] * 1000:.3g} mm apart, "
+            f"at least {MIN_CENTRE_GAP * 1000:g} mm needed)"
+        )
+    return tuple(checked)
 
 
 def model_by_name(name: str, object_set: ObjectSet | None = None) -> ObjectModel:
