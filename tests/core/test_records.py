@@ -118,3 +118,20 @@ def test_bad_records_name_the_problem(tmp_path):
         EpisodeRecord.load(broken)
     with pytest.raises(RecordError, match="cannot read"):
         EpisodeRecord.load(tmp_path / "missing.json")
+
+
+def test_an_edited_record_no_longer_matches_its_digest():
+    """issue 17, finding 4: an outcome flipped or a step removed after writing is refused; a
+    record written before digests existed (none in it) is read as it is."""
+    text = make_episode().to_json()
+    data = json.loads(text)
+    assert len(data["sha256"]) == 64 and EpisodeRecord.from_json(text).n_steps == len(data["steps"])
+    flipped = json.loads(text)
+    flipped["steps"][-1]["outcome"] = "target_retrieved" if flipped["steps"][-1]["outcome"] != "target_retrieved" else "grasp_missed"
+    shortened = json.loads(text)
+    shortened["steps"] = shortened["steps"][:-1]
+    for edited in (flipped, shortened):
+        with pytest.raises(RecordError, match="does not match its sha256"):
+            EpisodeRecord.from_json(json.dumps(edited))
+    legacy = {k: v for k, v in data.items() if k != "sha256"}
+    assert EpisodeRecord.from_json(json.dumps(legacy)).n_steps == len(data["steps"])

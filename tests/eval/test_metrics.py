@@ -61,3 +61,18 @@ def test_mean_interval_is_the_student_t_interval():
     assert low == pytest.approx(2.5 - 3.182446 * 0.645497, abs=1e-5) and high == pytest.approx(2.5 + 3.182446 * 0.645497, abs=1e-5)
     assert mean_interval([3.0, 3.0]) == (3.0, 3.0)
     assert all(math.isnan(v) for v in mean_interval([1.0]))
+
+
+def test_the_vlm_fallback_rate_is_counted_over_the_steps_of_selectors_that_can_fall_back():
+    """issue 17, deliverable 10: the share of steps on which the VLM's fallback decided."""
+    summary = ObservationSummary(3, 0, (10.0, 10.0), (100, 100))
+
+    def step(t, fallback):
+        info = {} if fallback == "none-such" else {"fallback": fallback}
+        selection = Selection(probs=[1.0, 0.0, 0.0], index=0, info=info)
+        return StepRecord(t, summary, selection, None, ExecutionPlan(None), Outcome.GRASP_MISSED, Timings(0.01, 0.02))
+
+    vlm = EpisodeRecord("v", None, 15, (step(0, None), step(1, {"reason": "timeout", "selector": "proximity"}), step(2, None), step(3, None)))
+    s = summarise([vlm])
+    assert (s.selector_fallback.k, s.selector_fallback.n) == (1, 4) and s.selector_fallback.value == 0.25
+    assert summarise([episode([Outcome.TARGET_RETRIEVED])]).selector_fallback.n == 0  # a selector without a fallback

@@ -228,3 +228,12 @@ def test_a_changed_case_file_invalidates_its_record(tmp_path):
     job.store.write_bytes(gzip.compress(lines_of(first)))
     case.write_text(case.read_text() + " ")  # the same scene, other bytes
     assert dict(run_jobs([job], progress=False).summary.rerun) == {"mismatching record": 1}
+
+
+def test_the_printed_decision_masks_a_key_in_the_component_text():
+    """issue 17, finding 1: `unveiler decide` prints the components it was given, never a key."""
+    from unveiler.eval.demo import describe_decision, synthetic_decision
+
+    obs, decision = synthetic_decision(0, 6, False, "heuristic", "analytic")
+    text = describe_decision(obs, decision, "vlm[client=stub,api_key=sk-test-PRINTED99]", "analytic", 0)
+    assert "sk-test-PRINTED99" not in text and "api_key=***" in text

@@ -9,6 +9,7 @@ strings "inf", "-inf" and "nan" so the files are strict JSON.
 from __future__ import annotations
 
 import enum
+import hashlib
 import json
 import math
 import os
@@ -327,14 +328,24 @@ class EpisodeRecord:
         return cls(episode_id=episode_id, seed=seed, max_steps=max_steps, steps=tuple(parsed), error=error, info=info)
 
     def to_json(self, indent: int | None = None) -> str:
-        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+        """The record as JSON with its :data:`DIGEST_KEY`: a record edited afterwards (an outcome
+        flipped, a step removed) no longer matches it and is refused on load."""
+        data = self.to_dict()
+        data[DIGEST_KEY] = content_digest(data)
+        return json.dumps(data, indent=indent, allow_nan=False)
 
     @classmethod
     def from_json(cls, text: str) -> EpisodeRecord:
+        """Parse and validate a record; one carrying a digest must match it (records written
+        before digests existed carry none and are taken as they are)."""
         try:
             data = json.loads(text)
         except (json.JSONDecodeError, RecursionError) as exc:
             raise RecordError(f"episode record is not valid JSON: {exc}") from None
+        if isinstance(data, dict) and DIGEST_KEY in data:
+            expected = data.pop(DIGEST_KEY)
+            if expected != content_digest(data):
+                raise RecordError(f"episode {data.get('episode_id')!r}: its content does not match its {DIGEST_KEY} (edited after it was written)")
         return cls.from_dict(data)
 
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -390,6 +401,18 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+DIGEST_KEY = "sha256"
+"""The key of a written record's content digest (:func:`content_digest`)."""
+
+
+def content_digest(data: Mapping[str, Any]) -> str:
+    """SHA-256 of a record's JSON content (keys sorted, compact, the digest itself left out): an
+    integrity check against edits and damage, not a signature (whoever edits on purpose can
+    recompute it)."""
+    content = {k: v for k, v in data.items() if k != DIGEST_KEY}
+    return hashlib.sha256(json.dumps(content, sort_keys=True, separators=(",", ":"), allow_nan=False).encode("utf-8")).hexdigest()
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from unveiler.core.options import mask_secrets
 from unveiler.core.types import Decision, Observation
 
 
@@ -42,6 +43,7 @@ def describe_decision(obs: Observation, decision: Decision, selector: str, execu
     else:
         target_text = f"hidden (prior at pixel {tuple(round(v, 1) for v in obs.target_prior_px)})"
     order = np.argsort(-sel.probs, kind="stable")
+    selector, executor = mask_secrets(selector), mask_secrets(executor)  # printed: an api_key=... stays out
     lines = [
         f"Synthetic scene: seed {seed}, {obs.n_objects} visible objects, target {target_text}",
         f"Selector {selector!r}: remove object {sel.index} (rule: {sel.info.get('rule', '-')})",

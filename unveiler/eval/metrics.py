@@ -56,6 +56,9 @@ class Summary:
         selection_error: eps_sel, steps whose selector pick (before any fallback) is outside
             the oracle's acceptable set, over steps the oracle labelled with a non-empty set.
         selector_ms, executor_ms: median wall time per step of each component.
+        selector_fallback: steps on which a selector that can fall back (the ``vlm``: no valid
+            answer from its endpoint) let its fallback decide, over the steps of such selectors
+            (n = 0 for the others); ``selection.info["fallback"]`` says so per step.
     """
 
     episodes: int
@@ -72,6 +75,7 @@ class Summary:
     selection_error: Rate
     selector_ms: float
     executor_ms: float
+    selector_fallback: Rate
 
 
 def mean_interval(values: Sequence[float], confidence: float = 0.95) -> tuple[float, float]:
@@ -100,6 +104,7 @@ def summarise(records: Sequence[EpisodeRecord]) -> Summary:
     executed = [s for s in all_steps if s.executed]
     firsts = [next(s for s in r.steps if s.executed) for r in records if any(s.executed for s in r.steps)]
     labelled = [s.selection_correct for s in all_steps if s.selection_correct is not None]
+    can_fall_back = [s for s in all_steps if "fallback" in s.selection.info]
     return Summary(
         episodes=n,
         completion=successes / n if n else float("nan"),
@@ -115,4 +120,5 @@ def summarise(records: Sequence[EpisodeRecord]) -> Summary:
         selection_error=Rate.of(sum(not ok for ok in labelled), len(labelled)),
         selector_ms=_median_ms([s.timings.selector_s for s in all_steps]),
         executor_ms=_median_ms([s.timings.executor_s for s in all_steps]),
+        selector_fallback=Rate.of(sum(s.selection.info["fallback"] is not None for s in can_fall_back), len(can_fall_back)),
     )

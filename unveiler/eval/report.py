@@ -62,6 +62,7 @@ def metrics_table(result: EvalResult, policies: Sequence[PolicySpec]) -> str:
         "eps_sel %",
         "selector ms",
         "executor ms",
+        "selector fallback %",
         "faults",
         "outcomes",
     ]
@@ -83,6 +84,7 @@ def metrics_table(result: EvalResult, policies: Sequence[PolicySpec]) -> str:
                     pct(s.selection_error.value),
                     fmt(s.selector_ms),
                     fmt(s.executor_ms),
+                    pct(s.selector_fallback.value),
                     s.faults,
                     outcome_counts(s.outcomes),
                 ]
