@@ -27,11 +27,13 @@ command = "{command}"
 """
 
 
-@pytest.mark.parametrize("command", ["unveiler ship-weights runs/x/sre-compact.safetensors", "unveiler eval --policies sre+fcn", "rm -rf runs"])
+@pytest.mark.parametrize(
+    "command", ["unveiler ship-weights runs/x/sre-compact.safetensors", "unveiler eval --policies sre+fcn", "unveiler collect --out runs/x", "rm -rf runs"]
+)
 def test_prepare_refuses_commands_that_make_no_artefact_of_their_own(tmp_path, command):
     spec = tmp_path / "spec.toml"
     spec.write_text(SPEC.format(out=tmp_path / "out", path=tmp_path / "missing", command=command))
-    with pytest.raises(SystemExit, match=r"--prepare runs only the unveiler commands that make artefacts \(train, collect, tiny-clip\)"):
+    with pytest.raises(SystemExit, match=r"--prepare runs only the unveiler commands that make artefacts \(train, tiny-clip\)"):
         main(["experiment", str(spec), "--prepare"])
 
 

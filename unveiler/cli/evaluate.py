@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING
 
 import unveiler
 from unveiler.cli.common import Command, ConfigurationError, add_cases_flag, add_conditions_flag, conditions, parse_command
-from unveiler.cli.data import COMMANDS as DATA_COMMANDS
 from unveiler.cli.misc import COMMANDS as MISC_COMMANDS
 from unveiler.cli.train import COMMANDS as TRAIN_COMMANDS
 from unveiler.core.options import mask_secrets
@@ -19,9 +18,10 @@ from unveiler.core.policy_spec import PolicySpec
 if TYPE_CHECKING:
     from unveiler.eval.protocol import EvalResult
 
-PREPARABLE = tuple(c for c in (*TRAIN_COMMANDS, *DATA_COMMANDS, *MISC_COMMANDS) if c.name in ("train", "collect", "tiny-clip"))
-"""The commands ``experiment --prepare`` runs for a spec's missing requirement: those that only
-make artefacts in a folder of their own (never ``ship-weights``, which rewrites the package)."""
+PREPARABLE = tuple(c for c in (*TRAIN_COMMANDS, *MISC_COMMANDS) if c.name in ("train", "tiny-clip"))
+"""The commands ``experiment --prepare`` runs for a spec's missing requirement (issue 17's
+allow-list): training and the tiny test CLIP, each into its own ``--out`` folder outside the
+package (never ``ship-weights``, which rewrites the package's weights and manifest)."""
 
 
 def _eval_arguments(p: argparse.ArgumentParser) -> None:
