@@ -67,12 +67,11 @@ from torch import nn
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.registry import register_executor
-from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, optional_path
 from unveiler.executors.footprints import FingerGeometry, capture_hits, collision_check, finger_sweep_hits, graspable_cells, too_low_reason
 from unveiler.executors.memory import TriedStarts
-from unveiler.nn.checkpoints import load_for_inference, resolve_config
+from unveiler.nn.checkpoints import load_for_inference, resolve_config, seeded_network
 from unveiler.perception import normalise_heightmap, paste_reference
 from unveiler.perception.rotation import RotatedScene, pad_for_rotation, rotate_from_bin, rotate_to_bin, rotated_scene, to_bin_frame, unrotate_score_maps
 
@@ -366,9 +365,7 @@ class FCNExecutor:
         self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
         weights = optional_path("weights", weights)
         allow_random, seed = boolean("allow_random", allow_random), integer("seed", seed)
-        with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
-            torch.manual_seed(seed)
-            self.network = FCNNetwork(self.config)
+        self.network = seeded_network(lambda: FCNNetwork(self.config), seed)
         self.metadata = load_for_inference(
             self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS
         )

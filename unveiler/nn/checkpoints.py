@@ -22,6 +22,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, safe_open, save_file
 
 from unveiler.core.records import atomic_path
+from unveiler.core.seeding import torch_state_kept
 from unveiler.core.validation import OptionError, boolean, integer, non_negative_number
 
 if TYPE_CHECKING:
@@ -133,6 +134,17 @@ def verified(path: Path) -> Path:
     if actual != entry["sha256"]:
         raise CheckpointError(f"{path} does not match its SHA-256 in {manifest_path} (damaged or replaced): {actual[:16]}... != {entry['sha256'][:16]}...")
     return path
+
+
+ModuleT = TypeVar("ModuleT", bound=torch.nn.Module)
+
+
+def seeded_network(build: Callable[[], ModuleT], seed: int) -> ModuleT:
+    """``build()`` with torch's generator seeded by ``seed`` for its initialisation, the caller's
+    random state left as it was (the same seed gives the same untrained weights)."""
+    with torch_state_kept():
+        torch.manual_seed(seed)
+        return build()
 
 
 def load_for_inference(

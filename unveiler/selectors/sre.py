@@ -41,10 +41,9 @@ import torch
 from torch import nn
 
 from unveiler.core.registry import register_selector
-from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation, Selection
 from unveiler.core.validation import boolean, integer, optional_path
-from unveiler.nn.checkpoints import load_for_inference, resolve_config
+from unveiler.nn.checkpoints import load_for_inference, resolve_config, seeded_network
 from unveiler.nn.resnet import ResNet18
 from unveiler.perception import object_crops, placed_target, target_crop, to_network_input
 
@@ -236,9 +235,7 @@ class SRESelector:
         self.config = resolve_config(config, sre_config, SREConfig, overrides, "SRE")
         weights = optional_path("weights", weights)
         allow_random, seed = boolean("allow_random", allow_random), integer("seed", seed)
-        with torch_state_kept():  # a seeded initialisation that leaves the caller's random state as it was
-            torch.manual_seed(seed)
-            self.network = SRENetwork(self.config)
+        self.network = seeded_network(lambda: SRENetwork(self.config), seed)
         self.metadata = load_for_inference(
             self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train sre", LEGACY_FIELDS
         )
