@@ -11,6 +11,9 @@ The default library needs no download:
 - procedural shapes made with trimesh: boxes, cylinders and irregular convex hulls, 100 of each,
   every one determined by its kind and index.
 
+The ``household`` tier's library (5-20 cm, concave shapes among them) is in
+:mod:`unveiler.sim.household`; :meth:`ObjectSet.household` names its splits.
+
 Split rule (fixed, disjoint): an object whose index is 4 modulo 5 is ``unseen`` (evaluation),
 every other is ``seen`` (training). :meth:`ObjectSet.from_folder` loads any folder of ``.obj``,
 ``.stl`` or ``.urdf`` files (YCB, KIT) the same way.
@@ -61,6 +64,11 @@ class ObjectModel:
         mass: kilograms.
         inertia: (3,) principal moments of inertia in kg m^2.
         inertia_rotation: (3, 3) rotation from the principal frame to the body frame.
+        parts: for a concave object (a cup, a mug), its convex pieces as (V_i, 3) float64 vertex
+            arrays in the same body frame: the simulator collides and renders their union, and
+            ``vertices``/``faces`` are then the convex hull of all parts (what footprints and
+            planners measure). Empty for a convex object, which is its hull.
+        friction: lateral friction coefficient of the object's surface.
     """
 
     name: str
@@ -69,6 +77,8 @@ class ObjectModel:
     mass: float
     inertia: np.ndarray
     inertia_rotation: np.ndarray
+    parts: tuple[np.ndarray, ...] = ()
+    friction: float = 1.0
 
     @property
     def extents(self) -> np.ndarray:
@@ -99,6 +109,28 @@ def model_from_mesh(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator |
     if np.linalg.det(axes) < 0:
         axes[:, 0] = -axes[:, 0]
     return ObjectModel(name, np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int32), mass, moments, axes)
+
+
+def model_from_parts(name: str, parts: list[trimesh.Trimesh], density: float, mass_range: tuple[float, float], friction: float) -> ObjectModel:
+    """An object made of convex ``parts`` (metres, any common frame), recentred on their joint
+    centre of mass; mass is ``density`` (kg/m^3) times the parts' volume, clipped to
+    ``mass_range``. One part gives a convex object with no ``parts``."""
+    hulls = [p.convex_hull for p in parts]
+    if not hulls or any(h.volume <= 0 for h in hulls):
+        raise ObjectSetError(f"{name}: every part must be a solid with volume")
+    # The parts' volume integrals add (trimesh sums them over a mesh of several shells); pieces
+    # are built to touch, not overlap, so nothing is counted twice.
+    union = trimesh.util.concatenate(hulls)
+    volume = float(union.volume)
+    centre = np.asarray(union.center_mass)
+    mass = float(np.clip(density * volume, *mass_range))
+    union.apply_translation(-centre)
+    moments, axes = np.linalg.eigh(union.moment_inertia * (mass / volume))
+    if np.linalg.det(axes) < 0:
+        axes[:, 0] = -axes[:, 0]
+    hull = union.convex_hull
+    pieces = tuple(np.asarray(h.vertices, dtype=np.float64) - centre for h in hulls) if len(hulls) > 1 else ()
+    return ObjectModel(name, np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int32), mass, moments, axes, pieces, friction)
 
 
 def _thicken(hull: trimesh.Trimesh) -> None:
@@ -237,6 +269,15 @@ class ObjectSet:
         return cls(f"procedural-{split}", tuple(full.names[i] for i in keep), tuple(full.loaders[i] for i in keep))
 
     @classmethod
+    def household(cls, split: str = "unseen") -> ObjectSet:
+        """The household library's ``"seen"``, ``"unseen"`` or ``"all"`` objects
+        (:mod:`unveiler.sim.household`), named ``household-<split>``."""
+        from unveiler.sim.household import household_loaders
+
+        names, loaders = household_loaders(split)
+        return cls(f"household-{split}", names, loaders)
+
+    @classmethod
     def from_folder(cls, path: str | os.PathLike[str], extent: tuple[float, float] = TABLETOP_EXTENT, name: str | None = None) -> ObjectSet:
         """Every .obj, .stl and .urdf file under ``path`` (a .urdf's own mesh file is not listed
         twice), each rescaled to a largest horizontal extent in ``extent`` metres drawn from
@@ -269,8 +310,13 @@ class ObjectSet:
 
 
 def library_model(name: str) -> ObjectModel:
-    """An embedded-library object by name (``random_urdfs/017``, ``box/12``), cached."""
+    """An embedded-library object by name (``random_urdfs/017``, ``box/12``,
+    ``household/mug/3``), cached."""
     kind, _, index = name.partition("/")
+    if kind == "household":
+        from unveiler.sim.household import household_model_by_name
+
+        return household_model_by_name(name)
     if kind == "random_urdfs" and index.isdigit() and int(index) < RANDOM_URDF_COUNT:
         return _random_urdf_model(int(index))
     if kind in PROCEDURAL_KINDS and index.isdigit():

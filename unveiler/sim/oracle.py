@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 
 import fcl
 import numpy as np
+import trimesh
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.sim.objects import ObjectModel
@@ -62,7 +63,17 @@ class OracleLabels:
         return len(self.closure)
 
 
-def _convex(model: ObjectModel) -> fcl.Convex:
+def _convex(model: ObjectModel) -> fcl.CollisionGeometry:
+    """The model's collision geometry: its hull, or for a concave model the triangles of its
+    parts' hulls (an fcl BVH, so a finger inside a cup does not collide with the cup)."""
+    if model.parts:
+        hulls = [trimesh.Trimesh(vertices=part).convex_hull for part in model.parts]
+        mesh = trimesh.util.concatenate(hulls)
+        bvh = fcl.BVHModel()
+        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
+        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
+        bvh.endModel()
+        return bvh
     faces = np.hstack([np.full((len(model.faces), 1), 3), model.faces]).ravel()
     return fcl.Convex(model.vertices, len(model.faces), faces)
 
@@ -73,7 +84,7 @@ class Oracle:
     def __init__(self, gripper: GripperSpec | None = None) -> None:
         self.gripper = gripper or GripperSpec()
         self.finger_length = self.gripper.finger_length
-        self._geometry: dict[str, fcl.Convex] = {}
+        self._geometry: dict[str, fcl.CollisionGeometry] = {}
         g = self.gripper
         self._finger = fcl.Box(g.finger_width, g.finger_thickness, self.finger_length)
 

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
 from unveiler.core.geometry import Workspace
 from unveiler.core.records import write_text_atomic
@@ -40,6 +41,9 @@ from unveiler.sim.observe import render_heightmap
 from unveiler.sim.world import World
 
 OCCLUSION_LEVELS = ("none", "partial", "full")
+PLACEMENTS = ("auto", "pack", "settle")
+SETTLE_TRIES = 80
+"""Candidate spots drawn per object by ``"settle"`` placement (the freest one is used)."""
 CASE_SCHEMA = 1
 MIN_TOP_HEIGHT = 0.025
 """Objects whose top is lower than this (metres) after settling are removed: with fingertips at
@@ -68,10 +72,20 @@ class SceneSpec:
     Attributes:
         n_objects: (lo, hi) inclusive range of object counts, N drawn uniformly.
         occlusion: ``"none"``, ``"partial"`` or ``"full"`` target occlusion (measured, not assumed).
-        object_set: ``"seen"``, ``"unseen"``, ``"all"``, ``"procedural-seen"`` or
-            ``"procedural-unseen"`` (names of the embedded library), or an :class:`ObjectSet`.
-        spread: standard deviation in metres of obstacle positions around the target.
+        object_set: ``"seen"``, ``"unseen"``, ``"all"``, ``"procedural-seen"``,
+            ``"procedural-unseen"``, ``"household-seen"``, ``"household-unseen"`` or
+            ``"household-all"`` (names of the embedded libraries), or an :class:`ObjectSet`.
+        spread: standard deviation in metres of obstacle positions around the target
+            (``"pack"`` placement).
         max_attempts: attempts before :class:`SceneError`.
+        placement: how the other objects are placed: ``"pack"`` (the first release's
+            generator, normal offsets of ``spread`` around the target, an object finding no free
+            spot dropped onto the pile), ``"settle"`` (spawned above the freest of many spots of
+            a disc sized by ``packing``, let fall and settled: works for large objects), or
+            ``"auto"``: ``"pack"`` for the compact library (so its cases stay one
+            distribution), ``"settle"`` for the household library and any other set.
+        packing: ``"settle"`` placement's packing density, the fraction of a disc around the
+            target that the objects' footprints fill (0 < packing <= 1; higher is denser).
     """
 
     n_objects: tuple[int, int] = (6, 9)
@@ -79,6 +93,8 @@ class SceneSpec:
     object_set: Any = "unseen"
     spread: float = 0.045
     max_attempts: int = 40
+    placement: str = "auto"
+    packing: float = 0.4
 
     def __post_init__(self) -> None:
         lo, hi = self.n_objects
@@ -90,6 +106,17 @@ class SceneSpec:
             raise ValueError("an occluded target needs at least 2 objects (n_objects lo >= 2)")
         if self.max_attempts < 1:
             raise ValueError("SceneSpec.max_attempts must be >= 1")
+        if self.placement not in PLACEMENTS:
+            raise ValueError(f"SceneSpec.placement must be one of {PLACEMENTS}, got {self.placement!r}")
+        if not (isinstance(self.packing, (int, float)) and 0.0 < self.packing <= 1.0):
+            raise ValueError(f"SceneSpec.packing must be a fraction in (0, 1], got {self.packing!r}")
+
+    def resolved_placement(self) -> str:
+        """``"pack"`` or ``"settle"``: what ``"auto"`` means for this spec's object set."""
+        if self.placement != "auto":
+            return self.placement
+        compact = isinstance(self.object_set, str) and not self.object_set.startswith("household-")
+        return "pack" if compact else "settle"
 
     def resolve_set(self) -> ObjectSet:
         if isinstance(self.object_set, ObjectSet):
@@ -97,6 +124,8 @@ class SceneSpec:
         name = str(self.object_set)
         if name.startswith("procedural-"):
             return ObjectSet.procedural(name.removeprefix("procedural-"))
+        if name.startswith("household-"):
+            return ObjectSet.household(name.removeprefix("household-"))
         return ObjectSet.default(name)
 
     def to_dict(self) -> dict[str, Any]:
@@ -370,14 +399,18 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
         occluders = others[: int(rng.integers(1, min(2, len(others)) + 1))]
     # The packed neighbours go first, so that occluders dropped afterwards rest across the target
     # and its neighbours (as in a real pile) instead of sliding off a lone target.
-    for i in (j for j in others if j not in occluders):
-        xy = _free_spot(rng, placed, radii[i], target_xy, spec.spread)
-        height = _rest_height(models[i]) if xy is not None else world.top_height() + _rest_height(models[i]) + 0.01
-        if xy is None:  # no free spot: drop it onto the pile near the target
-            xy = target_xy + rng.normal(0, spec.spread / 2, size=2)
-        world.add_object(models[i], (*xy, height), _yaw_quaternion(rng), _palette(i))
-        placed.append((xy, radii[i]))
-        world.step(24)
+    neighbours = [j for j in others if j not in occluders]
+    if spec.resolved_placement() == "pack":
+        for i in neighbours:
+            xy = _free_spot(rng, placed, radii[i], target_xy, spec.spread)
+            height = _rest_height(models[i]) if xy is not None else world.top_height() + _rest_height(models[i]) + 0.01
+            if xy is None:  # no free spot: drop it onto the pile near the target
+                xy = target_xy + rng.normal(0, spec.spread / 2, size=2)
+            world.add_object(models[i], (*xy, height), _yaw_quaternion(rng), _palette(i))
+            placed.append((xy, radii[i]))
+            world.step(24)
+    else:
+        _settle_neighbours(world, rng, [models[i] for i in neighbours], [_palette(i) for i in neighbours], target_xy, models, spec.packing)
     world.settle(max_steps=480)
     target_xy = world.pose(target_body)[0][:2]
     target_top = world.aabb(target_body)[1][2]
@@ -414,6 +447,61 @@ def _attempt(world: World, spec: SceneSpec, object_set: ObjectSet, rng: np.rando
             target_index = len(objects)
         objects.append(PlacedObject.of(info.model.name, position, orientation))
     return SceneCase(tuple(objects), target_index, reference, v)
+
+
+def _settle_neighbours(
+    world: World,
+    rng: np.random.Generator,
+    neighbours: list[ObjectModel],
+    colours: list[tuple[float, float, float, float]],
+    centre: np.ndarray,
+    scene_models: list[ObjectModel],
+    packing: float,
+) -> None:
+    """``"settle"`` placement: each neighbour is spawned above the freest of
+    :data:`SETTLE_TRIES` spots of a disc around ``centre`` and let fall onto what is there.
+
+    The disc's radius makes the scene's footprints (convex hulls seen from above, all of
+    ``scene_models``) fill ``packing`` of it; it is clipped to the table. A spot's freedom is
+    its clearance from the objects already in the world, measured on their current bounding
+    boxes, so a spot between settled objects is preferred over one on top of them; a neighbour
+    is spawned just above the highest object under its own footprint, so it lands on the pile
+    only where no free spot is left."""
+    area = sum(_footprint_area(m) for m in scene_models)
+    radius = min(math.sqrt(area / (math.pi * packing)), 0.22)
+    for model, colour in zip(neighbours, colours):
+        reach = footprint_radius(model)
+        boxes = [world.aabb(b) for b in world.objects]
+        best_xy, best_clearance = None, -np.inf
+        for _ in range(SETTLE_TRIES):
+            r, angle = radius * math.sqrt(rng.uniform()), rng.uniform(0, 2 * math.pi)
+            xy = np.clip(centre + r * np.array([math.cos(angle), math.sin(angle)]), -0.22 + reach / 2, 0.22 - reach / 2)
+            clearance = min((_box_clearance(xy, reach, lo, hi) for lo, hi in boxes), default=np.inf)
+            if clearance > best_clearance:
+                best_xy, best_clearance = xy, clearance
+            if clearance >= 0.0:
+                break
+        assert best_xy is not None
+        below = [hi[2] for lo, hi in boxes if _box_clearance(best_xy, reach, lo, hi) < 0.0]
+        height = max(below, default=0.0) + _rest_height(model) + 0.005
+        world.add_object(model, (*best_xy, height), _yaw_quaternion(rng), colour)
+        world.step(36)
+
+
+def _box_clearance(xy: np.ndarray, reach: float, lo: np.ndarray, hi: np.ndarray) -> float:
+    """Metres between a disc of radius ``reach`` at ``xy`` and an axis-aligned box's footprint
+    (negative where they overlap)."""
+    gap = np.maximum(np.maximum(lo[:2] - xy, xy - hi[:2]), 0.0)
+    inside = float(np.min(np.minimum(xy - lo[:2], hi[:2] - xy)))
+    distance = float(np.linalg.norm(gap)) if np.any(gap > 0) else -inside
+    return distance - reach
+
+
+def _footprint_area(model: ObjectModel) -> float:
+    """Square metres of the model's convex hull seen from above, resting as modelled."""
+    points = model.vertices[:, :2]
+    hull = ConvexHull(points)
+    return float(hull.volume)  # in 2-D, scipy's ConvexHull.volume is the area
 
 
 def _free_spot(

@@ -7,10 +7,13 @@ several worlds live side by side in one process and no module keeps global simul
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pybullet
+import trimesh
 from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
@@ -47,6 +50,8 @@ class World:
         with silenced_native_output():  # connecting prints 'argv[0]=' from C
             self.client = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self.solver_iterations = solver_iterations
+        self._scratch: tempfile.TemporaryDirectory[str] | None = None
+        self._part_files: dict[str, list[str]] = {}  # model name -> its parts' .obj files
         self._build()
 
     def _build(self) -> None:
@@ -70,6 +75,10 @@ class World:
 
     def close(self) -> None:
         """Disconnect the client (the world is unusable afterwards)."""
+        scratch = getattr(self, "_scratch", None)
+        if scratch is not None:
+            self._scratch = None
+            scratch.cleanup()
         client = getattr(self, "client", None)
         if client is None:
             return
@@ -86,12 +95,38 @@ class World:
 
     def _shape(self, model: ObjectModel, colour: tuple[float, float, float, float]) -> tuple[int, int]:
         if model.name not in self._shapes:
-            collision = self.client.createCollisionShape(pybullet.GEOM_MESH, vertices=model.vertices.tolist())
-            visual = self.client.createVisualShape(
-                pybullet.GEOM_MESH, vertices=model.vertices.tolist(), indices=model.faces.ravel().tolist(), rgbaColor=list(colour)
-            )
-            self._shapes[model.name] = (collision, visual)
+            if model.parts:
+                self._shapes[model.name] = self._compound_shape(model, colour)
+            else:
+                collision = self.client.createCollisionShape(pybullet.GEOM_MESH, vertices=model.vertices.tolist())
+                visual = self.client.createVisualShape(
+                    pybullet.GEOM_MESH, vertices=model.vertices.tolist(), indices=model.faces.ravel().tolist(), rgbaColor=list(colour)
+                )
+                self._shapes[model.name] = (collision, visual)
         return self._shapes[model.name]
+
+    def _compound_shape(self, model: ObjectModel, colour: tuple[float, float, float, float]) -> tuple[int, int]:
+        """A concave object's collision and visual shapes: one convex mesh per part.
+
+        pybullet builds a compound shape only from files (``createCollisionShapeArray`` takes
+        no vertex arrays), so each part's hull is written once as an .obj into this world's
+        scratch folder, which :meth:`close` removes; the files outlive :meth:`reset`."""
+        if self._scratch is None:
+            self._scratch = tempfile.TemporaryDirectory(prefix="unveiler-shapes-")
+        if model.name not in self._part_files:
+            files = []
+            for i, part in enumerate(model.parts):
+                path = Path(self._scratch.name) / f"{len(self._part_files)}-{i}.obj"
+                trimesh.Trimesh(vertices=part).convex_hull.export(str(path), file_type="obj")
+                files.append(str(path))
+            self._part_files[model.name] = files
+        files = self._part_files[model.name]
+        kinds = [pybullet.GEOM_MESH] * len(files)
+        collision = self.client.createCollisionShapeArray(shapeTypes=kinds, fileNames=files)
+        visual = self.client.createVisualShapeArray(shapeTypes=kinds, fileNames=files)
+        if collision < 0 or visual < 0:
+            raise SimulationFault(f"pybullet could not build the compound shape of {model.name}")
+        return collision, visual
 
     def add_object(self, model: ObjectModel, position, orientation=(0.0, 0.0, 0.0, 1.0), colour=(0.3, 0.5, 0.8, 1.0)) -> int:
         """Add ``model`` with its centre of mass at ``position`` (metres) and quaternion xyzw."""
@@ -106,7 +141,11 @@ class World:
             baseInertialFramePosition=[0, 0, 0],
             baseInertialFrameOrientation=inertia_quat,
         )
-        self.client.changeDynamics(body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=1.0, spinningFriction=0.002, rollingFriction=0.001)
+        self.client.changeDynamics(
+            body, -1, localInertiaDiagonal=model.inertia.tolist(), lateralFriction=model.friction, spinningFriction=0.002, rollingFriction=0.001
+        )
+        if model.parts:  # a compound visual takes its colour from the body
+            self.client.changeVisualShape(body, -1, rgbaColor=list(colour))
         self.objects[body] = BodyInfo(body, model)
         return body
 
