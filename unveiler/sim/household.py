@@ -5,26 +5,28 @@ KIT objects, which are 5-15 cm across and up to 25 cm tall. This library makes h
 objects with trimesh, no download: ten families, :data:`PER_FAMILY` instances each, every one a
 pure function of its family and index (``household/<family>/<index>``).
 
-| family | what | across (cm) | tall (cm) | shape |
-|---|---|---|---|---|
-| carton | boxes and cartons (tea, cereal, milk) | 6-16 | 5-20 | convex |
-| can | cylinders and cans | 5.6-9 | 6-16 | convex |
-| bottle | a body, a shoulder and a neck | 5.6-9 | 14-25 | 3 convex parts |
-| bowl | an open bowl, flared walls | 8-12 | 4-7 | concave, 17 parts |
-| cup | an open cup | 6-9 | 7-12 | concave, 17 parts |
-| mug | a cup with a handle | 9.5-12.5 | 8-11 | concave, 20 parts |
-| tool | a handle with a head (hammer, spatula, brush) | 13-20 | 3-5 | 2 convex parts |
-| flat_pack | flat packs and books lying flat | 10-20 | 2.8-4.5 | convex |
-| blob | irregular convex stones and fruit | 6-14 | 5-12 | convex |
-| toy | non-convex chains of 2-4 lumps | 8-16 | 4-8 | 2-4 convex parts |
+| family | what | across (cm) | tall (cm) | kg | shape |
+|---|---|---|---|---|---|
+| carton | boxes and cartons (tea, cereal, milk) | 6.4-15.5 | 5.0-20.0 | 0.07-0.95 | convex |
+| can | cylinders and cans | 5.6-9.0 | 6.0-15.8 | 0.18-0.89 | convex |
+| bottle | a body, a shoulder and a neck | 5.7-8.9 | 15.7-23.8 | 0.30-0.91 | 3 convex parts |
+| bowl | an open bowl, flared walls | 8.0-11.9 | 4.0-6.8 | 0.10-0.26 | concave, 17 parts |
+| cup | an open cup | 6.0-8.9 | 7.1-12.0 | 0.05-0.16 | concave, 17 parts |
+| mug | a cup with a handle | 9.5-12.4 | 8.0-10.9 | 0.21-0.44 | concave, 20 parts |
+| tool | a handle with a head (hammer, spatula, brush) | 13.3-19.1 | 2.9-5.0 | 0.08-0.18 | 2 convex parts |
+| flat_pack | flat packs and books lying flat | 10.3-19.5 | 2.9-4.4 | 0.17-0.62 | convex |
+| blob | irregular convex stones and fruit | 5.1-12.6 | 4.1-9.8 | 0.07-0.37 | convex |
+| toy | non-convex chains of 2-4 lumps | 6.3-18.1 | 4.4-7.3 | 0.05-0.17 | 2-4 convex parts |
+
+(The ranges are those of the 50 built instances, as modelled, upright.)
 
 Concave objects are unions of convex parts (:attr:`ObjectModel.parts`), each a collision
 convex hull in the simulator, so a cup is open and something can lie in a bowl. Masses come
 from the parts' volume and a per-family density (a hollow bowl's walls, a filled can), clipped
 to :data:`MASS_RANGE` (0.05-1.5 kg). Each object's lateral friction is drawn from
-:data:`FRICTION_RANGE`. Everything that needs a parallel gripper of 10 cm aperture has one
-horizontal side under 10 cm except some bowls and mugs, as on a real table; tall objects may
-fall over when dropped or pushed.
+:data:`FRICTION_RANGE`. Most objects have a horizontal side narrower than the planners'
+largest aperture (10 cm); some bowls and toys (narrow side up to 12 cm) do not, as on a real
+table. Tall objects may fall over when dropped or pushed.
 
 Split rule (fixed): the families in :data:`UNSEEN_FAMILIES` are held out whole (never in
 training), and in the other families an instance whose index is 4 modulo 5 is held out too.
