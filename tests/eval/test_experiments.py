@@ -42,6 +42,17 @@ def test_the_shipped_specs_load(spec):
     assert experiment.methods and experiment.episodes >= 1 and str(experiment.out).startswith("reports/baselines/")
 
 
+@pytest.mark.parametrize("spec", ["main_results.toml", "ablations.toml", "efficiency.toml"])
+def test_the_paper_table_specs_run_the_papers_protocol_with_cap_15_beside_it(spec):
+    experiment = load_experiment(BASELINES / spec)
+    assert experiment.max_steps == 6 and experiment.extra_caps == (15,) and experiment.tier == "compact"
+
+
+def test_a_spec_defaults_to_the_papers_protocol(tmp_path):
+    experiment = load_experiment(write(tmp_path, "[experiment]\nname='x'\ntable='main'\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n"))
+    assert experiment.max_steps == 6 and experiment.extra_caps == () and experiment.tier == "compact" and experiment.reference is None
+
+
 def test_the_main_table_has_every_method_the_paper_compares():
     names = [m.name for m in load_experiment(BASELINES / "main_results.toml").methods]
     assert names == ["Heur", "Proximity", "CLIP (tiny random)", "VLM (stub)", "PPG", "SRE IL", "SRE IL + PPO"]
@@ -62,6 +73,12 @@ def test_the_main_table_has_every_method_the_paper_compares():
             "distinct",
         ),
         ("[experiment]\nname='x'\ntable='main'\n[[method]]\n", "unknown section"),
+        ("[experiment]\nname='x'\ntable='main'\nextra_caps=[0]\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "extra_caps must be"),
+        ("[experiment]\nname='x'\ntable='main'\nextra_caps=[6]\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "other than max_steps \\(6\\)"),
+        ("[experiment]\nname='x'\ntable='main'\nextra_caps=15\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "'extra_caps' must be list"),
+        ("[experiment]\nname='x'\ntable='main'\ntier='giant'\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "tier must be one of"),
+        ("[experiment]\nname='x'\ntable='main'\nreference='b'\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "reference 'b' is not the name"),
+        ("[experiment]\nname='x'\ntable='main'\nextra_cap=[15]\n[[methods]]\nname='a'\npolicy='heuristic+analytic'\n", "unknown key\\(s\\) \\['extra_cap'\\]"),
         ("[experiment\n", "not valid TOML"),
     ],
 )

@@ -12,11 +12,12 @@ from unveiler.sim.household import (
     UNSEEN_FAMILIES,
     household_model,
     household_model_by_name,
+    household_set,
     household_split,
 )
-from unveiler.sim.objects import ObjectSet, ObjectSetError, footprint_radius, library_model
+from unveiler.sim.objects import ObjectSetError, footprint_radius, library_model
 from unveiler.sim.oracle import Oracle
-from unveiler.sim.scenes import SceneCase, SceneSpec, generate_scene, instantiate
+from unveiler.sim.scenes import SceneCase, SceneSpec, generate_scene, instantiate, model_by_name
 from unveiler.sim.world import World
 
 
@@ -42,7 +43,7 @@ def test_models_are_pure_functions_of_family_and_index():
     assert first is not again
     assert np.array_equal(first.vertices, again.vertices) and first.mass == again.mass and first.friction == again.friction
     assert all(np.array_equal(a, b) for a, b in zip(first.parts, again.parts))
-    assert household_model_by_name("household/mug/3") is again is library_model("household/mug/3")
+    assert household_model_by_name("household/mug/3") is again is model_by_name("household/mug/3")
 
 
 def test_concave_families_are_unions_of_parts_centred_on_their_mass():
@@ -55,7 +56,7 @@ def test_concave_families_are_unions_of_parts_centred_on_their_mass():
 
 
 def test_split_holds_out_whole_families_and_instances():
-    seen, unseen, everything = ObjectSet.household("seen"), ObjectSet.household("unseen"), ObjectSet.household("all")
+    seen, unseen, everything = household_set("seen"), household_set("unseen"), household_set("all")
     assert not set(seen.names) & set(unseen.names)
     assert set(seen.names) | set(unseen.names) == set(everything.names)
     assert len(everything) == len(FAMILIES) * PER_FAMILY
@@ -70,7 +71,7 @@ def test_split_holds_out_whole_families_and_instances():
 @pytest.mark.parametrize("name", ["household/mug", "household/vase/1", "household/can/50", "household/can/x"])
 def test_unknown_household_names_are_refused_by_name(name):
     with pytest.raises(ObjectSetError, match="household"):
-        library_model(name)
+        model_by_name(name)
 
 
 @pytest.mark.sim
@@ -88,6 +89,29 @@ def test_a_cup_is_open_in_the_simulator():
         assert world.pose(inner)[0][2] < rim - 0.01
         assert world.client.getContactPoints(bodyA=inner, bodyB=body)
         Oracle().label(world, inner)  # the compound's BVH geometry is usable by fcl
+    finally:
+        world.close()
+
+
+@pytest.mark.sim
+def test_a_reset_world_builds_each_compound_from_its_own_parts():
+    """pybullet caches meshes by file name across resets: the world must never reuse a name for
+    another geometry (the first version did, and a mug after a reset took a bowl's parts)."""
+    small, large = household_model("cup", 2), household_model("bowl", 7)
+    world = World()
+    try:
+        for model in (small, large, small):
+            body = world.add_object(model, (0.0, 0.0, 0.2))
+            lo, hi = world.aabb(body)
+            assert np.allclose(hi - lo, model.extents, atol=0.004), model.name
+            world.reset()
+        other = World()
+        try:
+            body = other.add_object(large, (0.0, 0.0, 0.2))
+            lo, hi = other.aabb(body)
+            assert np.allclose(hi - lo, large.extents, atol=0.004)
+        finally:
+            other.close()
     finally:
         world.close()
 
@@ -117,7 +141,7 @@ def test_settling_placement_builds_dense_household_scenes():
 def test_placement_is_validated_and_auto_keeps_the_compact_generator():
     assert SceneSpec(object_set="unseen").resolved_placement() == "pack"
     assert SceneSpec(object_set="household-unseen").resolved_placement() == "settle"
-    assert SceneSpec(object_set=ObjectSet.household("seen")).resolved_placement() == "settle"
+    assert SceneSpec(object_set=household_set("seen")).resolved_placement() == "settle"
     assert SceneSpec(object_set="unseen", placement="settle").resolved_placement() == "settle"
     with pytest.raises(ValueError, match="placement"):
         SceneSpec(placement="throw")

@@ -61,6 +61,33 @@ def add_cases_flag(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cases", default=str(shipped_cases()), help="a folder of case files, one subfolder per condition (default: the shipped cases)")
 
 
+def add_tier_flags(parser: argparse.ArgumentParser, tier_default: str | None = "compact", spec: bool = False) -> None:
+    """``--tier`` (the object scale whose shipped cases are played) and ``--cases`` (a folder
+    of case files, one subfolder per grid condition, which overrides the tier's shipped cases);
+    :func:`cases_folder` resolves the two. ``tier_default`` None: the tier comes from elsewhere
+    (an experiment spec's ``tier`` key, ``spec``), which ``--tier`` overrides."""
+    from unveiler.eval.cases import TIERS
+
+    where = "the spec's tier (compact without one)" if spec else f"{tier_default}"
+    parser.add_argument(
+        "--tier",
+        choices=TIERS,
+        default=tier_default,
+        help=f"the object scale whose shipped cases are played when --cases is not given: compact (4-8 cm) or household (5-20 cm across); default {where}",
+    )
+    parser.add_argument("--cases", default=None, help="a folder of case files, one subfolder per condition (default: the shipped cases of --tier)")
+
+
+def cases_folder(args: argparse.Namespace, tier: str | None = None) -> str:
+    """The case folder a command plays: ``--cases`` when given, else the shipped cases of
+    ``tier`` (default ``args.tier``, else compact; :func:`unveiler.eval.cases.shipped_cases`)."""
+    from unveiler.eval.cases import shipped_cases
+
+    if args.cases is not None:
+        return str(args.cases)
+    return str(shipped_cases(tier or getattr(args, "tier", None) or "compact"))
+
+
 def add_conditions_flag(parser: argparse.ArgumentParser, example: str = "9-12-full") -> None:
     parser.add_argument("--conditions", nargs="*", help=f"e.g. {example} (default: the whole grid)")
 

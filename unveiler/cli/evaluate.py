@@ -9,14 +9,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import unveiler
-from unveiler.cli.common import Command, ConfigurationError, add_cases_flag, add_conditions_flag, conditions, parse_command
+from unveiler.cli.common import Command, ConfigurationError, add_conditions_flag, add_tier_flags, cases_folder, conditions, parse_command
 from unveiler.cli.misc import COMMANDS as MISC_COMMANDS
 from unveiler.cli.train import COMMANDS as TRAIN_COMMANDS
 from unveiler.core.options import mask_secrets
 from unveiler.core.policy_spec import PolicySpec
+from unveiler.core.runner import DEFAULT_MAX_STEPS
 
 if TYPE_CHECKING:
-    from unveiler.eval.protocol import EvalResult
+    from unveiler.eval.protocol import EvalPlan, EvalResult
 
 PREPARABLE = tuple(c for c in (*TRAIN_COMMANDS, *MISC_COMMANDS) if c.name in ("train", "tiny-clip"))
 """The commands ``experiment --prepare`` runs for a spec's missing requirement (issue 17's
@@ -33,7 +34,13 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--executors", nargs="+")
     add_conditions_flag(p)
     p.add_argument("--episodes", type=int, default=30, help="episodes per condition (default 30)")
-    p.add_argument("--max-steps", type=int, default=15, help="step cap (default 15), printed in the report")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=DEFAULT_MAX_STEPS,
+        help=f"step cap (default {DEFAULT_MAX_STEPS}, the paper's protocol; 15 is an option), printed in the report",
+    )
+    add_extra_caps_flag(p, "none")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--backend", choices=["local", "ray"], default="local", help="ray: Ray tasks (pip install 'unveiler[ray]')")
     p.add_argument("--no-decomposition", action="store_true", help="skip the oracle and noisy-oracle runs and the bound check")
@@ -41,8 +48,20 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-overlays", action="store_true", help="skip the selection-probability figures")
     p.add_argument("--no-fallback", action="store_true")
     p.add_argument("--keep-errors", action="store_true", help="take stored error records as finished (default: run their episodes again)")
-    add_cases_flag(p)
+    add_tier_flags(p)
     p.add_argument("--out", default="runs/eval")
+
+
+def add_extra_caps_flag(p: argparse.ArgumentParser, default: str) -> None:
+    p.add_argument(
+        "--extra-caps",
+        nargs="+",
+        type=int,
+        default=None,
+        metavar="N",
+        help=f"more step caps to report completion at, e.g. --extra-caps 15 (default {default}): the episodes run once, at the largest cap, "
+        "and each other cap's figures are derived from their first steps",
+    )
 
 
 def eval_policies(args: argparse.Namespace) -> list[PolicySpec]:
@@ -62,15 +81,16 @@ def eval_policies(args: argparse.Namespace) -> list[PolicySpec]:
     return [PolicySpec.parse(f"{args.selector}+{args.executor}", fallback=fallback)]
 
 
-def write_eval_report(result: EvalResult, out: Path, command: str, cases: str, overlays: bool) -> Path:
+def write_eval_report(result: EvalResult, out: Path, command: str, cases: str, overlays: bool, reference: str | None = None) -> Path:
     """The report of an evaluation: what it draws (each method's first decisions, when
-    ``overlays``) and the learned parameters of its methods are gathered here and handed in."""
+    ``overlays``) and the learned parameters of its methods are gathered here and handed in;
+    ``reference``: a policy label every other policy is also compared with (paired)."""
     from unveiler.eval.efficiency import count_parameters
     from unveiler.eval.replay import first_decisions
     from unveiler.eval.report import write_report
 
     drawn = first_decisions(result.plan) if overlays else ()
-    return write_report(result, out, command, cases, drawn, parameters=count_parameters(result.plan.policies))
+    return write_report(result, out, command, cases, drawn, parameters=count_parameters(result.plan.policies), reference=reference)
 
 
 def evaluate(args: argparse.Namespace) -> int:
@@ -81,6 +101,7 @@ def evaluate(args: argparse.Namespace) -> int:
     from unveiler.eval.report import main_table
 
     policies: list[PolicySpec] = []
+    cases = cases_folder(args)
     try:
         policies, chosen = eval_policies(args), conditions(args.conditions)
         plan = EvalPlan(
@@ -88,35 +109,49 @@ def evaluate(args: argparse.Namespace) -> int:
             chosen,
             args.episodes,
             args.max_steps,
-            Path(args.cases),
+            Path(cases),
             decomposition=not args.no_decomposition,
             delta_rates=tuple(args.delta_rates),
             fallback=not args.no_fallback,
+            extra_caps=tuple(args.extra_caps or ()),
         )
         plan.check(build=True)
         jobs = plan.jobs(Path(args.out))
     except (ValueError, FileNotFoundError) as exc:
         raise ConfigurationError(mask_secrets(str(exc), [s for p in policies for s in p.secrets()])) from None
     args.command_line = mask_secrets(args.command_line, [s for p in policies for s in p.secrets()])
-    print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(chosen)} conditions x {args.episodes}), max steps {args.max_steps}")
+    print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(chosen)} conditions x {args.episodes}), {caps_line(plan)}")
     result = run_evaluation(plan, args.out, workers=args.workers, backend=args.backend, keep_errors=args.keep_errors)
-    report = write_eval_report(result, Path(args.out), args.command_line, describe_cases(args.cases), overlays=not args.no_overlays)
+    report = write_eval_report(result, Path(args.out), args.command_line, describe_cases(cases), overlays=not args.no_overlays)
     print(main_table(result))
     print(f"Report: {report} ({result.wall_s:.0f} s)")
     return 0
+
+
+def caps_line(plan: EvalPlan) -> str:
+    """``max steps 6`` or ``max steps 6 (also reported at 15; run at 15)``."""
+    if not plan.extra_caps:
+        return f"max steps {plan.max_steps}"
+    return f"max steps {plan.max_steps} (also reported at {', '.join(map(str, plan.extra_caps))}; run at {plan.run_cap})"
 
 
 def _experiment_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("spec", help="a TOML spec, e.g. baselines/main_results.toml")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--episodes", type=int, default=None, help="override the spec's episodes per condition (e.g. a quick check)")
-    p.add_argument("--max-steps", type=int, default=None, help="override the spec's step cap (e.g. 6, the paper's tighter budget)")
+    p.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        help=f"override the spec's step cap (a spec's default is {DEFAULT_MAX_STEPS}, the paper's protocol; 15 is an option)",
+    )
+    add_extra_caps_flag(p, "the spec's extra_caps")
     p.add_argument(
         "--prepare",
         action="store_true",
         help=f"run the spec's [[requires]] commands ({', '.join(c.name for c in PREPARABLE)}) for what is missing (training can take tens of minutes)",
     )
-    add_cases_flag(p)
+    add_tier_flags(p, tier_default=None, spec=True)
     p.add_argument("--out", default=None, help="default: the spec's out")
 
 
@@ -164,17 +199,21 @@ def experiment(args: argparse.Namespace) -> int:
         prepare(requirement.command, requirement.path, spec.source)
     episodes = spec.episodes if args.episodes is None else args.episodes
     max_steps = spec.max_steps if args.max_steps is None else args.max_steps
+    extra_caps = tuple(c for c in (spec.extra_caps if args.extra_caps is None else args.extra_caps) if c != max_steps)
+    cases_path = cases_folder(args, args.tier or spec.tier)
     out = Path(args.out or spec.out)
     try:
-        plan = EvalPlan(tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(args.cases), decomposition=False)
+        plan = EvalPlan(
+            tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(cases_path), decomposition=False, extra_caps=extra_caps
+        )
         plan.check(build=True)
         jobs = plan.jobs(out)
     except (ValueError, FileNotFoundError) as exc:
         raise ConfigurationError(mask_secrets(f"{spec.source}: {exc}", [s for m in spec.methods for s in m.policy.secrets()])) from None
-    print(f"{spec.title}: {len(jobs)} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), max steps {max_steps}")
+    print(f"{spec.title}: {len(jobs)} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), {caps_line(plan)}")
     result = run_evaluation(plan, out, workers=args.workers)
-    cases = describe_cases(args.cases)
-    report = write_eval_report(result, out, args.command_line, cases, overlays=False)
+    cases = describe_cases(cases_path)
+    report = write_eval_report(result, out, args.command_line, cases, overlays=False, reference=spec.reference_label())
     table, path = write_experiment_table(spec, result, out, args.command_line, cases, episodes, max_steps)
     print(table)
     print(f"Table: {path}; report: {report} ({result.wall_s:.0f} s)")

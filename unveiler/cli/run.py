@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from unveiler.cli.common import Command, add_cases_flag
+from unveiler.cli.common import Command, add_tier_flags, cases_folder
+from unveiler.core.runner import DEFAULT_MAX_STEPS
 
 
 def _decide_arguments(p: argparse.ArgumentParser) -> None:
@@ -36,18 +37,27 @@ def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=6, help="episodes, cycling through the grid's conditions (default 6)")
     p.add_argument("--selector", default=None, help="default: sre with the shipped weights (heuristic without them)")
     p.add_argument("--executor", default=None, help="default: fcn with the shipped weights (analytic without them)")
-    p.add_argument("--max-steps", type=int, default=15)
+    p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help=f"step cap (default {DEFAULT_MAX_STEPS}, the paper's protocol; 15 is an option)")
     p.add_argument("--no-fallback", action="store_true", help="do not fall back to the next object when the executor finds no push-grasp")
-    add_cases_flag(p)
+    add_tier_flags(p)
     p.add_argument("--out", default="runs/demo", help="records and step images (a rerun resumes it; default runs/demo)")
 
 
 def demo(args: argparse.Namespace) -> int:
-    """Simulated retrievals: a few episodes on shipped unseen-object cases at mixed densities."""
+    """Simulated retrievals: a few episodes on shipped unseen-object cases (of ``--tier``) at mixed densities."""
     from unveiler.eval.demo import default_demo_pair, run_demo
 
     selector, executor = default_demo_pair()
-    summary = run_demo(args.selector or selector, args.executor or executor, args.episodes, args.max_steps, args.cases, args.out, fallback=not args.no_fallback)
+    summary = run_demo(
+        args.selector or selector,
+        args.executor or executor,
+        args.episodes,
+        args.max_steps,
+        cases_folder(args),
+        args.out,
+        fallback=not args.no_fallback,
+        tier=args.tier,
+    )
     print()
     print(summary)
     return 0

@@ -277,6 +277,61 @@ class EpisodeRecord:
         """Steps taken, the final grasp included."""
         return len(self.steps)
 
+    @property
+    def end_reason(self) -> str:
+        """How the episode ended, derived from its fields (records store no separate reason):
+        ``"target_retrieved"``; ``"error"`` (a fault: ``error`` is set); ``"step_cap"`` (the
+        runner stopped at ``max_steps``, the truncation); else the outcome of the step on which
+        the environment ended it (``"target_lost"``, ``"sim_fault"``, or another outcome where an
+        environment ends episodes on its own), or ``"no_steps"``."""
+        if self.success:
+            return Outcome.TARGET_RETRIEVED.value
+        if self.error is not None:
+            return "error"
+        if not self.steps:
+            return "no_steps"
+        last = self.steps[-1].outcome
+        if last in (Outcome.TARGET_LOST, Outcome.SIM_FAULT) or self.n_steps < self.max_steps:
+            return last.value
+        return "step_cap"
+
+    def at_cap(self, n: int) -> EpisodeRecord:
+        """This episode as the runner would have recorded it under step cap ``n`` (``n`` <=
+        ``max_steps``): the same episode, cut at its ``n``-th step.
+
+        The runner's cap only stops its loop (:func:`unveiler.core.runner.run_episode` reads
+        nothing after the ``n``-th step at cap ``n``), and the simulator and policies are
+        deterministic for a case, so the first ``n`` steps of a run at a larger cap are the run
+        at cap ``n``. The derived record keeps ``episode_id``, ``seed`` and ``info``, with
+        ``max_steps = n`` and ``info["derived_from_max_steps"]`` = the cap it was run at (when
+        ``n`` is smaller); its steps are the first ``n``; it succeeds only if the target was
+        retrieved within them; ``error`` is kept only when the fault happened within them (a
+        reset or policy fault before step ``n``, or a ``SIM_FAULT`` among the first ``n`` steps),
+        so an episode cut by the cap ends as the runner ends one at its cap: no error,
+        ``end_reason`` ``"step_cap"``. A derived record is a view: never store it in place
+        of the run's own.
+
+        Raises:
+            ValueError: ``n`` is not an integer >= 1, or exceeds this record's own cap (its
+                steps after ``max_steps`` were never run).
+        """
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"at_cap: the step cap must be an integer >= 1, got {n!r}")
+        n = int(n)
+        if n > self.max_steps:
+            raise ValueError(f"at_cap({n}): episode {self.episode_id!r} was run at step cap {self.max_steps}; a larger cap cannot be derived from it")
+        if n == self.max_steps:
+            return self
+        steps = self.steps[:n]
+        error = self.error
+        if error is not None and self.n_steps >= n:
+            # The fault came after the n-th step (a policy fault at step n, an unreadable observation
+            # after step n - 1), unless step n - 1 itself was the simulator fault that ended the run.
+            within = self.n_steps == n and self.steps[-1].outcome is Outcome.SIM_FAULT
+            error = error if within else None
+        info = {**self.info, "derived_from_max_steps": int(self.info.get("derived_from_max_steps", self.max_steps))}
+        return EpisodeRecord(episode_id=self.episode_id, seed=self.seed, max_steps=n, steps=steps, error=error, info=info)
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "schema": SCHEMA_VERSION,

@@ -16,7 +16,9 @@ from typing import Any, Protocol
 from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord, to_jsonable
 from unveiler.core.types import Decision, Observation, Outcome
 
-DEFAULT_MAX_STEPS = 15
+DEFAULT_MAX_STEPS = 6
+"""The step cap of an episode: 6 attempts, the authors' evaluation protocol (the paper's tables);
+15 is an option (``max_steps=15``)."""
 _RESERVED_INFO_KEYS = ("observation", "outcome", "acceptable")
 
 
@@ -81,7 +83,13 @@ def run_episode(
     on_step: Callable[[Observation, Decision, StepRecord], None] | None = None,
 ) -> EpisodeRecord:
     """Run ``policy`` in ``env`` until the target is retrieved, the env ends the episode, or
-    ``max_steps`` attempts (the final grasp included) have been made.
+    ``max_steps`` attempts (the final grasp included) have been made (default
+    :data:`DEFAULT_MAX_STEPS`, 6).
+
+    The cap only stops the loop: with a deterministic policy and environment, the first ``n``
+    steps of an episode run at cap ``N >= n`` are the episode run at cap ``n``
+    (:meth:`EpisodeRecord.at_cap` derives it), because nothing after the ``n``-th step, not
+    even its resulting observation, is read at cap ``n``.
 
     A plan without a valid push-grasp is recorded as ``NO_VALID_ACTION``: it uses up a step and
     leaves the scene as it was. An exception in ``env.step`` is recorded as a ``SIM_FAULT`` step
@@ -130,8 +138,8 @@ def run_episode(
         steps.append(StepRecord(t, summary, decision.selection, acceptable, decision.plan, outcome, decision.timings, _extras(env_info, reward)))
         if on_step is not None:
             on_step(obs, decision, steps[-1])
-        if outcome is Outcome.TARGET_RETRIEVED or terminated or truncated:
-            break
+        if outcome is Outcome.TARGET_RETRIEVED or terminated or truncated or t == max_steps - 1:
+            break  # at the cap the next observation is not read: a run's first n steps are the run at cap n
         try:
             obs = _observation(env_info)
         except TypeError as exc:

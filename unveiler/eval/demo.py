@@ -80,6 +80,7 @@ def run_demo(
     out: str | os.PathLike[str],
     fallback: bool = True,
     report: Callable[[str], Any] = print,
+    tier: str = "compact",
 ) -> str:
     """Simulated retrievals: episode k runs on the (k // 6)-th shipped case of the grid's
     condition k mod 6, so a few episodes cover every density and occlusion, all on one simulator.
@@ -88,16 +89,20 @@ def run_demo(
     holds (same policy, fallback, case and step cap) is reported from it, not run again. Writes
     ``out/episode-<k>/step-<nn>.png`` (the decision overlay of each step of an episode it runs),
     passes one line per episode to ``report``, and returns the summary table (markdown) with a
-    closing line on the time taken."""
+    closing line on the time taken. The simulator's scene spec (used for a scene only where no
+    case is given) draws from the unseen objects of ``tier`` (:func:`unveiler.eval.cases.tier_object_set`)."""
     from unveiler.core.policy_spec import PolicySpec
+    from unveiler.eval.cases import tier_object_set
     from unveiler.eval.conditions import GRID
     from unveiler.eval.metrics import summarise
     from unveiler.eval.rollouts import Job, RunStores, case_files, play_job
     from unveiler.eval.tables import summary_table
     from unveiler.overlay import write_overlay
     from unveiler.sim.env import ClutterEnv
+    from unveiler.sim.scenes import SceneSpec
 
     out = Path(out)
+    scene = SceneSpec(object_set=tier_object_set(tier, "unseen"))
     policy = PolicySpec.parse(f"{selector}+{executor}", fallback=fallback)
     store = out / "episodes.jsonl.gz"
     jobs = []
@@ -120,7 +125,7 @@ def run_demo(
                     def draw(obs: Observation, decision: Decision, step: Any, frames: Path = frames) -> None:
                         write_overlay(frames / f"step-{step.step:02d}.png", obs, decision)
 
-                    env = env or ClutterEnv()
+                    env = env or ClutterEnv(scene=scene)
                     record = play_job(job, env, on_step=draw)
                     stores.add(job, record)  # on disk now; the store is compacted once every episode is in
                 outcomes = " ".join(s.outcome.value for s in record.steps)

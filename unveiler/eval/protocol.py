@@ -85,11 +85,15 @@ class EvalPlan:
         policies: the evaluated pairs, in report order.
         conditions: the grid cells.
         episodes: episodes per condition (the first N case files of each).
-        max_steps: the step cap.
+        max_steps: the protocol's step cap: every figure of the report is at this cap (6 by
+            default on the command line: the paper's protocol).
         cases: the folder holding one sub-folder of case files per condition.
         decomposition: also run what the error decomposition needs.
         delta_rates: injection rates of the noisy oracle (p = 0 is the oracle pair).
         fallback: the policies' executor fallback (FactorisedPolicy).
+        extra_caps: more step caps to report completion at (e.g. ``(15,)``): the episodes are
+            run once, at :attr:`run_cap` (the largest cap), and the figures at every other cap
+            are derived by truncation (:meth:`~unveiler.core.records.EpisodeRecord.at_cap`).
     """
 
     policies: tuple[PolicySpec, ...]
@@ -100,14 +104,31 @@ class EvalPlan:
     decomposition: bool = True
     delta_rates: tuple[float, ...] = DEFAULT_DELTA_RATES
     fallback: bool = True
+    extra_caps: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.policies:
             raise ValueError("an evaluation needs at least one policy")
+        for cap in (self.max_steps, *self.extra_caps):
+            if isinstance(cap, bool) or not isinstance(cap, int) or cap < 1:
+                raise ValueError(f"step caps must be integers >= 1, got max_steps {self.max_steps!r} and extra caps {self.extra_caps!r}")
+        if self.max_steps in self.extra_caps or len(set(self.extra_caps)) != len(self.extra_caps):
+            raise ValueError(f"extra caps must be distinct and differ from max_steps {self.max_steps}, got {list(self.extra_caps)}")
         if self.episodes < 1:
             raise ValueError(f"episodes per condition must be >= 1, got {self.episodes}")
         if self.decomposition and (not self.delta_rates or any(not 0 < r <= 1 for r in self.delta_rates)):
             raise ValueError(f"delta rates must lie in (0, 1], got {self.delta_rates}")
+
+    @property
+    def run_cap(self) -> int:
+        """The step cap the episodes run at: the largest of ``max_steps`` and ``extra_caps``
+        (the episode stores hold records at this cap; the other caps are derived on load)."""
+        return max(self.caps)
+
+    @property
+    def caps(self) -> tuple[int, ...]:
+        """Every reported step cap: ``max_steps`` first, then the extra caps in order."""
+        return (self.max_steps, *self.extra_caps)
 
     def executors(self) -> list[PolicySpec]:
         """One policy per distinct executor (name and options), in first-seen order."""
@@ -215,14 +236,14 @@ class EvalPlan:
         self.check_cases()
 
     def jobs(self, out: Path) -> list[Job]:
-        """Every episode of the plan, policy by policy, condition by condition, in case order;
-        each policy's records go to ``out/episodes/<policy path name>.jsonl.gz``."""
+        """Every episode of the plan, policy by policy, condition by condition, in case order,
+        at :attr:`run_cap`; each policy's records go to ``out/episodes/<policy path name>.jsonl.gz``."""
         jobs = []
         cases = self.case_paths()
         for policy in self.all_policies():
             store = store_path(out / "episodes", policy)
             for case in cases:
-                jobs.append(Job(policy, case, store, self.max_steps, {"condition": case.parent.name}))
+                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}))
         return jobs
 
 
@@ -232,11 +253,14 @@ class EvalResult:
 
     Attributes:
         plan: what was run.
-        summaries: (policy label, condition name) -> Summary, for every policy run.
+        summaries: (policy label, condition name) -> Summary, for every policy run, at the
+            plan's ``max_steps``.
         deltas: (executor label, condition name) -> Delta estimate.
         bounds: (policy label, condition name) -> bound check (evaluated policies only).
-        records: (policy label, condition name) -> the episode records.
+        records: (policy label, condition name) -> the episode records at ``max_steps``
+            (derived from the run's records when they were run at a larger cap).
         wall_s: seconds this run took (resumed episodes cost nothing).
+        cap_records, cap_summaries: extra cap -> the same two mappings at that cap.
     """
 
     plan: EvalPlan
@@ -245,6 +269,24 @@ class EvalResult:
     bounds: dict[tuple[str, str], BoundCheck] = field(default_factory=dict)
     records: dict[tuple[str, str], list[EpisodeRecord]] = field(default_factory=dict)
     wall_s: float = 0.0
+    cap_records: dict[int, dict[tuple[str, str], list[EpisodeRecord]]] = field(default_factory=dict)
+    cap_summaries: dict[int, dict[tuple[str, str], Summary]] = field(default_factory=dict)
+
+    def records_at(self, cap: int) -> dict[tuple[str, str], list[EpisodeRecord]]:
+        """(policy label, condition name) -> the records at step cap ``cap`` (one of the plan's caps)."""
+        if cap == self.plan.max_steps:
+            return self.records
+        if cap not in self.cap_records:
+            raise KeyError(f"step cap {cap} is not one of this evaluation's caps {list(self.plan.caps)}")
+        return self.cap_records[cap]
+
+    def summaries_at(self, cap: int) -> dict[tuple[str, str], Summary]:
+        """(policy label, condition name) -> the Summary at step cap ``cap`` (one of the plan's caps)."""
+        if cap == self.plan.max_steps:
+            return self.summaries
+        if cap not in self.cap_summaries:
+            raise KeyError(f"step cap {cap} is not one of this evaluation's caps {list(self.plan.caps)}")
+        return self.cap_summaries[cap]
 
 
 def executor_label(policy: PolicySpec) -> str:
@@ -253,15 +295,21 @@ def executor_label(policy: PolicySpec) -> str:
 
 
 def analyse(plan: EvalPlan, records: Sequence[EpisodeRecord]) -> EvalResult:
-    """Summaries, Delta estimates and bound checks from the records of ``plan``'s jobs."""
+    """Summaries, Delta estimates and bound checks from the records of ``plan``'s jobs (run at
+    ``plan.run_cap``, or at ``plan.max_steps``): every figure at ``plan.max_steps``, and
+    completion and the rest at each extra cap, each record cut to the cap it is counted at
+    (:meth:`~unveiler.core.records.EpisodeRecord.at_cap`; a record run at a smaller cap than
+    one asked for raises ValueError)."""
     result = EvalResult(plan)
-    for record in records:
-        key = (str(record.info.get("policy")), str(record.info.get("condition")))
-        result.records.setdefault(key, []).append(record)
-    for policy in plan.all_policies():
-        for condition in plan.conditions:
-            group = result.records.get((policy.label, condition.name), [])
-            result.summaries[(policy.label, condition.name)] = summarise(group)
+    for cap in plan.caps:
+        grouped = result.records if cap == plan.max_steps else result.cap_records.setdefault(cap, {})
+        for record in records:
+            key = (str(record.info.get("policy")), str(record.info.get("condition")))
+            grouped.setdefault(key, []).append(record.at_cap(cap))
+        summaries = result.summaries if cap == plan.max_steps else result.cap_summaries.setdefault(cap, {})
+        for policy in plan.all_policies():
+            for condition in plan.conditions:
+                summaries[(policy.label, condition.name)] = summarise(grouped.get((policy.label, condition.name), []))
     if not plan.decomposition:
         return result
     for executor in plan.executors():

@@ -1,7 +1,9 @@
 """The evaluation report: ``report.md``, ``results.json`` (versioned), figures and overlays.
 
 Sections of ``report.md``: the command and step cap; the main table laid out like the paper's
-Table II (conditions as rows, % and steps per method); every metric per policy and condition;
+Table II (conditions as rows, % and steps per method, completion at each extra step cap, and a
+mark on the cells that differ significantly from the condition's best method); the paired
+comparisons (:mod:`unveiler.eval.paired`) per step cap and condition; every metric per policy and condition;
 the ablation layout of Table III (methods x density, partial and full); the error
 decomposition and the bound check; the Delta estimates; the efficiency table of Table I
 (parameters, median decision time); the scenes; the figures.
@@ -26,6 +28,7 @@ from unveiler.core.records import portable_path, to_jsonable, write_text_atomic
 from unveiler.eval.conditions import DENSITIES, OCCLUSIONS, Condition
 from unveiler.eval.efficiency import ParameterCount, efficiency_rows
 from unveiler.eval.figures import DecisionSample, plot_bound, plot_completion, plot_decomposition, write_overlays
+from unveiler.eval.paired import ConditionComparisons, Significance, comparisons_in_condition, marked, paired_section, significance_legend
 from unveiler.eval.protocol import EvalResult
 from unveiler.eval.tables import count, density_label, fmt, interval, markdown_table, outcome_counts, outcome_legend, pct, pct_interval
 
@@ -33,18 +36,67 @@ SCHEMA = "unveiler.eval/1"
 """results.json schema: bump when a field changes meaning or goes away (adding fields is fine)."""
 
 
+def comparisons(result: EvalResult, cap: int | None = None, reference: str | None = None) -> dict[str, ConditionComparisons]:
+    """Condition name -> the paired comparisons of the evaluated policies there at step cap
+    ``cap`` (default the plan's ``max_steps``), each against the condition's best policy and
+    against ``reference`` (a policy label) when given (:func:`~unveiler.eval.paired.comparisons_in_condition`);
+    empty with fewer than two policies."""
+    plan = result.plan
+    if len(plan.policies) < 2:
+        return {}
+    records = result.records_at(plan.max_steps if cap is None else cap)
+    return {
+        condition.name: comparisons_in_condition({p.label: records.get((p.label, condition.name), []) for p in plan.policies}, reference)
+        for condition in plan.conditions
+    }
+
+
+def significance_marks(result: EvalResult) -> dict[int, dict[tuple[str, str], Significance]]:
+    """Step cap -> (policy label, condition name) -> whether that cell differs significantly
+    from its condition's best policy at that cap (:data:`~unveiler.eval.paired.ALPHA`); empty
+    with fewer than two policies."""
+    marks: dict[int, dict[tuple[str, str], Significance]] = {}
+    for cap in result.plan.caps:
+        for condition, compared in comparisons(result, cap).items():
+            for label, significance in compared.marks().items():
+                marks.setdefault(cap, {})[(label, condition)] = significance
+    return marks
+
+
 def main_table(result: EvalResult) -> str:
-    """Table II layout: one row per condition, completion % and steps per evaluated method."""
-    policies = result.plan.policies
-    header = ["objects", "occlusion", *(title for p in policies for title in (f"{p.label} %", f"{p.label} steps"))]
+    """Table II layout: one row per condition, completion % and steps per evaluated method at
+    the plan's step cap, then its completion at each extra cap (``% @15``); with several
+    methods a cell that differs significantly from its condition's best method carries
+    :data:`~unveiler.eval.paired.MARK`, explained under the table."""
+    plan = result.plan
+    policies = plan.policies
+    header = ["objects", "occlusion"]
+    for p in policies:
+        header += [f"{p.label} %", f"{p.label} steps", *(f"{p.label} % @{cap}" for cap in plan.extra_caps)]
+    marks = significance_marks(result)
+    none = Significance(False, False)
     rows = []
-    for condition in result.plan.conditions:
+    for condition in plan.conditions:
         cells = [density_label(condition.n_objects), condition.occlusion]
         for p in policies:
-            s = result.summaries[(p.label, condition.name)]
-            cells += [pct(s.completion), fmt(s.mean_steps, 2)]
+            key = (p.label, condition.name)
+            s, mark = result.summaries[key], marks.get(plan.max_steps, {}).get(key, none)
+            cells += [marked(pct(s.completion), mark.completion), marked(fmt(s.mean_steps, 2), mark.steps)]
+            cells += [marked(pct(result.summaries_at(cap)[key].completion), marks.get(cap, {}).get(key, none).completion) for cap in plan.extra_caps]
         rows.append(cells)
-    return markdown_table(header, rows)
+    table = markdown_table(header, rows)
+    return table + f"\n{significance_legend()}\n" if marks else table
+
+
+def paired_sections(result: EvalResult, reference: str | None = None) -> list[str]:
+    """The report's paired-comparison sections, one per step cap (the plan's first): empty
+    with fewer than two policies."""
+    parts = []
+    for cap in result.plan.caps:
+        by_condition = comparisons(result, cap, reference)
+        if by_condition:
+            parts += [f"## Paired comparisons at step cap {cap}\n", paired_section(by_condition, cap)]
+    return parts
 
 
 def metrics_table(result: EvalResult, policies: Sequence[PolicySpec]) -> str:
@@ -187,7 +239,23 @@ def scenes_table(scenes: Mapping[str, Mapping[str, Any]]) -> str:
 # -- the report --------------------------------------------------------------------------------
 
 
-def results_json(result: EvalResult, command: str, efficiency: Sequence[dict[str, Any]], scenes: dict[str, Any]) -> dict[str, Any]:
+def paired_json(result: EvalResult, reference: str | None = None) -> list[dict[str, Any]]:
+    """Every paired comparison of the report, at every step cap: cap, condition, the
+    condition's best policy, what the comparison is against (``"best"`` or ``"reference"``)
+    and the :class:`~unveiler.eval.paired.PairedComparison` fields."""
+    rows = []
+    for cap in result.plan.caps:
+        for condition, compared in comparisons(result, cap, reference).items():
+            groups = [("best", compared.against_best), ("reference", compared.against_reference or {})]
+            for against, group in groups:
+                for c in group.values():
+                    rows.append({"max_steps": cap, "condition": condition, "best": compared.best, "against": against, **asdict(c)})
+    return rows
+
+
+def results_json(
+    result: EvalResult, command: str, efficiency: Sequence[dict[str, Any]], scenes: dict[str, Any], reference: str | None = None
+) -> dict[str, Any]:
     plan = result.plan
     return to_jsonable(
         {
@@ -203,6 +271,14 @@ def results_json(result: EvalResult, command: str, efficiency: Sequence[dict[str
             "delta_rates": list(plan.delta_rates) if plan.decomposition else [],
             "wall_s_this_run": round(result.wall_s, 1),
             "rows": [{"policy": label, "condition": condition, **asdict(s)} for (label, condition), s in result.summaries.items()],
+            "run_cap": plan.run_cap,
+            "extra_caps": list(plan.extra_caps),
+            "rows_at_extra_caps": [
+                {"max_steps": cap, "policy": label, "condition": condition, **asdict(s)}
+                for cap in plan.extra_caps
+                for (label, condition), s in result.summaries_at(cap).items()
+            ],
+            "paired": paired_json(result, reference),
             "deltas": [{"executor": e, "condition": c, **asdict(d)} for (e, c), d in result.deltas.items()],
             "bounds": [{"policy": p, "condition": c, **asdict(b)} for (p, c), b in result.bounds.items()],
             "efficiency": list(efficiency),
@@ -220,6 +296,7 @@ def write_report(
     *,
     parameters: Mapping[str, ParameterCount] | None = None,
     scenes: Mapping[str, Mapping[str, Any]] | None = None,
+    reference: str | None = None,
 ) -> Path:
     """Write report.md, results.json, figures/ and overlays/ under ``out``; returns report.md's path.
 
@@ -235,6 +312,8 @@ def write_report(
         scenes: condition -> case-file figures; default: read from the plan's case files
             (:func:`unveiler.eval.cases.case_statistics`: a case file that cannot be read is
             named in the report's scenes section, and the report is written all the same).
+        reference: a policy label every other policy is also compared with (paired), besides
+            each condition's best policy.
     """
     if isinstance(overlays, bool):
         raise TypeError("write_report(overlays=...) takes the decisions to draw (unveiler.eval.replay.first_decisions(plan)), not a flag; pass () for none")
@@ -250,17 +329,26 @@ def write_report(
     if result.bounds:
         figures += [plot_decomposition(result, out / "figures" / "error_decomposition.png"), plot_bound(result, out / "figures" / "bound_check.png")]
     overlay_paths = write_overlays(overlays, out / "overlays")
-    write_text_atomic(out / "results.json", json.dumps(results_json(result, command, efficiency, dict(scenes)), indent=1))
+    write_text_atomic(out / "results.json", json.dumps(results_json(result, command, efficiency, dict(scenes), reference), indent=1))
 
     support = plan.support_policies()
+    extra = (
+        f" Completion is also given at step cap{'s' if len(plan.extra_caps) > 1 else ''} {', '.join(map(str, plan.extra_caps))} (`% @N`): every "
+        f"episode ran once, at cap {plan.run_cap}, and each cap's figures count the first N steps of it (the run at cap N, since "
+        "the simulator and the policies are deterministic for a case)."
+        if plan.extra_caps
+        else ""
+    )
     parts = [
         "# Evaluation\n",
         f"Produced by `{command}` on {cases_note}: {plan.episodes} episodes per condition, step cap (max steps) "
-        f"{plan.max_steps}, executor fallback {'on' if plan.fallback else 'off'}. Completion intervals are 95% Wilson "
-        "intervals; steps count every attempt including the final grasp. `results.json` holds every figure "
+        f"{plan.max_steps}, executor fallback {'on' if plan.fallback else 'off'}.{extra} Completion intervals are 95% Wilson "
+        "intervals; steps count every attempt including the final grasp. Differences between methods are judged by paired "
+        "tests on the shared cases (the paired comparisons below), never by the unpaired intervals. `results.json` holds every figure "
         f"(schema `{SCHEMA}`); the episode records are under `episodes/`.\n",
         "## Task completion and steps (layout of the paper's Table II)\n",
         main_table(result),
+        *paired_sections(result, reference),
         "## Every metric\n",
         "First attempt: episodes whose first executed push-grasp lifted the object it was planned for, alone. "
         "Grasp success: the same over all executed push-grasps. eps_sel: steps whose selector pick (before the "

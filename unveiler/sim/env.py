@@ -72,7 +72,7 @@ class ClutterEnv(gym.Env):
 
     Args:
         scene: the :class:`SceneSpec` scenes are built from when reset gets no case.
-        max_steps: truncation limit, an integer >= 1 (the evaluation cap; DESIGN default 15).
+        max_steps: truncation limit, an integer >= 1 (the evaluation cap; default 6, the paper's protocol; 15 is an option).
         degradation: optional segmentation errors (the paper's mismatch).
         cameras: the RGB-D rig (default: top and front, 256 x 256).
         gui: open the PyBullet GUI.

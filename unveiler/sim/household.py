@@ -43,7 +43,7 @@ from collections.abc import Callable
 import numpy as np
 import trimesh
 
-from unveiler.sim.objects import ObjectModel, ObjectSetError, model_from_parts
+from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError, model_from_parts
 
 FAMILIES = ("carton", "can", "bottle", "bowl", "cup", "mug", "tool", "flat_pack", "blob", "toy")
 UNSEEN_FAMILIES = frozenset({"bottle", "mug", "toy"})
@@ -82,11 +82,11 @@ def household_names(split: str) -> list[str]:
     return [f"household/{f}/{i}" for f in FAMILIES for i in range(PER_FAMILY) if split in ("all", household_split(f, i))]
 
 
-def household_loaders(split: str) -> tuple[tuple[str, ...], tuple[Callable[[], ObjectModel], ...]]:
-    """(names, loaders) of a split, for :class:`~unveiler.sim.objects.ObjectSet`."""
+def household_set(split: str = "unseen") -> ObjectSet:
+    """The library's ``"seen"``, ``"unseen"`` or ``"all"`` objects as an
+    :class:`~unveiler.sim.objects.ObjectSet` named ``household-<split>`` (built lazily)."""
     names = household_names(split)
-    loaders = tuple(functools.partial(household_model_by_name, n) for n in names)
-    return tuple(names), loaders
+    return ObjectSet(f"household-{split}", tuple(names), tuple(functools.partial(household_model_by_name, n) for n in names))
 
 
 def household_model_by_name(name: str) -> ObjectModel:

@@ -12,7 +12,7 @@ The default library needs no download:
   every one determined by its kind and index.
 
 The ``household`` tier's library (5-20 cm, concave shapes among them) is in
-:mod:`unveiler.sim.household`; :meth:`ObjectSet.household` names its splits.
+:mod:`unveiler.sim.household` (:func:`~unveiler.sim.household.household_set` names its splits).
 
 Split rule (fixed, disjoint): an object whose index is 4 modulo 5 is ``unseen`` (evaluation),
 every other is ``seen`` (training). :meth:`ObjectSet.from_folder` loads any folder of ``.obj``,
@@ -111,6 +111,14 @@ def model_from_mesh(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator |
     return ObjectModel(name, np.asarray(hull.vertices, dtype=np.float64), np.asarray(hull.faces, dtype=np.int32), mass, moments, axes)
 
 
+def union_mesh(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """The meshes as one mesh of several shells (trimesh's concatenate, typed)."""
+    union = trimesh.util.concatenate(meshes)
+    if not isinstance(union, trimesh.Trimesh):
+        raise ObjectSetError(f"cannot join {len(meshes)} meshes into one")
+    return union
+
+
 def model_from_parts(name: str, parts: list[trimesh.Trimesh], density: float, mass_range: tuple[float, float], friction: float) -> ObjectModel:
     """An object made of convex ``parts`` (metres, any common frame), recentred on their joint
     centre of mass; mass is ``density`` (kg/m^3) times the parts' volume, clipped to
@@ -120,7 +128,7 @@ def model_from_parts(name: str, parts: list[trimesh.Trimesh], density: float, ma
         raise ObjectSetError(f"{name}: every part must be a solid with volume")
     # The parts' volume integrals add (trimesh sums them over a mesh of several shells); pieces
     # are built to touch, not overlap, so nothing is counted twice.
-    union = trimesh.util.concatenate(hulls)
+    union = union_mesh(hulls)
     volume = float(union.volume)
     centre = np.asarray(union.center_mass)
     mass = float(np.clip(density * volume, *mass_range))
@@ -269,15 +277,6 @@ class ObjectSet:
         return cls(f"procedural-{split}", tuple(full.names[i] for i in keep), tuple(full.loaders[i] for i in keep))
 
     @classmethod
-    def household(cls, split: str = "unseen") -> ObjectSet:
-        """The household library's ``"seen"``, ``"unseen"`` or ``"all"`` objects
-        (:mod:`unveiler.sim.household`), named ``household-<split>``."""
-        from unveiler.sim.household import household_loaders
-
-        names, loaders = household_loaders(split)
-        return cls(f"household-{split}", names, loaders)
-
-    @classmethod
     def from_folder(cls, path: str | os.PathLike[str], extent: tuple[float, float] = TABLETOP_EXTENT, name: str | None = None) -> ObjectSet:
         """Every .obj, .stl and .urdf file under ``path`` (a .urdf's own mesh file is not listed
         twice), each rescaled to a largest horizontal extent in ``extent`` metres drawn from
@@ -310,13 +309,9 @@ class ObjectSet:
 
 
 def library_model(name: str) -> ObjectModel:
-    """An embedded-library object by name (``random_urdfs/017``, ``box/12``,
-    ``household/mug/3``), cached."""
+    """An embedded compact-library object by name (``random_urdfs/017``, ``box/12``), cached
+    (household objects: :func:`unveiler.sim.household.household_model_by_name`)."""
     kind, _, index = name.partition("/")
-    if kind == "household":
-        from unveiler.sim.household import household_model_by_name
-
-        return household_model_by_name(name)
     if kind == "random_urdfs" and index.isdigit() and int(index) < RANDOM_URDF_COUNT:
         return _random_urdf_model(int(index))
     if kind in PROCEDURAL_KINDS and index.isdigit():

@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
-from unveiler.sim.objects import ObjectModel
+from unveiler.sim.objects import ObjectModel, union_mesh
 from unveiler.sim.world import World
 
 SIDE_MARGIN = 0.005
@@ -67,8 +67,7 @@ def _convex(model: ObjectModel) -> fcl.CollisionGeometry:
     """The model's collision geometry: its hull, or for a concave model the triangles of its
     parts' hulls (an fcl BVH, so a finger inside a cup does not collide with the cup)."""
     if model.parts:
-        hulls = [trimesh.Trimesh(vertices=part).convex_hull for part in model.parts]
-        mesh = trimesh.util.concatenate(hulls)
+        mesh = union_mesh([trimesh.Trimesh(vertices=part).convex_hull for part in model.parts])
         bvh = fcl.BVHModel()
         bvh.beginModel(len(mesh.vertices), len(mesh.faces))
         bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))

@@ -36,6 +36,7 @@ from unveiler.core.geometry import Workspace
 from unveiler.core.records import write_text_atomic
 from unveiler.perception import mask_bboxes
 from unveiler.sim.cameras import SimCamera, default_cameras
+from unveiler.sim.household import household_model_by_name, household_set
 from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError, footprint_radius, library_model
 from unveiler.sim.observe import render_heightmap
 from unveiler.sim.world import World
@@ -125,7 +126,7 @@ class SceneSpec:
         if name.startswith("procedural-"):
             return ObjectSet.procedural(name.removeprefix("procedural-"))
         if name.startswith("household-"):
-            return ObjectSet.household(name.removeprefix("household-"))
+            return household_set(name.removeprefix("household-"))
         return ObjectSet.default(name)
 
     def to_dict(self) -> dict[str, Any]:
@@ -299,6 +300,8 @@ def model_by_name(name: str, object_set: ObjectSet | None = None) -> ObjectModel
     ``box/12``) or a name in ``object_set``."""
     if object_set is not None and name in object_set.names:
         return object_set.model(object_set.names.index(name))
+    if name.startswith("household/"):
+        return household_model_by_name(name)
     try:
         return library_model(name)
     except ObjectSetError:

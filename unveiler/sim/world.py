@@ -7,6 +7,7 @@ several worlds live side by side in one process and no module keeps global simul
 
 from __future__ import annotations
 
+import hashlib
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -110,14 +111,20 @@ class World:
 
         pybullet builds a compound shape only from files (``createCollisionShapeArray`` takes
         no vertex arrays), so each part's hull is written once as an .obj into this world's
-        scratch folder, which :meth:`close` removes; the files outlive :meth:`reset`."""
+        scratch folder, which :meth:`close` removes; the files outlive :meth:`reset`.
+
+        pybullet caches a mesh by its file name, even across ``resetSimulation`` and clients,
+        so a file name must never be given to another geometry: each is named by the SHA-256
+        of its part's vertices."""
         if self._scratch is None:
             self._scratch = tempfile.TemporaryDirectory(prefix="unveiler-shapes-")
         if model.name not in self._part_files:
             files = []
-            for i, part in enumerate(model.parts):
-                path = Path(self._scratch.name) / f"{len(self._part_files)}-{i}.obj"
-                trimesh.Trimesh(vertices=part).convex_hull.export(str(path), file_type="obj")
+            for part in model.parts:
+                vertices = np.ascontiguousarray(part, dtype=np.float64)
+                path = Path(self._scratch.name) / f"{hashlib.sha256(vertices.tobytes()).hexdigest()}.obj"
+                if not path.exists():
+                    trimesh.Trimesh(vertices=vertices).convex_hull.export(str(path), file_type="obj")
                 files.append(str(path))
             self._part_files[model.name] = files
         files = self._part_files[model.name]

@@ -1,0 +1,84 @@
+"""The cross-tier benchmark report: it reads stored records, tests the paper's orderings pair by
+pair and checks whether the heuristic falls 25 points below the best method (issue 18)."""
+
+from tests.eval.test_protocol import step
+from unveiler.core.episode_store import EpisodeStore
+from unveiler.core.policy_spec import PolicySpec
+from unveiler.core.records import EpisodeRecord
+from unveiler.core.types import Outcome
+from unveiler.eval.benchmark import benchmark_report, experiment_records, ordering_lines, separation_lines
+from unveiler.eval.experiments import load_experiment
+from unveiler.eval.rollouts import store_path
+
+SPEC = """
+[experiment]
+name = "bench"
+table = "main"
+title = "t"
+episodes = 20
+max_steps = 6
+conditions = ["9-12-partial"]
+tier = "household"
+out = "{out}"
+
+[[methods]]
+name = "Heur"
+policy = "heuristic+fcn"
+
+[[methods]]
+name = "PPG"
+policy = "target+ppg"
+
+[[methods]]
+name = "SRE IL + PPO"
+policy = "sre+fcn"
+"""
+
+
+def _record(policy: str, case: int, success: bool, n_steps: int, max_steps: int = 15) -> EpisodeRecord:
+    steps = [step(t, 1, Outcome.GRASP_MISSED) for t in range(n_steps - 1)]
+    steps.append(step(n_steps - 1, 0, Outcome.TARGET_RETRIEVED if success else Outcome.GRASP_MISSED, acceptable=(0,), grasped=0 if success else None))
+    info = {"policy": policy, "condition": "9-12-partial", "case": f"case-{case}.json", "fallback": True}
+    return EpisodeRecord(f"{policy}/case-{case}", None, max_steps, tuple(steps), info=info)
+
+
+def _write(tmp_path, successes: dict[str, list[tuple[bool, int]]]):
+    spec = tmp_path / "bench.toml"
+    spec.write_text(SPEC.format(out=(tmp_path / "out").as_posix()))
+    experiment = load_experiment(spec)
+    for method in experiment.methods:
+        records = [_record(method.policy.label, i, ok, n) for i, (ok, n) in enumerate(successes[method.name])]
+        EpisodeStore(store_path(experiment.out / "episodes", method.policy)).append(records)
+    return spec, experiment
+
+
+def test_orderings_and_separation_come_from_paired_tests(tmp_path):
+    # 20 cases: the full method succeeds on all within 3 steps; the heuristic on the first 10,
+    # one of them only at step 8 (a success at cap 15, a failure at the 6-attempt protocol);
+    # PPG on the first 9 (all of them the heuristic's too: 1 discordant pair, not significant).
+    heur = [(True, 2)] * 9 + [(True, 8)] + [(False, 6)] * 10
+    ppg = [(True, 2)] * 9 + [(False, 6)] * 11
+    full = [(True, 3)] * 20
+    spec, experiment = _write(tmp_path, {"Heur": heur, "PPG": ppg, "SRE IL + PPO": full})
+    records = experiment_records(experiment)
+    assert {m: len(r["9-12-partial"]) for m, r in records.items()} == {"Heur": 20, "PPG": 20, "SRE IL + PPO": 20}
+
+    lines = ordering_lines(records, cap=6)
+    assert lines[0].startswith("- **SRE IL + PPO > Heur** holds in 1 of 1") and "b=11, c=0" in lines[0]
+    assert lines[1].startswith("- **Heur > PPG** holds in 0 of 1") and "not significant" in lines[1]
+    at_15 = ordering_lines(records, cap=15)
+    assert "b=10, c=0" in at_15[0]
+
+    separation = separation_lines(records, cap=6)
+    assert len(separation) == 1 and "55.0 points (separates" in separation[0] and "Heur 45.0 %" in separation[0]
+
+    report = benchmark_report([spec], "unveiler benchmark-report bench.toml")
+    assert "## household tier" in report and "paper Unveiler % / steps" in report
+    assert "| 9-12 | partial | 45.0 / 4.20 | 45.0 / 4.20 | 100.0 / 3.00 | 50.0 / 3.40 | 4.4 / 4.00 | 92.6 / 2.86 | 20 |" in report
+
+
+def test_a_condition_without_records_is_left_out_not_invented(tmp_path):
+    spec, experiment = _write(tmp_path, {"Heur": [(True, 2)] * 3, "PPG": [], "SRE IL + PPO": [(True, 2)] * 3})
+    records = experiment_records(experiment)
+    assert ordering_lines(records, 6)[1] == "- **Heur > PPG** holds in 0 of 0 conditions: ."
+    assert PolicySpec.parse("heuristic+fcn").label in EpisodeStore(store_path(experiment.out / "episodes", experiment.methods[0].policy)).read()[0].episode_id
