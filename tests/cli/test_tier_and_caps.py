@@ -90,3 +90,11 @@ def test_the_step_cap_help_names_the_papers_protocol(command, capsys):
         build_parser(only=command).parse_args([command, "--help"])
     text = " ".join(capsys.readouterr().out.split())
     assert "6, the paper's protocol; 15 is an option" in text and "--tier {compact,household}" in text
+
+
+def test_experiment_conditions_run_a_part_of_the_spec(planned, tmp_path, capsys):
+    spec = Path(__file__).resolve().parents[2] / "baselines" / "benchmark_household.toml"
+    assert main(["experiment", str(spec), "--conditions", "9-12-partial", "9-12-full", "--out", str(tmp_path)]) == 2
+    assert [c.name for c in planned[0].conditions] == ["9-12-partial", "9-12-full"] and planned[0].cases == shipped_cases("household")
+    assert main(["experiment", str(spec), "--conditions", "9-13-full", "--out", str(tmp_path)]) == 2
+    assert "not all among the spec's conditions" in capsys.readouterr().err

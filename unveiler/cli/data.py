@@ -11,12 +11,13 @@ from unveiler.cli.config_flags import add_dataclass_flags
 
 
 def _make_cases_arguments(p: argparse.ArgumentParser) -> None:
-    from unveiler.eval.cases import CASE_SPLITS, shipped_cases
+    from unveiler.eval.cases import CASE_SPLITS, TIERS
 
-    p.add_argument("--out", default=str(shipped_cases()))
+    p.add_argument("--tier", choices=TIERS, default="compact", help="the object scale: compact (4-8 cm) or household (5-20 cm across)")
+    p.add_argument("--out", default=None, help="default: the tier's shipped cases folder")
     p.add_argument("--per-condition", type=int, default=30, help="cases per condition; existing case files are kept")
     add_conditions_flag(p)
-    p.add_argument("--object-set", default="unseen")
+    p.add_argument("--object-set", default=None, help="default: the tier's unseen objects (unseen, household-unseen)")
     p.add_argument(
         "--split", choices=CASE_SPLITS, default="eval", help="seed split: eval (the shipped cases) or val (tuning cases, e.g. with --object-set seen)"
     )
@@ -27,11 +28,16 @@ def make_cases(args: argparse.Namespace) -> int:
     """Generate the evaluation case files of the grid."""
     from unveiler.eval import cases
 
-    rates = cases.generate_grid_cases(
-        args.out, args.per_condition, conditions(args.conditions), object_set=args.object_set, workers=args.workers, split=args.split
-    )
+    out = args.out or str(cases.shipped_cases(args.tier))
+    object_set = args.object_set or cases.tier_object_set(args.tier, "unseen")
+    chosen = conditions(args.conditions)
+    rates = cases.generate_grid_cases(out, args.per_condition, chosen, object_set=object_set, workers=args.workers, split=args.split)
     for name, rate in sorted(rates.items()):
         print(f"{name}: acceptance rate {rate:.2f} (scenes accepted / attempts)")
+    for condition in chosen:
+        failed = cases.failed_seeds(Path(out) / condition.name)
+        if failed:
+            print(f"{condition.name}: {len(failed)} seed(s) gave up, listed in {Path(out) / condition.name / cases.FAILED_SEEDS}")
     return 0
 
 

@@ -152,6 +152,9 @@ def _experiment_arguments(p: argparse.ArgumentParser) -> None:
         help=f"run the spec's [[requires]] commands ({', '.join(c.name for c in PREPARABLE)}) for what is missing (training can take tens of minutes)",
     )
     add_tier_flags(p, tier_default=None, spec=True)
+    p.add_argument(
+        "--conditions", nargs="*", default=None, help="run only these of the spec's conditions, e.g. 9-12-partial 9-12-full (a later run adds the others)"
+    )
     p.add_argument("--out", default=None, help="default: the spec's out")
 
 
@@ -203,9 +206,12 @@ def experiment(args: argparse.Namespace) -> int:
     cases_path = cases_folder(args, args.tier or spec.tier)
     out = Path(args.out or spec.out)
     try:
-        plan = EvalPlan(
-            tuple(m.policy for m in spec.methods), spec.conditions, episodes, max_steps, Path(cases_path), decomposition=False, extra_caps=extra_caps
-        )
+        chosen = spec.conditions
+        if args.conditions:
+            chosen = conditions(args.conditions)
+            if not set(chosen) <= set(spec.conditions):
+                raise ValueError(f"--conditions {args.conditions} are not all among the spec's conditions {[c.name for c in spec.conditions]}")
+        plan = EvalPlan(tuple(m.policy for m in spec.methods), chosen, episodes, max_steps, Path(cases_path), decomposition=False, extra_caps=extra_caps)
         plan.check(build=True)
         jobs = plan.jobs(out)
     except (ValueError, FileNotFoundError) as exc:
