@@ -82,3 +82,19 @@ def test_a_condition_without_records_is_left_out_not_invented(tmp_path):
     records = experiment_records(experiment)
     assert ordering_lines(records, 6)[1] == "- **Heur > PPG** holds in 0 of 0 conditions: ."
     assert PolicySpec.parse("heuristic+fcn").label in EpisodeStore(store_path(experiment.out / "episodes", experiment.methods[0].policy)).read()[0].episode_id
+
+
+def test_scene_table_counts_the_seeds_that_gave_up(tmp_path):
+    import json
+    import shutil
+
+    from unveiler.eval.benchmark import scene_table
+    from unveiler.eval.cases import FAILED_SEEDS, shipped_cases
+
+    folder = tmp_path / "9-12-full"
+    folder.mkdir()
+    for path in sorted((shipped_cases() / "9-12-full").glob("case-*.json"))[:3]:
+        shutil.copy(path, folder)
+    (folder / FAILED_SEEDS).write_text(json.dumps({"7": "no scene met 'full' occlusion"}))
+    table = scene_table(tmp_path, 100)
+    assert "| 9-12-full | 3 | 3 / 4 (75.0 %) |" in table and "2-6-partial" not in table

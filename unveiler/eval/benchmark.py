@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 
 from unveiler.core.episode_store import EpisodeStore
 from unveiler.core.records import EpisodeRecord, portable_path
+from unveiler.eval.cases import case_statistics, failed_seeds, shipped_cases
 from unveiler.eval.conditions import GRID
 from unveiler.eval.experiments import Experiment, load_experiment
 from unveiler.eval.paired import ALPHA, compare, format_p
@@ -136,6 +138,33 @@ def separation_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]
     return lines
 
 
+def scene_table(cases: str | os.PathLike[str], episodes: int) -> str:
+    """Per condition of a case folder: the share of seeds that generated a scene (the failed
+    seeds are in each condition's failed-seeds file), the acceptance rate (scenes / attempts),
+    the mean object count and the target's mean visible fraction, over the first ``episodes``
+    case files."""
+    rows = []
+    for condition in GRID:
+        folder = Path(cases) / condition.name
+        if not folder.is_dir():
+            continue
+        stats = case_statistics(folder, episodes)
+        failed = len(failed_seeds(folder))
+        tried = stats["cases"] + failed
+        rows.append(
+            [
+                condition.name,
+                str(stats["cases"]),
+                f"{stats['cases']} / {tried} ({100 * stats['cases'] / tried:.1f} %)" if tried else "-",
+                "-" if stats["acceptance_rate"] is None else f"{stats['acceptance_rate']:.2f}",
+                "-" if stats["mean_objects"] is None else f"{stats['mean_objects']:.1f}",
+                "-" if stats["mean_visible_fraction"] is None else f"{stats['mean_visible_fraction']:.2f}",
+            ]
+        )
+    header = ["condition", "cases", "seeds that generated", "acceptance (scenes / attempts)", "mean objects", "mean visible fraction"]
+    return markdown_table(header, rows)
+
+
 def benchmark_report(spec_paths: Sequence[str | os.PathLike[str]], command: str, cap: int | None = None) -> str:
     """The markdown report over the tiers' experiment specs (each already run)."""
     sections = [
@@ -156,6 +185,10 @@ def benchmark_report(spec_paths: Sequence[str | os.PathLike[str]], command: str,
             grid_table(records, at),
             "",
             "Paper columns: the paper's Table II (YCB/KIT objects, 30 episodes per cell); not the same objects or simulator.",
+            "",
+            "### The cases",
+            "",
+            scene_table(shipped_cases(experiment.tier), experiment.episodes),
             "",
             "### The paper's orderings, tested",
             "",
