@@ -1,6 +1,8 @@
 """The cross-tier benchmark report: it reads stored records, tests the paper's orderings pair by
 pair and checks whether the heuristic falls 25 points below the best method (issue 18)."""
 
+import pytest
+
 from tests.eval.test_protocol import step
 from unveiler.core.episode_store import EpisodeStore
 from unveiler.core.policy_spec import PolicySpec
@@ -98,3 +100,15 @@ def test_scene_table_counts_the_seeds_that_gave_up(tmp_path):
     (folder / FAILED_SEEDS).write_text(json.dumps({"7": "no scene met 'full' occlusion"}))
     table = scene_table(tmp_path, 100)
     assert "| 9-12-full | 3 | 3 / 4 (75.0 %) |" in table and "2-6-partial" not in table
+
+
+def test_benchmark_report_command_writes_the_report(tmp_path, capsys):
+    from unveiler.cli import main
+
+    spec, _ = _write(tmp_path, {"Heur": [(False, 6)] * 4, "PPG": [(False, 6)] * 4, "SRE IL + PPO": [(True, 2)] * 4})
+    out = tmp_path / "benchmark.md"
+    assert main(["benchmark-report", str(spec), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert text.startswith("# The benchmark") and "Made by `unveiler benchmark-report" in text and "SRE IL + PPO > Heur** holds in 0 of 1" in text
+    with pytest.raises(SystemExit, match="no experiment spec"):
+        main(["benchmark-report", str(tmp_path / "missing.toml"), "--out", str(out)])

@@ -1,6 +1,7 @@
 """``segmentation-report`` (the depth segmenter on rendered scenes), ``eval-selection``
 (selectors on labelled RGB-D scenes, the paper's Table IV) and ``selection-report`` (held-out
-selection accuracy on demonstrations)."""
+selection accuracy on demonstrations) and ``benchmark-report`` (the tiers' experiment grids
+beside the paper's Table II, with the paper's orderings tested)."""
 
 from __future__ import annotations
 
@@ -93,8 +94,32 @@ def selection_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _benchmark_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("specs", nargs="+", help="experiment specs already run, e.g. baselines/benchmark_compact.toml baselines/benchmark_household.toml")
+    p.add_argument("--out", default="reports/baselines/benchmark.md", help="the markdown file to write")
+
+
+def benchmark_report(args: argparse.Namespace) -> int:
+    """The cross-tier benchmark report from the specs' stored episodes (runs nothing)."""
+    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.benchmark import benchmark_report as report
+    from unveiler.eval.experiments import ExperimentError
+
+    try:
+        text = report(args.specs, args.command_line)
+    except (ExperimentError, FileNotFoundError) as exc:
+        raise SystemExit(f"benchmark-report: {exc}") from None
+    path = write_text_atomic(args.out, text)
+    print(text)
+    print(f"Report: {path}")
+    return 0
+
+
 COMMANDS = (
     Command("segmentation-report", "mask precision and recall of the depth segmenter on rendered scenes", _segmentation_arguments, segmentation_report),
     Command("eval-selection", "selection accuracy on labelled RGB-D scenes (the paper's Table IV)", _eval_selection_arguments, eval_selection),
+    Command(
+        "benchmark-report", "the tiers' experiment grids beside the paper's Table II, its orderings tested pair by pair", _benchmark_arguments, benchmark_report
+    ),
     Command("selection-report", "held-out selection accuracy against the teacher and the oracle", _selection_report_arguments, selection_report),
 )
