@@ -64,14 +64,15 @@ def test_orderings_and_separation_come_from_paired_tests(tmp_path):
     spec, experiment = _write(tmp_path, {"Heur": heur, "PPG": ppg, "SRE IL + PPO": full})
     records = experiment_records(experiment)
     assert {m: len(r["9-12-partial"]) for m, r in records.items()} == {"Heur": 20, "PPG": 20, "SRE IL + PPO": 20}
+    assert all(r.max_steps == 6 for rs in records.values() for r in rs["9-12-partial"])
 
-    lines = ordering_lines(records, cap=6)
+    lines = ordering_lines(records)
     assert lines[0].startswith("- **SRE IL + PPO > Heur** holds in 1 of 1") and "b=11, c=0" in lines[0]
     assert lines[1].startswith("- **Heur > PPG** holds in 0 of 1") and "not significant" in lines[1]
-    at_15 = ordering_lines(records, cap=15)
+    at_15 = ordering_lines(experiment_records(experiment, 15))
     assert "b=10, c=0" in at_15[0]
 
-    separation = separation_lines(records, cap=6)
+    separation = separation_lines(records)
     assert len(separation) == 1 and "55.0 points (separates" in separation[0] and "Heur 45.0 %" in separation[0]
 
     report = benchmark_report([spec], "unveiler benchmark-report bench.toml")
@@ -82,7 +83,7 @@ def test_orderings_and_separation_come_from_paired_tests(tmp_path):
 def test_a_condition_without_records_is_left_out_not_invented(tmp_path):
     spec, experiment = _write(tmp_path, {"Heur": [(True, 2)] * 3, "PPG": [], "SRE IL + PPO": [(True, 2)] * 3})
     records = experiment_records(experiment)
-    assert ordering_lines(records, 6)[1] == "- **Heur > PPG** holds in 0 of 0 conditions: ."
+    assert ordering_lines(records)[1] == "- **Heur > PPG** holds in 0 of 0 conditions: ."
     assert PolicySpec.parse("heuristic+fcn").label in EpisodeStore(store_path(experiment.out / "episodes", experiment.methods[0].policy)).read()[0].episode_id
 
 
@@ -112,3 +113,16 @@ def test_benchmark_report_command_writes_the_report(tmp_path, capsys):
     assert text.startswith("# The benchmark") and "Made by `unveiler benchmark-report" in text and "SRE IL + PPO > Heur** holds in 0 of 1" in text
     with pytest.raises(SystemExit, match="no experiment spec"):
         main(["benchmark-report", str(tmp_path / "missing.toml"), "--out", str(out)])
+
+
+def test_a_rerun_supersedes_and_a_shorter_cap_is_left_out(tmp_path):
+    """The store is append-only: a case's last record counts, and an episode run under a
+    smaller cap than the report's is not shown as if it had that cap."""
+    spec, experiment = _write(tmp_path, {"Heur": [(False, 6)] * 2, "PPG": [(True, 2)] * 2, "SRE IL + PPO": [(True, 2)] * 2})
+    heur = experiment.methods[0]
+    EpisodeStore(store_path(experiment.out / "episodes", heur.policy)).append(
+        [_record(heur.policy.label, 0, True, 3), _record(heur.policy.label, 1, True, 2, max_steps=4)]
+    )
+    records = experiment_records(experiment)
+    assert [r.success for r in records["Heur"]["9-12-partial"]] == [True, False]
+    assert [r.max_steps for r in records["Heur"]["9-12-partial"]] == [6, 6]

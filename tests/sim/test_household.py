@@ -160,3 +160,74 @@ def test_compact_cases_still_come_from_the_first_release_generator():
     regenerated = generate_scene(spec, shipped.seed)
     assert [o.name for o in regenerated.objects] == [o.name for o in shipped.objects]
     assert np.allclose([o.position for o in regenerated.objects], [o.position for o in shipped.objects], atol=1e-9)
+
+
+@pytest.mark.sim
+def test_every_part_becomes_a_child_of_the_compound_shape():
+    """pybullet keeps at most 16 children per compound and drops the rest silently: each
+    household model's parts all reach the simulator, and more than 16 are refused."""
+    import trimesh
+
+    from unveiler.sim.objects import MAX_PARTS, model_from_parts
+
+    world = World()
+    try:
+        for family in ("bowl", "cup", "mug", "bottle", "toy"):
+            model = household_model(family, 0)
+            body = world.add_object(model, (0.0, 0.0, 0.3))
+            assert len(world.client.getCollisionShapeData(body, -1)) == len(model.parts) <= MAX_PARTS, family
+    finally:
+        world.close()
+    boxes = [trimesh.creation.box(extents=(0.01, 0.01, 0.01)).apply_translation((0.02 * i, 0, 0)) for i in range(MAX_PARTS + 1)]
+    with pytest.raises(ObjectSetError, match="at most 16"):
+        model_from_parts("too-many", boxes, 500.0, (0.05, 1.5), 0.8)
+
+
+@pytest.mark.sim
+def test_a_stored_pose_puts_an_object_back_where_it_was():
+    """Case files store World.pose (the principal frame's orientation); instantiating a case
+    adds each object in that frame, so a replayed scene is the settled one, not one turned by
+    each object's principal axes (the first release's replay)."""
+    world = World()
+    try:
+        for model in (household_model("tool", 3), household_model("mug", 1), library_model("hull/3")):
+            body = world.add_object(model, (0.0, 0.0, 0.1), (0.3, -0.2, 0.4, 0.84))
+            seen = world.aabb(body)
+            vertices = model.vertices @ world.body_pose(body)[1].T + world.body_pose(body)[0]
+            position, orientation = world.pose(body)
+            world.remove_object(body)
+            again = world.add_object(model, position, orientation, frame="principal")
+            assert np.allclose(world.aabb(again), seen, atol=1e-6)
+            assert np.allclose(model.vertices @ world.body_pose(again)[1].T + world.body_pose(again)[0], vertices, atol=1e-9)
+            world.remove_object(again)
+        case = SceneCase.load(sorted((shipped_cases() / "9-12-partial").glob("case-*.json"))[0])
+        world.reset()
+        bodies = instantiate(world, case)
+        before = {b: world.pose(b)[0] for b in bodies}
+        world.step(240)
+        assert max(float(np.linalg.norm(world.pose(b)[0] - before[b])) for b in bodies) < 0.02  # settled: nothing jumps
+    finally:
+        world.close()
+
+
+@pytest.mark.sim
+def test_the_oracle_sees_a_finger_inside_a_solid_part():
+    """A finger box wholly inside a bottle's body is a collision (solid convex pieces, not a
+    surface mesh), while the inside of a cup stays free."""
+    import fcl
+
+    bottle, cup = household_model("bottle", 0), household_model("cup", 0)
+    world = World()
+    try:
+        oracle = Oracle()
+        a = world.add_object(bottle, (0.0, 0.0, 0.3))
+        b = world.add_object(cup, (0.15, 0.0, 0.3))
+        pieces = oracle._objects(world)
+        finger = fcl.Box(0.005, 0.005, 0.01)
+        inside_bottle = fcl.CollisionObject(finger, fcl.Transform(np.eye(3), world.pose(a)[0]))
+        assert any(fcl.collide(inside_bottle, p, fcl.CollisionRequest(), fcl.CollisionResult()) for p in pieces[a])
+        cup_floor = world.aabb(b)[0][2] + 0.03
+        inside_cup = fcl.CollisionObject(finger, fcl.Transform(np.eye(3), np.array([*world.pose(b)[0][:2], cup_floor])))
+        assert not any(fcl.collide(inside_cup, p, fcl.CollisionRequest(), fcl.CollisionResult()) for p in pieces[b])
+    finally:
+        world.close()

@@ -107,7 +107,7 @@ def benchmark_report(args: argparse.Namespace) -> int:
 
     try:
         text = report(args.specs, args.command_line)
-    except (ExperimentError, FileNotFoundError) as exc:
+    except (ExperimentError, FileNotFoundError, ValueError) as exc:
         raise SystemExit(f"benchmark-report: {exc}") from None
     path = write_text_atomic(args.out, text)
     print(text)

@@ -11,7 +11,7 @@ difference.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Hashable, Mapping, Sequence
 from pathlib import Path
 
 from unveiler.core.episode_store import EpisodeStore
@@ -19,9 +19,10 @@ from unveiler.core.records import EpisodeRecord, portable_path
 from unveiler.eval.cases import case_statistics, failed_seeds, shipped_cases
 from unveiler.eval.conditions import GRID
 from unveiler.eval.experiments import Experiment, load_experiment
-from unveiler.eval.paired import ALPHA, compare, format_p
+from unveiler.eval.paired import ALPHA, case_identity, compare, format_p
 from unveiler.eval.rollouts import store_path
 from unveiler.eval.tables import density_label, markdown_table
+from unveiler.sim.scenes import SceneSpec
 
 PAPER_TABLE_II: dict[str, dict[str, tuple[float, float] | None]] = {
     "2-6-partial": {"GPT-4o": (86.0, 1.50), "CLIP-Ground.": (80.5, 1.67), "PPG": (40.6, 4.42), "Heur": (87.3, 2.35), "Unveiler": (96.1, 1.32)},
@@ -46,21 +47,25 @@ SEPARATION_POINTS = 25.0
 than the best method at 9-12 objects."""
 
 
-def experiment_records(experiment: Experiment) -> dict[str, dict[str, list[EpisodeRecord]]]:
-    """method name -> condition name -> the method's stored records under the experiment's
-    ``out`` (at the cap they ran under), the first ``episodes`` of each condition by case."""
+def experiment_records(experiment: Experiment, cap: int | None = None) -> dict[str, dict[str, list[EpisodeRecord]]]:
+    """method name -> condition name -> the method's records under the experiment's ``out``,
+    seen at ``cap`` (default the spec's ``max_steps``): per case the last record stored (a rerun
+    supersedes what it replaces in the append-only store), only those run at ``cap`` or more
+    (cut to ``cap`` with :meth:`EpisodeRecord.at_cap`), the first ``episodes`` cases of each
+    condition by case name. An error record counts as a failed episode, as in every report."""
+    cap = cap or experiment.max_steps
     found: dict[str, dict[str, list[EpisodeRecord]]] = {}
     for method in experiment.methods:
         store = EpisodeStore(store_path(experiment.out / "episodes", method.policy))
+        last: dict[tuple[Hashable, ...], EpisodeRecord] = {}
+        for record in store.read() if store.exists() else []:
+            if record.max_steps >= cap:
+                last[case_identity(record)] = record
         by_condition: dict[str, list[EpisodeRecord]] = {}
-        for record in store.read() if store.exists() else []:  # an error record counts as a failed episode, as in every report
-            by_condition.setdefault(str(record.info.get("condition")), []).append(record)
-        found[method.name] = {c: sorted(rs, key=lambda r: r.episode_id)[: experiment.episodes] for c, rs in by_condition.items()}
+        for key in sorted(last, key=lambda k: (str(k[0]), str(k[1]))):
+            by_condition.setdefault(str(key[0]), []).append(last[key].at_cap(cap))
+        found[method.name] = {c: rs[: experiment.episodes] for c, rs in by_condition.items()}
     return found
-
-
-def _at_cap(records: Sequence[EpisodeRecord], cap: int) -> list[EpisodeRecord]:
-    return [r.at_cap(cap) if r.max_steps > cap else r for r in records]
 
 
 def _completion(records: Sequence[EpisodeRecord]) -> str:
@@ -71,16 +76,17 @@ def _steps(records: Sequence[EpisodeRecord]) -> str:
     return f"{sum(r.n_steps for r in records) / len(records):.2f}" if records else "-"
 
 
-def grid_table(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]], cap: int) -> str:
-    """Completion % / mean steps of every method per condition at ``cap``, with the paper's
-    Table II columns beside them and each cell's episode count."""
+def grid_table(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]]) -> str:
+    """Completion % / mean steps of every method per condition (``records`` as
+    :func:`experiment_records` gives them, at one cap), with the paper's Table II columns
+    beside them and each cell's episode count."""
     methods = list(records)
     header = ["objects", "occlusion", *(f"{m} % / steps" for m in methods), *(f"paper {c} % / steps" for c in PAPER_COLUMNS), "episodes"]
     rows = []
     for condition in (c for c in GRID if any(records[m].get(c.name) for m in methods)):  # conditions not run are left out
         cells, counts = [], set()
         for method in methods:
-            group = _at_cap(records[method].get(condition.name, []), cap)
+            group = records[method].get(condition.name, [])
             counts.add(len(group))
             cells.append(f"{_completion(group)} / {_steps(group)}")
         paper = PAPER_TABLE_II[condition.name]
@@ -89,7 +95,7 @@ def grid_table(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]], cap
     return markdown_table(header, rows)
 
 
-def ordering_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]], cap: int, alpha: float = ALPHA) -> list[str]:
+def ordering_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]], alpha: float = ALPHA) -> list[str]:
     """One line per (ordering, condition): what the paired test says about "A > B"."""
     lines = []
     for better, worse in ORDERINGS:
@@ -99,7 +105,7 @@ def ordering_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]],
         tested = 0
         parts = []
         for condition in GRID:
-            a, b = _at_cap(records[better].get(condition.name, []), cap), _at_cap(records[worse].get(condition.name, []), cap)
+            a, b = records[better].get(condition.name, []), records[worse].get(condition.name, [])
             if not a or not b:
                 continue
             result = compare(a, b, better, worse)
@@ -119,11 +125,11 @@ def ordering_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]],
     return lines
 
 
-def separation_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]], cap: int, alpha: float = ALPHA) -> list[str]:
+def separation_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]], alpha: float = ALPHA) -> list[str]:
     """At 9-12 objects: the best method, how far the heuristic falls below it, and the test."""
     lines = []
     for condition in (c for c in GRID if c.n_objects == (9, 12)):
-        groups = {m: _at_cap(rs.get(condition.name, []), cap) for m, rs in records.items()}
+        groups = {m: list(rs.get(condition.name, [])) for m, rs in records.items()}
         groups = {m: g for m, g in groups.items() if g}
         if "Heur" not in groups or len(groups) < 2:
             continue
@@ -140,7 +146,8 @@ def separation_lines(records: Mapping[str, Mapping[str, Sequence[EpisodeRecord]]
 
 def scene_table(cases: str | os.PathLike[str], episodes: int) -> str:
     """Per condition of a case folder: the share of seeds that generated a scene (the failed
-    seeds are in each condition's failed-seeds file), the acceptance rate (scenes / attempts),
+    seeds are in each condition's failed-seeds file), the acceptance rate (scenes / attempts,
+    a failed seed counting all its attempts),
     the mean object count and the target's mean visible fraction, over the first ``episodes``
     case files."""
     rows = []
@@ -151,6 +158,9 @@ def scene_table(cases: str | os.PathLike[str], episodes: int) -> str:
         stats = case_statistics(folder, episodes)
         failed = len(failed_seeds(folder))
         tried = stats["cases"] + failed
+        if stats["acceptance_rate"]:  # a seed that gave up spent all its attempts (SceneSpec.max_attempts)
+            attempts = stats["cases"] / stats["acceptance_rate"] + failed * SceneSpec().max_attempts
+            stats["acceptance_rate"] = stats["cases"] / attempts
         rows.append(
             [
                 condition.name,
@@ -177,14 +187,18 @@ def benchmark_report(spec_paths: Sequence[str | os.PathLike[str]], command: str,
     for path in spec_paths:
         experiment = load_experiment(path)
         at = cap or experiment.max_steps
-        records = experiment_records(experiment)
+        records = experiment_records(experiment, at)
         sections += [
             "",
             f"## {experiment.tier} tier (`{portable_path(path)}`, at most {at} attempts)",
             "",
-            grid_table(records, at),
+            grid_table(records),
             "",
             "Paper columns: the paper's Table II (YCB/KIT objects, 30 episodes per cell); not the same objects or simulator.",
+        ]
+        for extra in experiment.extra_caps if cap is None else ():
+            sections += ["", f"At most {extra} attempts, the same episodes (run at the largest cap):", "", grid_table(experiment_records(experiment, extra))]
+        sections += [
             "",
             "### The cases",
             "",
@@ -192,10 +206,15 @@ def benchmark_report(spec_paths: Sequence[str | os.PathLike[str]], command: str,
             "",
             "### The paper's orderings, tested",
             "",
-            *ordering_lines(records, at),
+            f"Exact McNemar tests on the paired cases, one per ordering and condition, at {ALPHA:g} each and not corrected for",
+            "multiple comparisons (18 tests per tier): read a single 'holds' near the threshold with that in mind.",
+            "",
+            *ordering_lines(records),
             "",
             "### Does the benchmark separate methods? (9-12 objects)",
             "",
-            *separation_lines(records, at),
+            "The best method is chosen after seeing the results (highest completion), then tested against Heur.",
+            "",
+            *separation_lines(records),
         ]
     return "\n".join(sections) + "\n"

@@ -114,7 +114,9 @@ def generate_grid_cases(
     Seed i of a condition is tried in order from ``first_index``. A seed for which no scene meets
     the spec in its attempts is recorded in the condition's :data:`FAILED_SEEDS` file (so the
     share of seeds that generate is measured, and a rerun does not try it again) and the next
-    seed takes its place: one hard seed never stops the run."""
+    seed takes its place: one hard seed never stops the run. More failed seeds than
+    ``max(per_condition, 10)`` in a condition stop it with a RuntimeError naming the condition
+    (its spec cannot be met reliably)."""
     if split not in CASE_SPLITS:
         raise ValueError(f"case split must be one of {CASE_SPLITS}, got {split!r} (training scenes are for demonstrations)")
     seed_split = as_split(split)
@@ -129,6 +131,8 @@ def generate_grid_cases(
     def next_job(condition: Condition) -> tuple[Condition, int, Path, str] | None:
         """The condition's next seed without a case file or a recorded failure, if it needs one."""
         while needed[condition.name] > 0:
+            if next_index[condition.name] >= 10_000:
+                raise RuntimeError(f"{condition.name}: its 10,000 seeds of the split are used up ({len(failed[condition.name])} gave up)")
             # Each condition owns 10,000 seeds of the split, fixed by its place in GRID.
             seed = split_seed(seed_split, 10_000 * GRID.index(condition) + next_index[condition.name])
             next_index[condition.name] += 1
@@ -152,6 +156,11 @@ def generate_grid_cases(
             attempts.setdefault(condition.name, []).append(outcome)
             return None
         failed[condition.name][seed] = outcome
+        if len(failed[condition.name]) > max(per_condition, 10):
+            raise RuntimeError(
+                f"{condition.name}: {len(failed[condition.name])} seeds gave up (listed in {root / condition.name / FAILED_SEEDS}); "
+                f"the spec cannot be met reliably with object set {object_set!r}"
+            )
         write_text_atomic(root / condition.name / FAILED_SEEDS, json.dumps({str(k): v for k, v in sorted(failed[condition.name].items())}, indent=1))
         needed[condition.name] += 1
         return next_job(condition)

@@ -10,9 +10,9 @@ pure function of its family and index (``household/<family>/<index>``).
 | carton | boxes and cartons (tea, cereal, milk) | 6.4-15.5 | 5.0-20.0 | 0.07-0.95 | convex |
 | can | cylinders and cans | 5.6-9.0 | 6.0-15.8 | 0.18-0.89 | convex |
 | bottle | a body, a shoulder and a neck | 5.7-8.9 | 15.7-23.8 | 0.30-0.91 | 3 convex parts |
-| bowl | an open bowl, flared walls | 8.0-11.9 | 4.0-6.8 | 0.10-0.26 | concave, 17 parts |
-| cup | an open cup | 6.0-8.9 | 7.1-12.0 | 0.05-0.16 | concave, 17 parts |
-| mug | a cup with a handle | 9.5-12.4 | 8.0-10.9 | 0.21-0.44 | concave, 20 parts |
+| bowl | an open bowl, flared walls | 8.0-11.9 | 4.0-6.8 | 0.10-0.26 | concave, 13 parts |
+| cup | an open cup | 6.0-8.9 | 7.1-12.0 | 0.05-0.16 | concave, 13 parts |
+| mug | a cup with a handle | 9.5-12.4 | 8.0-10.9 | 0.21-0.44 | concave, 16 parts |
 | tool | a handle with a head (hammer, spatula, brush) | 13.3-19.1 | 2.9-5.0 | 0.08-0.18 | 2 convex parts |
 | flat_pack | flat packs and books lying flat | 10.3-19.5 | 2.9-4.4 | 0.17-0.62 | convex |
 | blob | irregular convex stones and fruit | 5.1-12.6 | 4.1-9.8 | 0.07-0.37 | convex |
@@ -129,9 +129,10 @@ def _frustum(r_bottom: float, r_top: float, z0: float, z1: float, sections: int 
     return trimesh.Trimesh(vertices=points).convex_hull
 
 
-def _open_vessel(radius: float, height: float, wall: float, flare: float, segments: int = 16) -> list[trimesh.Trimesh]:
+def _open_vessel(radius: float, height: float, wall: float, flare: float, segments: int = 12) -> list[trimesh.Trimesh]:
     """A bottom disc and ``segments`` convex wall pieces: an open cup or bowl whose outer radius
-    grows from ``radius`` at the bottom to ``radius * flare`` at the rim."""
+    grows from ``radius`` at the bottom to ``radius * flare`` at the rim. 12 walls keep a mug
+    (and its 3 handle bars) within pybullet's 16 parts per compound shape."""
     bottom = wall * 1.5
     parts = [_frustum(radius, radius + (radius * flare - radius) * bottom / height, 0.0, bottom)]
     for k in range(segments):

@@ -43,6 +43,9 @@ DENSITY = 400.0
 """kg/m^3 (a light plastic or cardboard object); masses are clipped to MASS_RANGE."""
 MASS_RANGE = (0.03, 0.4)
 MESH_SUFFIXES = (".obj", ".stl", ".urdf")
+MAX_PARTS = 16
+"""Most convex parts one object may have: pybullet builds at most 16 children per compound
+shape and silently drops the rest."""
 MIN_THICKNESS = 0.025
 """Thinnest extent in metres an object keeps after rescaling: thinner ones are stretched along
 their thinnest principal axis, so that whichever face they settle on, their top stays above
@@ -124,6 +127,8 @@ def model_from_parts(name: str, parts: list[trimesh.Trimesh], density: float, ma
     centre of mass; mass is ``density`` (kg/m^3) times the parts' volume, clipped to
     ``mass_range``. One part gives a convex object with no ``parts``."""
     hulls = [p.convex_hull for p in parts]
+    if len(hulls) > MAX_PARTS:
+        raise ObjectSetError(f"{name}: {len(hulls)} convex parts, at most {MAX_PARTS} (pybullet's limit per compound shape)")
     if not hulls or any(h.volume <= 0 for h in hulls):
         raise ObjectSetError(f"{name}: every part must be a solid with volume")
     # The parts' volume integrals add (trimesh sums them over a mesh of several shells); pieces

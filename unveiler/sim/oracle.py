@@ -31,7 +31,7 @@ import numpy as np
 import trimesh
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
-from unveiler.sim.objects import ObjectModel, union_mesh
+from unveiler.sim.objects import ObjectModel
 from unveiler.sim.world import World
 
 SIDE_MARGIN = 0.005
@@ -63,18 +63,16 @@ class OracleLabels:
         return len(self.closure)
 
 
-def _convex(model: ObjectModel) -> fcl.CollisionGeometry:
-    """The model's collision geometry: its hull, or for a concave model the triangles of its
-    parts' hulls (an fcl BVH, so a finger inside a cup does not collide with the cup)."""
-    if model.parts:
-        mesh = union_mesh([trimesh.Trimesh(vertices=part).convex_hull for part in model.parts])
-        bvh = fcl.BVHModel()
-        bvh.beginModel(len(mesh.vertices), len(mesh.faces))
-        bvh.addSubModel(np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int32))
-        bvh.endModel()
-        return bvh
-    faces = np.hstack([np.full((len(model.faces), 1), 3), model.faces]).ravel()
-    return fcl.Convex(model.vertices, len(model.faces), faces)
+def _convex_pieces(model: ObjectModel) -> list[fcl.Convex]:
+    """The model's collision geometry as solid convex pieces: its hull, or one convex per part
+    of a concave model (solid, so a finger inside a bottle's body hits it, and a cup stays open)."""
+    hulls = [trimesh.Trimesh(vertices=part).convex_hull for part in model.parts] if model.parts else [None]
+    pieces = []
+    for hull in hulls:
+        vertices = model.vertices if hull is None else np.asarray(hull.vertices, dtype=np.float64)
+        faces = model.faces if hull is None else np.asarray(hull.faces, dtype=np.int32)
+        pieces.append(fcl.Convex(vertices, len(faces), np.hstack([np.full((len(faces), 1), 3), faces]).ravel()))
+    return pieces
 
 
 class Oracle:
@@ -83,18 +81,18 @@ class Oracle:
     def __init__(self, gripper: GripperSpec | None = None) -> None:
         self.gripper = gripper or GripperSpec()
         self.finger_length = self.gripper.finger_length
-        self._geometry: dict[str, fcl.CollisionGeometry] = {}
+        self._geometry: dict[str, list[fcl.Convex]] = {}
         g = self.gripper
         self._finger = fcl.Box(g.finger_width, g.finger_thickness, self.finger_length)
 
-    def _objects(self, world: World) -> dict[int, fcl.CollisionObject]:
+    def _objects(self, world: World) -> dict[int, list[fcl.CollisionObject]]:
+        """body -> its convex pieces placed at the body's current pose."""
         objects = {}
         for body, info in world.objects.items():
             if info.model.name not in self._geometry:
-                self._geometry[info.model.name] = _convex(info.model)
-            position, orientation = world.pose(body)
-            rotation = np.asarray(world.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
-            objects[body] = fcl.CollisionObject(self._geometry[info.model.name], fcl.Transform(rotation, position))
+                self._geometry[info.model.name] = _convex_pieces(info.model)
+            position, rotation = world.body_pose(body)
+            objects[body] = [fcl.CollisionObject(piece, fcl.Transform(rotation, position)) for piece in self._geometry[info.model.name]]
         return objects
 
     @staticmethod
@@ -113,11 +111,10 @@ class Oracle:
         return {b: frozenset(s) for b, s in support.items()}
 
     def world_vertices(self, world: World, body: int) -> np.ndarray:
-        position, orientation = world.pose(body)
-        rotation = np.asarray(world.client.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        position, rotation = world.body_pose(body)
         return world.objects[body].model.vertices @ rotation.T + position
 
-    def blocking_sets(self, world: World, body: int, objects: dict[int, fcl.CollisionObject]) -> list[frozenset[int]]:
+    def blocking_sets(self, world: World, body: int, objects: dict[int, list[fcl.CollisionObject]]) -> list[frozenset[int]]:
         """C_k for each bin whose aperture fits (a list over the fitting bins only)."""
         g = self.gripper
         vertices = self.world_vertices(world, body)
@@ -143,8 +140,8 @@ class Oracle:
             gap = fcl.Box(g.finger_width, aperture, self.finger_length)
             boxes.append(fcl.CollisionObject(gap, fcl.Transform(rotation, np.array([middle[0], middle[1], z]))))
             for box in boxes:
-                for other, geometry in objects.items():
-                    if other != body and other not in hit and fcl.collide(box, geometry, fcl.CollisionRequest(), fcl.CollisionResult()):
+                for other, pieces in objects.items():
+                    if other != body and other not in hit and any(fcl.collide(box, piece, fcl.CollisionRequest(), fcl.CollisionResult()) for piece in pieces):
                         hit.add(other)
             sets.append(frozenset(hit))
         return sets

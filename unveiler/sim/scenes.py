@@ -309,11 +309,16 @@ def model_by_name(name: str, object_set: ObjectSet | None = None) -> ObjectModel
 
 
 def instantiate(world: World, case: SceneCase, object_set: ObjectSet | None = None) -> list[int]:
-    """Add the case's objects to ``world`` at their poses; returns body ids in case order."""
+    """Add the case's objects to ``world`` at their poses; returns body ids in case order.
+
+    A case stores each object's :meth:`World.pose` (its principal inertial frame's orientation),
+    so the objects are added in that frame. (Until issue 18 they were added as if it were the
+    model's own frame, which turned every object by its principal axes on replay: the scenes
+    played were not the settled ones that were generated.)"""
     bodies = []
     for i, placed in enumerate(case.objects):
         colour = (0.85, 0.2, 0.2, 1.0) if i == case.target else _palette(i)
-        bodies.append(world.add_object(model_by_name(placed.name, object_set), placed.position, placed.orientation, colour))
+        bodies.append(world.add_object(model_by_name(placed.name, object_set), placed.position, placed.orientation, colour, frame="principal"))
     return bodies
 
 

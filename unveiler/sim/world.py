@@ -19,7 +19,7 @@ from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
 from unveiler.sim.native_output import silenced_native_output
-from unveiler.sim.objects import ObjectModel
+from unveiler.sim.objects import MAX_PARTS, ObjectModel
 
 TIME_STEP = 1.0 / 240.0
 TABLE_SIZE = 0.5
@@ -97,7 +97,7 @@ class World:
     def _shape(self, model: ObjectModel, colour: tuple[float, float, float, float]) -> tuple[int, int]:
         if model.name not in self._shapes:
             if model.parts:
-                self._shapes[model.name] = self._compound_shape(model, colour)
+                self._shapes[model.name] = self._compound_shape(model)
             else:
                 collision = self.client.createCollisionShape(pybullet.GEOM_MESH, vertices=model.vertices.tolist())
                 visual = self.client.createVisualShape(
@@ -106,7 +106,7 @@ class World:
                 self._shapes[model.name] = (collision, visual)
         return self._shapes[model.name]
 
-    def _compound_shape(self, model: ObjectModel, colour: tuple[float, float, float, float]) -> tuple[int, int]:
+    def _compound_shape(self, model: ObjectModel) -> tuple[int, int]:
         """A concave object's collision and visual shapes: one convex mesh per part.
 
         pybullet builds a compound shape only from files (``createCollisionShapeArray`` takes
@@ -131,14 +131,23 @@ class World:
         kinds = [pybullet.GEOM_MESH] * len(files)
         collision = self.client.createCollisionShapeArray(shapeTypes=kinds, fileNames=files)
         visual = self.client.createVisualShapeArray(shapeTypes=kinds, fileNames=files)
-        if collision < 0 or visual < 0:
-            raise SimulationFault(f"pybullet could not build the compound shape of {model.name}")
+        if collision < 0 or visual < 0 or len(model.parts) > MAX_PARTS:
+            raise SimulationFault(f"pybullet could not build the compound shape of {model.name} ({len(model.parts)} parts, at most {MAX_PARTS})")
         return collision, visual
 
-    def add_object(self, model: ObjectModel, position, orientation=(0.0, 0.0, 0.0, 1.0), colour=(0.3, 0.5, 0.8, 1.0)) -> int:
-        """Add ``model`` with its centre of mass at ``position`` (metres) and quaternion xyzw."""
+    def add_object(self, model: ObjectModel, position, orientation=(0.0, 0.0, 0.0, 1.0), colour=(0.3, 0.5, 0.8, 1.0), frame: str = "body") -> int:
+        """Add ``model`` with its centre of mass at ``position`` (metres) and quaternion xyzw
+        ``orientation`` of its ``frame``: ``"body"`` (the frame of ``model.vertices``) or
+        ``"principal"`` (its principal inertial frame, what :meth:`pose` returns and case files
+        store, so that ``add_object(model, *pose(b), frame="principal")`` puts an object back
+        exactly where it was)."""
+        if frame not in ("body", "principal"):
+            raise ValueError(f"frame must be 'body' or 'principal', got {frame!r}")
         collision, visual = self._shape(model, colour)
-        inertia_quat = Rotation.from_matrix(model.inertia_rotation).as_quat().tolist()  # xyzw, as pybullet wants
+        principal = Rotation.from_matrix(model.inertia_rotation)
+        inertia_quat = principal.as_quat().tolist()  # xyzw, as pybullet wants
+        if frame == "principal":
+            orientation = (Rotation.from_quat(list(map(float, orientation))) * principal.inv()).as_quat()
         body = self.client.createMultiBody(
             baseMass=model.mass,
             baseCollisionShapeIndex=collision,
@@ -161,9 +170,18 @@ class World:
         self.objects.pop(body, None)
 
     def pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
-        """(position (3,), quaternion xyzw (4,)) of a body's centre of mass."""
+        """(position (3,) of the centre of mass, quaternion xyzw (4,) of the principal inertial
+        frame): what pybullet reports for a base, and what case files store. It is not the
+        orientation of ``model.vertices``' frame: that is :meth:`body_pose`."""
         position, orientation = self.client.getBasePositionAndOrientation(body)
         return np.asarray(position), np.asarray(orientation)
+
+    def body_pose(self, body: int) -> tuple[np.ndarray, np.ndarray]:
+        """(position (3,), rotation matrix (3, 3)) that map the body's model vertices to world
+        coordinates: ``world = vertices @ rotation.T + position``."""
+        position, orientation = self.pose(body)
+        principal = Rotation.from_matrix(self.objects[body].model.inertia_rotation)
+        return position, (Rotation.from_quat(orientation) * principal.inv()).as_matrix()
 
     def positions(self) -> dict[int, np.ndarray]:
         """Centre-of-mass position (3,) of every object body."""
