@@ -44,7 +44,8 @@ from unveiler.sim.world import World
 OCCLUSION_LEVELS = ("none", "partial", "full")
 PLACEMENTS = ("auto", "pack", "settle")
 SETTLE_TRIES = 80
-"""Candidate spots drawn per object by ``"settle"`` placement (the freest one is used)."""
+"""Candidate spots drawn per object by ``"settle"`` placement (the first free one is used, else
+the freest)."""
 CASE_SCHEMA = 1
 MIN_TOP_HEIGHT = 0.025
 """Objects whose top is lower than this (metres) after settling are removed: with fingertips at
@@ -466,8 +467,9 @@ def _settle_neighbours(
     scene_models: list[ObjectModel],
     packing: float,
 ) -> None:
-    """``"settle"`` placement: each neighbour is spawned above the freest of
-    :data:`SETTLE_TRIES` spots of a disc around ``centre`` and let fall onto what is there.
+    """``"settle"`` placement: each neighbour is spawned above the first free one of up to
+    :data:`SETTLE_TRIES` spots of a disc around ``centre`` (the freest of them when none is
+    free) and let fall onto what is there.
 
     The disc's radius makes the scene's footprints (convex hulls seen from above, all of
     ``scene_models``) fill ``packing`` of it; it is clipped to the table. A spot's freedom is
