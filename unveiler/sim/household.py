@@ -11,8 +11,8 @@ pure function of its family and index (``household/<family>/<index>``).
 | can | cylinders and cans | 5.6-9.0 | 6.0-15.8 | 0.18-0.89 | convex |
 | bottle | a body, a shoulder and a neck | 5.7-8.9 | 15.7-23.8 | 0.30-0.91 | 3 convex parts |
 | bowl | an open bowl, flared walls | 8.0-11.9 | 4.0-6.8 | 0.10-0.26 | concave, 13 parts |
-| cup | an open cup | 6.0-8.9 | 7.1-12.0 | 0.05-0.16 | concave, 13 parts |
-| mug | a cup with a handle | 9.5-12.4 | 8.0-10.9 | 0.21-0.44 | concave, 16 parts |
+| cup | an open cup | 6.0-8.9 | 7.1-12.0 | 0.05-0.15 | concave, 13 parts |
+| mug | a cup with a handle | 9.5-12.4 | 8.0-10.9 | 0.21-0.43 | concave, 16 parts |
 | tool | a handle with a head (hammer, spatula, brush) | 13.3-19.1 | 2.9-5.0 | 0.08-0.18 | 2 convex parts |
 | flat_pack | flat packs and books lying flat | 10.3-19.5 | 2.9-4.4 | 0.17-0.62 | convex |
 | blob | irregular convex stones and fruit | 5.1-12.6 | 4.1-9.8 | 0.07-0.37 | convex |
