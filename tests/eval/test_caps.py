@@ -17,8 +17,8 @@ CONDITION = "9-12-partial"
 @pytest.mark.parametrize(
     "label, cases",
     [
-        ("heuristic+analytic", slice(1, 3)),  # retrieved in 5 steps; retrieved in 8 at cap 15, so not within 6
-        ("random+analytic", slice(0, 1)),  # 9 steps at cap 15
+        ("heuristic+analytic", slice(1, 3)),  # at least one of the two goes past 6 steps at cap 15
+        ("random+analytic", slice(2, 3)),  # 8 steps at cap 15
     ],
 )
 def test_a_cap_15_episode_cut_to_6_steps_is_the_cap_6_episode(label, cases, tmp_path):
