@@ -70,3 +70,22 @@ def test_decision_paper_configuration(benchmark, scene12):
     policy = FactorisedPolicy(_sre(sre_config("paper")), _fcn(fcn_config("paper")))
     decision = benchmark.pedantic(policy.act, args=(scene12,), rounds=3, iterations=1)
     assert decision.plan.is_valid
+
+
+def _success_decoder():
+    """The shipped execution-aware decoder (success head) where it exists, else the compact
+    decoder with a random success head: the network's cost is the same."""
+    shipped = fcn_weights().with_name("fcn-compact-outcomes.safetensors")
+    if shipped.exists():
+        return FCNExecutor(weights=shipped, avoid_repeats=False)
+    return FCNExecutor(weights=shipped.with_name("absent"), config=fcn_config("compact", success_head=True), allow_random=True, avoid_repeats=False)
+
+
+@pytest.mark.parametrize("top_k", [1, 2, 3, 5])
+def test_decision_joint_12_objects(time_fresh_decisions, scene12, top_k):
+    """The joint decision (``sre+fcn+joint[top_k=K]``): the selector's top K objects planned in
+    one batched pass (scene stream once, object stream K x 16), against the sequential
+    decision above; both with the collision check."""
+    policy = FactorisedPolicy(_sre(sre_config("compact")), _success_decoder(), decide="joint", top_k=top_k)
+    decision = time_fresh_decisions(policy, scene12, rounds=20)
+    assert decision.plan.is_valid and len(decision.selection.info["candidates"]) == top_k

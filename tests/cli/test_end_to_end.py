@@ -12,7 +12,7 @@ from unveiler import FactorisedPolicy, make_executor, make_selector
 from unveiler.cli import main
 from unveiler.core.types import Outcome
 from unveiler.synthetic import observe, random_scene
-from unveiler.training.demonstrations import _pack_step, _save_shard
+from unveiler.training.demonstrations import pack_step, save_shard
 
 # A tiny SRE through --model-opt (the fields of SREConfig), so that training takes a second.
 TINY_SRE = ["input_size=64", "resnet_width=4", "latent_dim=16", "mlp_hidden=16", "model_dim=16", "heads=2", "blocks=1", "ff_dim=16"]
@@ -28,8 +28,8 @@ def demos(tmp_path_factory):
         for k in range(2):
             obs = observe(*random_scene(np.random.default_rng([seed, k]), 5))
             decision = policy.act(obs)
-            steps.append(_pack_step(obs, decision, [decision.selection.index], Outcome.OBSTACLE_REMOVED, k))
-        _save_shard(folder / f"episode-{seed}.npz", steps, {"seed": seed, "kept": 2, "steps": 2, "occlusion": "partial"})
+            steps.append(pack_step(obs, decision, [decision.selection.index], Outcome.OBSTACLE_REMOVED, k))
+        save_shard(folder / f"episode-{seed}.npz", steps, {"seed": seed, "kept": 2, "steps": 2, "occlusion": "partial"})
     return folder
 
 

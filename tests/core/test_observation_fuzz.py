@@ -6,7 +6,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from tests.fakes import H, W, valid_kwargs
-from unveiler.core.types import Observation, ObservationError
+from unveiler.core.types import HEIGHT_TOLERANCE_M, Observation, ObservationError
 
 junk = st.one_of(
     st.none(),
@@ -50,7 +50,9 @@ def test_junk_in_any_field_raises_observation_error_only(field, value):
 def test_non_finite_heightmaps_are_rejected(heightmap):
     kwargs = valid_kwargs()
     kwargs["heightmap"] = heightmap
-    if np.all(np.isfinite(heightmap)):
+    # Finite heights from the table top up are valid; below the table's sensor tolerance they are
+    # rejected (a depth in the wrong frame), as non-finite ones are.
+    if np.all(np.isfinite(heightmap)) and heightmap.min() >= -HEIGHT_TOLERANCE_M:
         Observation(**kwargs)
     else:
         try:
@@ -58,7 +60,7 @@ def test_non_finite_heightmaps_are_rejected(heightmap):
         except ObservationError as err:
             assert "heightmap" in str(err)
         else:
-            raise AssertionError("a non-finite heightmap was accepted")
+            raise AssertionError("a non-finite or below-the-table heightmap was accepted")
 
 
 @settings(max_examples=100, deadline=None, derandomize=True)

@@ -98,6 +98,6 @@ def test_fallback_executes_the_next_most_probable_object():
     policy = FactorisedPolicy(FixedSelector([0.2, 0.5, 0.3]), CentroidExecutor(refuse=[1]), fallback=True)
     decision = policy.act(obs)
     assert decision.plan.is_valid and decision.selection.index == 2
-    assert decision.selection.info == {"selected": 1, "fallback": True}
+    assert decision.selection.info == {"selected": 1, "fallback": True, "decided": "sequential"}
     nothing = FactorisedPolicy(FixedSelector([0.0, 1.0, 0.0]), CentroidExecutor(refuse=[1]), fallback=True)
     assert not nothing.act(obs).plan.is_valid  # zero-probability objects are never tried

@@ -39,7 +39,7 @@ def write(tmp_path, text, name="spec.toml"):
 @pytest.mark.parametrize("spec", sorted(BASELINES.glob("*.toml")), ids=lambda p: p.name)
 def test_the_shipped_specs_load(spec):
     experiment = load_experiment(spec)
-    assert experiment.methods and experiment.episodes >= 1 and str(experiment.out).startswith("reports/baselines/")
+    assert experiment.methods and experiment.episodes >= 1 and str(experiment.out).startswith(("reports/baselines/", "reports/execution-aware/"))
 
 
 @pytest.mark.parametrize("spec", ["main_results.toml", "ablations.toml", "efficiency.toml"])

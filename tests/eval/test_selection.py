@@ -5,7 +5,7 @@ from unveiler.core.types import Outcome, Selection
 from unveiler.eval.selection import density_of, markdown, selection_accuracy
 from unveiler.synthetic import observe, random_scene
 from unveiler.training.data import Demonstration
-from unveiler.training.demonstrations import _pack_step
+from unveiler.training.demonstrations import pack_step
 
 
 class First:
@@ -21,7 +21,7 @@ def demos():
     for seed, n in enumerate((4, 7, 10, 11)):
         obs = observe(*random_scene(np.random.default_rng(seed), n))
         decision = policy.act(obs)
-        p = _pack_step(obs, decision, [0], Outcome.OBSTACLE_REMOVED, 0)
+        p = pack_step(obs, decision, [0], Outcome.OBSTACLE_REMOVED, 0)
         out.append(
             Demonstration(
                 p["heightmap"],

@@ -12,7 +12,7 @@ from unveiler.executors.fcn import FCNExecutor, fcn_config
 from unveiler.selectors.sre import SRESelector, sre_config
 from unveiler.synthetic import observe, random_scene
 from unveiler.training import imitation
-from unveiler.training.demonstrations import _pack_step, _save_shard
+from unveiler.training.demonstrations import pack_step, save_shard
 
 TINY_SRE = sre_config("compact", input_size=64, resnet_width=4, latent_dim=16, mlp_hidden=16, model_dim=16, heads=2, blocks=1, ff_dim=16)
 TINY_FCN = fcn_config("compact", channels=(4, 8, 8))
@@ -31,8 +31,8 @@ def demo_folder(tmp_path, monkeypatch):
         for k in range(2):
             obs = observe(*random_scene(np.random.default_rng([seed, k]), 5))
             decision = policy.act(obs)
-            steps.append(_pack_step(obs, decision, [decision.selection.index], Outcome.OBSTACLE_REMOVED, k))
-        _save_shard(folder / f"episode-{seed}.npz", steps, {"seed": seed, "kept": 2, "steps": 2})
+            steps.append(pack_step(obs, decision, [decision.selection.index], Outcome.OBSTACLE_REMOVED, k))
+        save_shard(folder / f"episode-{seed}.npz", steps, {"seed": seed, "kept": 2, "steps": 2})
     return folder
 
 
@@ -117,7 +117,7 @@ def test_collision_mask_ranks_only_free_starts(demo_folder):
     assert all(allowed[i, r, c] for i, (r, c) in enumerate(targets.tolist()))  # the demonstrated start stays in
     network = imitation.FCNNetwork(TINY_FCN).eval()
     masked, _ = imitation.decoder_loss(network, batch)
-    unmasked, _ = imitation.decoder_loss(network, (*batch[:5], torch.zeros(0)))
+    unmasked, _ = imitation.decoder_loss(network, (*batch[:5], torch.zeros(0), batch[6]))
     assert float(masked.detach()) < float(unmasked.detach())  # fewer competitors for the demonstrated start
     config = imitation.TrainConfig(component="decoder", epochs=1, batch_size=4, threads=1, collision_mask=True)
     assert imitation.train(config, [demo_folder], demo_folder.parent / "masked", progress=False)["epoch"] == [1]

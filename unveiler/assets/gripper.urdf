@@ -5,7 +5,9 @@
      axis; the joint value is the distance in metres from the centre line to the finger's inner
      face, so the aperture (gap between the inner faces) is the sum of the two joint values.
      Aperture limits: 0 (closed) to 0.11 m (each joint 0 .. 0.055 m); the planners command 0.02 to
-     0.10 m (unveiler.core.geometry.GripperSpec). Fingers: 0.02 m along x, 0.01 m thick, 0.06 m long. -->
+     0.10 m (unveiler.core.geometry.GripperSpec). Fingers: 0.02 m along x, 0.01 m thick, 0.06 m long.
+     The simulator loads the URDF unveiler.sim.gripper.gripper_urdf generates from a GripperSpec;
+     this file is the compact gripper's reference, which a test holds the generated one to. -->
 <robot name="unveiler_parallel_gripper">
   <link name="palm">
     <inertial>

@@ -3,12 +3,13 @@ library function (the report wording, the files and the episode loops live in th
 
 - :mod:`~unveiler.cli.run`: ``decide``, ``demo``;
 - :mod:`~unveiler.cli.evaluate`: ``eval``, ``experiment``;
-- :mod:`~unveiler.cli.data`: ``make-cases``, ``export-scenes``, ``collect``;
+- :mod:`~unveiler.cli.data`: ``make-cases``, ``export-scenes``, ``collect``, ``collect-outcomes``;
 - :mod:`~unveiler.cli.train`: ``train``, ``ppo``, ``mdp-eval``, ``ship-weights``;
-- :mod:`~unveiler.cli.reports`: ``segmentation-report``, ``eval-selection``, ``selection-report``;
+- :mod:`~unveiler.cli.reports`: ``segmentation-report``, ``eval-selection``, ``selection-report``,
+  ``calibration-report``, ``benchmark-report``;
 - :mod:`~unveiler.cli.misc`: ``components``, ``tiny-clip``.
 
-The flags of ``collect``, ``train``, ``ppo`` and ``mdp-eval`` come from their config dataclasses
+The flags of ``collect``, ``collect-outcomes``, ``train``, ``ppo`` and ``mdp-eval`` come from their config dataclasses
 (:mod:`~unveiler.cli.config_flags`); a component with options is named ``name[key=value,...]``
 (:mod:`unveiler.core.options`) everywhere.
 """

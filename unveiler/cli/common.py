@@ -88,6 +88,29 @@ def cases_folder(args: argparse.Namespace, tier: str | None = None) -> str:
     return str(shipped_cases(tier or getattr(args, "tier", None) or "compact"))
 
 
+def add_gripper_flag(parser: argparse.ArgumentParser, spec: bool = False) -> None:
+    """``--gripper``: a gripper preset (:data:`unveiler.core.geometry.GRIPPERS`) to play with
+    instead of the tier's; :func:`gripper_name` resolves it."""
+    from unveiler.core.geometry import GRIPPERS
+
+    where = "the spec's gripper, else its tier's" if spec else "the tier's"
+    parser.add_argument(
+        "--gripper",
+        choices=tuple(GRIPPERS),
+        default=None,
+        help=f"the simulated gripper and the one the executors plan for: compact (0.10 m aperture, 6 cm fingers) or household "
+        f"(0.12 m aperture, 15.5 cm fingers); default {where} (compact for the compact tier, household for the household one)",
+    )
+
+
+def gripper_name(args: argparse.Namespace, tier: str, named: str | None = None) -> str:
+    """The gripper preset a command plays with: ``--gripper`` when given, else ``named`` (e.g.
+    an experiment spec's ``gripper``), else the tier's (:func:`unveiler.eval.cases.tier_gripper`)."""
+    from unveiler.eval.cases import tier_gripper
+
+    return getattr(args, "gripper", None) or named or tier_gripper(tier)
+
+
 def add_conditions_flag(parser: argparse.ArgumentParser, example: str = "9-12-full") -> None:
     parser.add_argument("--conditions", nargs="*", help=f"e.g. {example} (default: the whole grid)")
 

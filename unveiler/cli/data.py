@@ -1,5 +1,5 @@
 """``make-cases`` (evaluation case files), ``export-scenes`` (labelled RGB-D scene folders) and
-``collect`` (teacher demonstrations)."""
+``collect`` (teacher demonstrations) and ``collect-outcomes`` (executed push-grasps)."""
 
 from __future__ import annotations
 
@@ -87,8 +87,33 @@ def collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect_outcomes_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.training.outcomes import ExploreConfig
+
+    add_dataclass_flags(p, ExploreConfig)
+    p.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default 1)")
+    p.add_argument("--out", required=True, help="the outcome folder (a rerun resumes it)")
+
+
+def collect_outcomes(args: argparse.Namespace) -> int:
+    """Execute the decoder's top and sampled push-grasps and the analytic planner's; keep every attempt (resumable)."""
+    from unveiler.training.outcomes import ExploreConfig
+    from unveiler.training.outcomes import collect_outcomes as run_collection
+
+    config = config_or_exit(ExploreConfig, args, "collect-outcomes")
+    manifest = run_collection(config, args.out, workers=args.workers)
+    rate = manifest["throughput"]["executed_attempts_per_hour"]
+    print(
+        f"{manifest['episodes']} episodes, {manifest['attempts']} executed attempts {manifest['results']} "
+        f"({manifest['errors']} episode errors); this run: {rate if rate is not None else '-'} executed attempts per hour "
+        f"on {args.workers} worker(s). Manifest: {Path(args.out) / 'manifest.json'}"
+    )
+    return 0
+
+
 COMMANDS = (
     Command("make-cases", "generate the evaluation case files of the grid", _make_cases_arguments, make_cases),
     Command("export-scenes", "write simulated scenes as labelled RGB-D scene folders (a realistic sensor model)", _export_scenes_arguments, export_scenes),
     Command("collect", "collect teacher demonstrations for imitation learning (resumable)", _collect_arguments, collect),
+    Command("collect-outcomes", "execute and label push-grasps for the decoder's success head (resumable)", _collect_outcomes_arguments, collect_outcomes),
 )

@@ -9,7 +9,17 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import unveiler
-from unveiler.cli.common import Command, ConfigurationError, add_conditions_flag, add_tier_flags, cases_folder, conditions, parse_command
+from unveiler.cli.common import (
+    Command,
+    ConfigurationError,
+    add_conditions_flag,
+    add_gripper_flag,
+    add_tier_flags,
+    cases_folder,
+    conditions,
+    gripper_name,
+    parse_command,
+)
 from unveiler.cli.misc import COMMANDS as MISC_COMMANDS
 from unveiler.cli.train import COMMANDS as TRAIN_COMMANDS
 from unveiler.core.options import mask_secrets
@@ -49,6 +59,7 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-fallback", action="store_true")
     p.add_argument("--keep-errors", action="store_true", help="take stored error records as finished (default: run their episodes again)")
     add_tier_flags(p)
+    add_gripper_flag(p)
     p.add_argument("--out", default="runs/eval")
 
 
@@ -114,18 +125,24 @@ def evaluate(args: argparse.Namespace) -> int:
             delta_rates=tuple(args.delta_rates),
             fallback=not args.no_fallback,
             extra_caps=tuple(args.extra_caps or ()),
+            gripper=gripper_name(args, args.tier or "compact"),
         )
         plan.check(build=True)
         jobs = plan.jobs(Path(args.out))
     except (ValueError, FileNotFoundError) as exc:
         raise ConfigurationError(mask_secrets(str(exc), [s for p in policies for s in p.secrets()])) from None
     args.command_line = mask_secrets(args.command_line, [s for p in policies for s in p.secrets()])
-    print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(chosen)} conditions x {args.episodes}), {caps_line(plan)}")
+    print(f"{len(jobs)} episodes ({len(plan.all_policies())} policies x {len(chosen)} conditions x {args.episodes}), {caps_line(plan)}, {plan.gripper} gripper")
     result = run_evaluation(plan, args.out, workers=args.workers, backend=args.backend, keep_errors=args.keep_errors)
-    report = write_eval_report(result, Path(args.out), args.command_line, describe_cases(cases), overlays=not args.no_overlays)
+    report = write_eval_report(result, Path(args.out), args.command_line, played_on(describe_cases(cases), plan), overlays=not args.no_overlays)
     print(main_table(result))
     print(f"Report: {report} ({result.wall_s:.0f} s)")
     return 0
+
+
+def played_on(cases: str, plan: EvalPlan) -> str:
+    """What a report says the episodes were played on: the cases in words and the gripper."""
+    return f"{cases} with the {plan.gripper} gripper"
 
 
 def caps_line(plan: EvalPlan) -> str:
@@ -152,6 +169,7 @@ def _experiment_arguments(p: argparse.ArgumentParser) -> None:
         help=f"run the spec's [[requires]] commands ({', '.join(c.name for c in PREPARABLE)}) for what is missing (training can take tens of minutes)",
     )
     add_tier_flags(p, tier_default=None, spec=True)
+    add_gripper_flag(p, spec=True)
     p.add_argument(
         "--conditions", nargs="*", default=None, help="run only these of the spec's conditions, e.g. 9-12-partial 9-12-full (a later run adds the others)"
     )
@@ -203,7 +221,8 @@ def experiment(args: argparse.Namespace) -> int:
     episodes = spec.episodes if args.episodes is None else args.episodes
     max_steps = spec.max_steps if args.max_steps is None else args.max_steps
     extra_caps = tuple(c for c in (spec.extra_caps if args.extra_caps is None else args.extra_caps) if c != max_steps)
-    cases_path = cases_folder(args, args.tier or spec.tier)
+    tier = args.tier or spec.tier
+    cases_path = cases_folder(args, tier)
     out = Path(args.out or spec.out)
     try:
         chosen = spec.conditions
@@ -211,14 +230,25 @@ def experiment(args: argparse.Namespace) -> int:
             chosen = conditions(args.conditions)
             if not set(chosen) <= set(spec.conditions):
                 raise ValueError(f"--conditions {args.conditions} are not all among the spec's conditions {[c.name for c in spec.conditions]}")
-        plan = EvalPlan(tuple(m.policy for m in spec.methods), chosen, episodes, max_steps, Path(cases_path), decomposition=False, extra_caps=extra_caps)
+        plan = EvalPlan(
+            tuple(m.policy for m in spec.methods),
+            chosen,
+            episodes,
+            max_steps,
+            Path(cases_path),
+            decomposition=False,
+            extra_caps=extra_caps,
+            gripper=gripper_name(args, tier, spec.gripper),
+        )
         plan.check(build=True)
         jobs = plan.jobs(out)
     except (ValueError, FileNotFoundError) as exc:
         raise ConfigurationError(mask_secrets(f"{spec.source}: {exc}", [s for m in spec.methods for s in m.policy.secrets()])) from None
-    print(f"{spec.title}: {len(jobs)} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), {caps_line(plan)}")
+    print(
+        f"{spec.title}: {len(jobs)} episodes ({len(spec.methods)} methods x {len(spec.conditions)} conditions x {episodes}), {caps_line(plan)}, {plan.gripper} gripper"
+    )
     result = run_evaluation(plan, out, workers=args.workers)
-    cases = describe_cases(cases_path)
+    cases = played_on(describe_cases(cases_path), plan)
     report = write_eval_report(result, out, args.command_line, cases, overlays=False, reference=spec.reference_label())
     table, path = write_experiment_table(spec, result, out, args.command_line, cases, episodes, max_steps)
     print(table)

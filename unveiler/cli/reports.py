@@ -1,14 +1,15 @@
 """``segmentation-report`` (the depth segmenter on rendered scenes), ``eval-selection``
-(selectors on labelled RGB-D scenes, the paper's Table IV) and ``selection-report`` (held-out
-selection accuracy on demonstrations) and ``benchmark-report`` (the tiers' experiment grids
-beside the paper's Table II, with the paper's orderings tested)."""
+(selectors on labelled RGB-D scenes, the paper's Table IV), ``selection-report`` (held-out
+selection accuracy on demonstrations), ``benchmark-report`` (the tiers' experiment grids
+beside the paper's Table II, with the paper's orderings tested) and ``calibration-report``
+(the decoder's success head on held-out executed attempts, issue 19)."""
 
 from __future__ import annotations
 
 import argparse
 from typing import TYPE_CHECKING, Any
 
-from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions
+from unveiler.cli.common import Command, ConfigurationError, add_cases_flag, add_conditions_flag, conditions
 
 if TYPE_CHECKING:
     from unveiler.core.protocols import Selector
@@ -115,6 +116,35 @@ def benchmark_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _calibration_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", nargs="+", required=True, help="decoder checkpoints with a success head (paths, or names of shipped files)")
+    p.add_argument("--data", nargs="+", required=True, help="folders of executed examples from `unveiler collect-outcomes`")
+    p.add_argument(
+        "--split-like", default=None, metavar="RUN_DIR", help="a training run folder: keep only the scenes it did not train on (default: every example)"
+    )
+    p.add_argument("--bins", type=int, default=10, help="equal-width probability bins (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default 0)")
+    p.add_argument("--out", required=True, help="the folder written: calibration.json, reliability.png, README.md")
+
+
+def calibration_report(args: argparse.Namespace) -> int:
+    """Reliability diagram and calibration errors of the decoder's success head on held-out attempts."""
+    from pathlib import Path
+
+    from unveiler.eval.calibration import calibration_report as report
+
+    try:
+        result = report(args.weights, args.data, args.out, args.split_like, bins=args.bins, seed=args.seed, command=args.command_line)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ConfigurationError(f"calibration-report: {exc}") from None
+    for name, entry in result["checkpoints"].items():
+        overall = entry["overall"]
+        low, high = overall["ece_ci"]
+        print(f"{name}: n={overall['n']} base rate {overall['base_rate']:.3f} ECE {overall['ece']:.3f} [{low:.3f}, {high:.3f}] Brier {overall['brier']:.3f}")
+    print(f"Report: {Path(args.out) / 'README.md'}")
+    return 0
+
+
 COMMANDS = (
     Command("segmentation-report", "mask precision and recall of the depth segmenter on rendered scenes", _segmentation_arguments, segmentation_report),
     Command("eval-selection", "selection accuracy on labelled RGB-D scenes (the paper's Table IV)", _eval_selection_arguments, eval_selection),
@@ -122,4 +152,10 @@ COMMANDS = (
         "benchmark-report", "the tiers' experiment grids beside the paper's Table II, its orderings tested pair by pair", _benchmark_arguments, benchmark_report
     ),
     Command("selection-report", "held-out selection accuracy against the teacher and the oracle", _selection_report_arguments, selection_report),
+    Command(
+        "calibration-report",
+        "reliability diagram and expected calibration error of the decoder's success head on held-out executed attempts",
+        _calibration_arguments,
+        calibration_report,
+    ),
 )

@@ -11,7 +11,9 @@ so row 0 is the far (+y) edge and columns grow with +x. Pure numpy: no simulator
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -182,3 +184,59 @@ class GripperSpec:
                 raise ValueError(f"GripperSpec.{name} must be a positive number of metres, got {value!r}")
         if self.aperture_min >= self.aperture_max:
             raise ValueError(f"GripperSpec needs aperture_min < aperture_max, got {self.aperture_min} >= {self.aperture_max}")
+
+
+HOUSEHOLD_GRIPPER = GripperSpec(
+    aperture_min=0.02,
+    aperture_max=0.12,
+    finger_thickness=0.0125,
+    finger_width=0.025,
+    grasp_height=0.02,
+    push_distance=0.15,
+    finger_length=0.155,
+    palm_width=0.165,
+    palm_depth=0.035,
+)
+"""The gripper of the ``household`` tier (5-20 cm objects, up to 24 cm tall), at the scale of the
+paper's Barrett hand. Chosen from the SEEN household objects only (the 280 of
+``household_set("seen")``, each dropped alone on the table with a random yaw as scenes drop
+them and settled; the resting extent read from ``World.body_pose`` and the model's hull
+vertices; 18 of them fell over). Measured (cm), p50 / p90 / p95 / max: narrowest horizontal
+width 7.0 / 9.5 / 10.3 / 11.5 (10.8 / 11.7 at p95 / max over the 8 closing axes the 16
+rotation bins give), resting height 6.1 / 12.8 / 15.3 / 20.1, lowest top 3.0, heaviest 0.89 kg.
+
+- ``aperture_max`` 0.12 m: the p95 width 10.3 cm plus 1.5 cm to spare (the clearance planner
+  opens to the rasterised width + 2 x 5 mm side margin) is 11.8 cm; 96 % of the seen objects
+  fit with 1.5 cm to spare (94 % at 0.115 m).
+- ``grasp_height`` 0.02 m: scenes keep objects whose top is at least 2.5 cm
+  (``unveiler.sim.scenes.MIN_TOP_HEIGHT``) and the flattest seen objects are 3.0 cm tall, so
+  the planners still see 0.5-1 cm of their sides above it (the simulated fingertips run
+  0.01 m lower, as the compact gripper's do); 0.005 m above the compact gripper's.
+- ``finger_length`` 0.155 m: the simulated palm's underside moves at grasp_height +
+  finger_length - 0.01 m = 0.165 m (pybullet moves the hand by its palm's centre of mass,
+  0.01 m above the underside: :data:`unveiler.sim.gripper.BASE_OFFSET`, the same for the
+  compact gripper), which clears the p95 resting height plus 1 cm (15.3 + 1 = 16.3 cm): 96 %
+  of the seen objects rest lower than 0.165 m - 1 cm (94 % with 0.15 m fingers); by the
+  planners' reckoning (grasp_height + finger_length = 0.175 m) 97.5 %.
+- ``finger_thickness`` 0.0125 m, ``finger_width`` 0.025 m, ``push_distance`` 0.15 m: the
+  compact gripper's 0.01 / 0.02 / 0.12 m scaled by 1.25 (about the ratio of the apertures,
+  0.12 / 0.10, rounded to keep the palm a whole number of millimetres).
+- ``palm_width`` 0.165 m = aperture_max + 2 x finger_thickness + 2 x 1 cm (the compact palm's
+  1 cm beyond each finger at the widest commanded aperture); ``palm_depth`` 0.035 m =
+  finger_width + 1 cm, as the compact palm's 0.03 m.
+
+The simulated fingers (:mod:`unveiler.sim.gripper`) keep the compact gripper's 30 N each:
+with the fingers' friction 1.0 and the objects' 0.5-1.0 (combined by product), two fingers
+hold at least 2 x 30 N x 0.5 = 30 N, three times the weight of a 1 kg object."""
+
+GRIPPERS: Mapping[str, GripperSpec] = MappingProxyType({"compact": GripperSpec(), "household": HOUSEHOLD_GRIPPER})
+"""The gripper presets by name: ``compact`` (``GripperSpec()``, the first release's gripper for
+4-8 cm objects) and ``household`` (:data:`HOUSEHOLD_GRIPPER`). Each benchmark tier plays with its
+own (``unveiler.eval.cases.tier_gripper``)."""
+
+
+def gripper_for(name: str) -> GripperSpec:
+    """The :data:`GRIPPERS` preset called ``name``; a ValueError listing the known names for another."""
+    if not isinstance(name, str) or name not in GRIPPERS:
+        raise ValueError(f"unknown gripper {name!r}; known grippers: {', '.join(GRIPPERS)}")
+    return GRIPPERS[name]

@@ -1,4 +1,24 @@
-"""The factorised policy of Eq. 1: pi(a | s) = sum_i pi_sel(i | s, t) * pi_exec(a | s, i)."""
+"""The factorised policy of Eq. 1: pi(a | s) = sum_i pi_sel(i | s, t) * pi_exec(a | s, i).
+
+Two ways to decide (``FactorisedPolicy(decide=...)``):
+
+- ``"sequential"`` (the paper's): the selector's argmax, then the executor's argmax for it.
+- ``"joint"``: Eq. 1 is a joint distribution over (object, push-grasp), and acting on the two
+  argmaxes in turn ignores whether the chosen object can be grasped from where it lies. The
+  selector's ``top_k`` most probable objects are planned in one batched call of the executor
+  (``plan_objects``), each plan carrying the executor's predicted probability that its
+  push-grasp lifts that object alone (``plan.info["success_probability"]``, the ``fcn``
+  decoder's success head), and the pair maximising
+
+      score(i) = pi_sel(i | s) ** selector_weight * P(success | s, i, a_i)
+
+  is executed, a_i the executor's best push-grasp for object i. With ``selector_weight=1``
+  (default) it is the probability that the step both removes an object the selector would
+  remove and succeeds, if those were independent; 0 ranks the top-K by success alone.
+  The selector's own pick stays in ``selection.info["selected"]``, so eps_sel is measured on
+  it as in the sequential mode; ``selection.info["decided"]`` says which mode decided and
+  ``selection.info["candidates"]`` what each candidate scored.
+"""
 
 from __future__ import annotations
 
@@ -28,10 +48,14 @@ def softmax_score_maps(score_maps: np.ndarray) -> np.ndarray:
     return normalised
 
 
+DECISIONS = ("sequential", "joint")
+
+
 class FactorisedPolicy:
     """A selector in front of an executor; both are measured apart.
 
-    ``act`` asks the selector for an object and the executor for a push-grasp on it, timing each.
+    ``act`` asks the selector for an object and the executor for a push-grasp on it, timing each
+    (``decide``: the module docstring).
 
     Args:
         fallback: when the executor has no valid push-grasp for the selected object, try the
@@ -40,9 +64,15 @@ class FactorisedPolicy:
             executed index, with the selector's own choice in ``info["selected"]`` so that
             selection error can still be measured on it. Off by default: each component is
             then measured exactly as it is.
+        decide: ``"sequential"`` or ``"joint"`` (module docstring).
+        top_k: (joint) how many of the most probable objects are scored; 0 scores every object
+            with non-zero probability.
+        selector_weight: (joint) the exponent of pi_sel in the score, >= 0.
     """
 
-    def __init__(self, selector: Selector, executor: Executor, fallback: bool = False) -> None:
+    def __init__(
+        self, selector: Selector, executor: Executor, fallback: bool = False, decide: str = "sequential", top_k: int = 3, selector_weight: float = 1.0
+    ) -> None:
         if not callable(getattr(selector, "select", None)):
             raise TypeError(f"selector must have a select(obs) method, got {type(selector).__name__}")
         if not callable(getattr(executor, "plan", None)):
@@ -50,6 +80,20 @@ class FactorisedPolicy:
         self.selector = selector
         self.executor = executor
         self.fallback = bool(fallback)
+        if decide not in DECISIONS:
+            raise ValueError(f"decide must be one of {DECISIONS}, got {decide!r}")
+        if decide == "joint" and not callable(getattr(executor, "plan_objects", None)):
+            raise TypeError(f"the joint decision needs an executor with plan_objects(obs, indices) (the fcn decoder); {type(executor).__name__} has none")
+        if decide == "joint" and getattr(executor, "predicts_success", True) is False:
+            raise TypeError(
+                f"the joint decision needs the executor's predicted success; this {type(executor).__name__} has no success head "
+                "(use decoder weights trained on outcomes, e.g. fcn[weights=fcn-compact-outcomes.safetensors])"
+            )
+        if isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 0:
+            raise ValueError(f"top_k must be an integer >= 0 (0: every object), got {top_k!r}")
+        if isinstance(selector_weight, bool) or not isinstance(selector_weight, (int, float)) or not selector_weight >= 0:
+            raise ValueError(f"selector_weight must be a number >= 0, got {selector_weight!r}")
+        self.decide, self.top_k, self.selector_weight = decide, top_k, float(selector_weight)
 
     def reset(self) -> None:
         """Clear both components' episode state (for those that keep any)."""
@@ -75,18 +119,54 @@ class FactorisedPolicy:
         start = time.perf_counter()
         selection = self._select(obs)
         selected = time.perf_counter()
-        plan = self._plan(obs, selection.index)
+        if self.decide == "joint":
+            selection, plan = self._decide_jointly(obs, selection)
+        else:
+            plan = self._plan(obs, selection.index)
+            selection = Selection(selection.probs, selection.index, selection.scores, {**selection.info, "decided": "sequential"})
         if self.fallback and not plan.is_valid:
             selection, plan = self._fall_back(obs, selection, plan)
         done = time.perf_counter()
         return Decision(selection=selection, plan=plan, timings=Timings(selector_s=selected - start, executor_s=done - selected))
+
+    def _decide_jointly(self, obs: Observation, selection: Selection) -> tuple[Selection, ExecutionPlan]:
+        """The top-K objects planned in one batched call, the best-scoring pair chosen (module
+        docstring); a candidate without a valid plan scores 0. When none has one, the
+        selector's pick and its plan are returned (the fallback, when on, goes on from there)."""
+        ranked = [int(i) for i in np.argsort(-selection.probs, kind="stable") if selection.probs[i] > 0]
+        candidates = ranked if self.top_k == 0 else ranked[: self.top_k]
+        if selection.index not in candidates:  # a selector that does not pick its own argmax
+            room = len(candidates) if self.top_k == 0 or len(candidates) < self.top_k else self.top_k - 1
+            candidates = [selection.index, *candidates[:room]]
+        plans = self.executor.plan_objects(obs, candidates)  # type: ignore[attr-defined]  # checked in __init__
+        if len(plans) != len(candidates) or not all(isinstance(p, ExecutionPlan) for p in plans):
+            raise TypeError(f"{type(self.executor).__name__}.plan_objects must return one ExecutionPlan per object")
+        scored = []
+        for index, plan in zip(candidates, plans):
+            if plan.is_valid and "success_probability" not in plan.info:
+                raise TypeError(
+                    f"the joint decision needs the executor's predicted success (plan.info['success_probability']); "
+                    f"{type(self.executor).__name__} gave none (an fcn decoder needs a success head)"
+                )
+            success = float(plan.info["success_probability"]) if plan.is_valid else 0.0
+            score = float(selection.probs[index]) ** self.selector_weight * success if plan.is_valid else 0.0
+            scored.append({"index": index, "prob": float(selection.probs[index]), "success": success, "score": score, "valid": plan.is_valid})
+        best = max(range(len(candidates)), key=lambda j: (scored[j]["valid"], scored[j]["score"], -j))
+        chosen, plan = candidates[best], plans[best]
+        if not plan.is_valid:
+            chosen, plan = selection.index, plans[candidates.index(selection.index)]
+        note = getattr(self.executor, "note_executed", None)
+        if callable(note):
+            note(obs, plan)
+        info = {**selection.info, "selected": selection.index, "decided": "joint", "candidates": scored}
+        return Selection(selection.probs, chosen, selection.scores, info), plan
 
     def _fall_back(self, obs: Observation, selection: Selection, plan: ExecutionPlan) -> tuple[Selection, ExecutionPlan]:
         order = [int(i) for i in np.argsort(-selection.probs, kind="stable") if selection.probs[i] > 0 and i != selection.index]
         for index in order:
             candidate = self._plan(obs, index)
             if candidate.is_valid:
-                info = {**selection.info, "selected": selection.index, "fallback": True}
+                info = {**selection.info, "selected": int(selection.info.get("selected", selection.index)), "fallback": True}
                 return Selection(selection.probs, index, selection.scores, info), candidate
         return selection, plan
 

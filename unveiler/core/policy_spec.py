@@ -14,12 +14,14 @@ from functools import cached_property
 from typing import Any
 
 from unveiler.core.options import format_component, parse_component, redact_options, secret_values, split_outside_brackets
-from unveiler.core.policy import FactorisedPolicy
+from unveiler.core.policy import DECISIONS, FactorisedPolicy
 from unveiler.core.registry import declared_secret_options, make_executor, make_selector
 
 _PLAIN_PATH_NAME = re.compile(r"[A-Za-z0-9_+=,.\[\]-]{1,160}")
 """A label that is one file name on any file system as it is (its path name is the label itself)."""
 _NOT_PLAIN = re.compile(r"[^A-Za-z0-9_+=,.\[\]-]+")
+_DECISION_OPTIONS = ("top_k", "selector_weight")
+"""Options of the joint decision (:class:`~unveiler.core.policy.FactorisedPolicy`)."""
 _SLUG_LENGTH = 100  # characters of the slug before the hash: far below the 255-byte name limit
 _HASH_LENGTH = 12  # hex digits of sha256(label) after the slug
 
@@ -40,6 +42,17 @@ class PolicySpec:
     selector_config: dict[str, Any] = field(default_factory=dict)
     executor_config: dict[str, Any] = field(default_factory=dict)
     fallback: bool = True
+    decision: str = "sequential"
+    decision_config: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.decision not in DECISIONS:
+            raise ValueError(f"a policy's decision must be one of {DECISIONS}, got {self.decision!r}")
+        if self.decision == "sequential" and self.decision_config:
+            raise ValueError(f"the sequential decision takes no options, got {sorted(self.decision_config)}")
+        unknown = sorted(set(self.decision_config) - set(_DECISION_OPTIONS))
+        if unknown:
+            raise ValueError(f"unknown decision option(s) {unknown}; known: {sorted(_DECISION_OPTIONS)}")
 
     @cached_property
     def label(self) -> str:
@@ -50,7 +63,10 @@ class PolicySpec:
         secrets :meth:`parse` reads it back to an equal spec. The real values are only in
         ``selector_config`` / ``executor_config``, which reach the components. Computed once
         per spec (finding a component's declared secrets may import its module)."""
-        return f"{self._component_label('selector')}+{self._component_label('executor')}"
+        label = f"{self._component_label('selector')}+{self._component_label('executor')}"
+        if self.decision != "sequential":
+            label += "+" + format_component(self.decision, self.decision_config)
+        return label
 
     def _component_label(self, kind: str) -> str:
         name, options = (self.selector, self.selector_config) if kind == "selector" else (self.executor, self.executor_config)
@@ -87,18 +103,36 @@ class PolicySpec:
     def parse(cls, text: str, fallback: bool = True) -> PolicySpec:
         """``selector+executor``, each optionally with constructor options in brackets:
         ``heuristic+analytic[variant=sample]``, ``sre+fcn[collision_check=false]``,
-        ``mypkg.sel:MySelector[k=1]+analytic``. Values are read as true/false, integers,
+        ``mypkg.sel:MySelector[k=1]+analytic``; a third part names the decision,
+        ``sre+fcn+joint[top_k=3]`` (:mod:`unveiler.core.policy`; absent: ``sequential``). Values are read as true/false, integers,
         numbers, JSON lists, else strings (:mod:`unveiler.core.options`)."""
-        parts = split_outside_brackets(text, "+", maxsplit=1)
-        if len(parts) != 2 or not parts[0].strip() or not parts[1].strip():
-            raise ValueError(f"a policy is named selector+executor, e.g. 'heuristic+analytic', got {text!r}")
+        parts = split_outside_brackets(text, "+")
+        if len(parts) not in (2, 3) or not all(part.strip() for part in parts):
+            raise ValueError(
+                f"a policy is named selector+executor or selector+executor+decision, e.g. 'heuristic+analytic' or 'sre+fcn+joint[top_k=3]', got {text!r}"
+            )
         selector, selector_config = parse_component(parts[0], text)
         executor, executor_config = parse_component(parts[1], text)
-        return cls(selector, executor, selector_config, executor_config, fallback=fallback)
+        decision, decision_config = parse_component(parts[2], text) if len(parts) == 3 else ("sequential", {})
+        return cls(selector, executor, selector_config, executor_config, fallback=fallback, decision=decision, decision_config=decision_config)
 
     def build(self, env: Any = None) -> FactorisedPolicy:
         """The policy, its components built by the registry; ``env`` (a ClutterEnv) reaches the
-        components that declare ``needs_env`` and is required when one does."""
+        components that declare ``needs_env`` and is required when one does. An executor whose
+        constructor takes a ``gripper`` plans for the env's (``env.gripper_spec``, the simulated
+        hand) unless the spec's options set one."""
+        from unveiler.core.geometry import GripperSpec
+        from unveiler.core.registry import check_component
+
         selector = make_selector(self.selector, env=env, **self.selector_config)
-        executor = make_executor(self.executor, env=env, **self.executor_config)
-        return FactorisedPolicy(selector, executor, fallback=self.fallback)
+        executor_config = dict(self.executor_config)
+        gripper = getattr(env, "gripper_spec", None)
+        if isinstance(gripper, GripperSpec) and "gripper" not in executor_config:
+            try:  # binds the options to the constructor's signature; builds nothing
+                check_component("executor", self.executor, **executor_config, gripper=gripper)
+            except TypeError:
+                pass  # it takes no gripper (or not these options: make_executor says which)
+            else:
+                executor_config["gripper"] = gripper
+        executor = make_executor(self.executor, env=env, **executor_config)
+        return FactorisedPolicy(selector, executor, fallback=self.fallback, decide=self.decision, **self.decision_config)

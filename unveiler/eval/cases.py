@@ -38,6 +38,17 @@ def tier_object_set(tier: str, split: str = "unseen") -> str:
     return split if check_tier(tier) == "compact" else f"household-{split}"
 
 
+TIER_GRIPPERS = {"compact": "compact", "household": "household"}
+"""Tier -> the name of the :data:`~unveiler.core.geometry.GRIPPERS` preset its episodes are played with."""
+
+
+def tier_gripper(tier: str) -> str:
+    """The name of the gripper preset a tier plays with (:data:`TIER_GRIPPERS`; the spec is
+    ``unveiler.core.geometry.gripper_for(tier_gripper(tier))``): the compact tier's 4-8 cm
+    objects the compact ``GripperSpec()``, the household tier's the household-scale one."""
+    return TIER_GRIPPERS[check_tier(tier)]
+
+
 def shipped_cases(tier: str = "compact") -> Path:
     """The folder of evaluation case files that ships with the package, one subfolder per grid
     condition: ``unveiler/assets/cases`` for the compact tier, ``unveiler/assets/cases/household``

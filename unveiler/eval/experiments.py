@@ -14,6 +14,7 @@ A spec::
     extra_caps = [15]                # more caps to report completion at (default none): run once at the largest
     conditions = ["2-6-partial", ...] # default: the whole grid
     tier = "compact"                 # compact | household: whose shipped cases (default compact)
+    gripper = "household"            # optional: a gripper preset other than the tier's (compact | household)
     reference = "SRE IL"             # optional: a method every other one is also compared with (paired)
     out = "reports/baselines/main-results"
 
@@ -46,6 +47,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from unveiler.core.geometry import GRIPPERS
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.runner import DEFAULT_MAX_STEPS
 from unveiler.eval.cases import TIERS
@@ -55,7 +57,7 @@ from unveiler.eval.protocol import EvalResult
 from unveiler.eval.tables import density_label, fmt, markdown_table, pct
 
 TABLES = ("main", "ablation", "efficiency")
-HEAD_KEYS = frozenset({"name", "table", "title", "episodes", "max_steps", "extra_caps", "conditions", "tier", "reference", "out"})
+HEAD_KEYS = frozenset({"name", "table", "title", "episodes", "max_steps", "extra_caps", "conditions", "tier", "gripper", "reference", "out"})
 """The keys of a spec's ``[experiment]`` table."""
 
 
@@ -91,6 +93,9 @@ class Experiment:
     extra_caps: tuple[int, ...] = ()
     tier: str = "compact"
     reference: str | None = None
+    gripper: str | None = None
+    """A gripper preset named by the spec (:data:`unveiler.core.geometry.GRIPPERS`); None: the
+    tier's (:func:`unveiler.eval.cases.tier_gripper`)."""
 
     def reference_label(self) -> str | None:
         """The policy label of the declared reference method (None without one)."""
@@ -162,6 +167,9 @@ def load_experiment(path: str | os.PathLike[str]) -> Experiment:
     tier = _get(head, "tier", str, where, "compact")
     if tier not in TIERS:
         raise ExperimentError(f"{where}: tier must be one of {TIERS}, got {tier!r}")
+    gripper = head.get("gripper")
+    if gripper is not None and (not isinstance(gripper, str) or gripper not in GRIPPERS):
+        raise ExperimentError(f"{where}: gripper must be one of {tuple(GRIPPERS)}, got {gripper!r}")
     reference = head.get("reference")
     if reference is not None and (not isinstance(reference, str) or reference not in names):
         raise ExperimentError(f"{where}: reference {reference!r} is not the name of one of the [[methods]] {names}")
@@ -183,6 +191,7 @@ def load_experiment(path: str | os.PathLike[str]) -> Experiment:
         tuple(extra_caps),
         tier,
         reference,
+        gripper,
     )
 
 

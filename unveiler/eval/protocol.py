@@ -17,6 +17,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from unveiler.core.geometry import gripper_for
 from unveiler.core.options import format_component, mask_secrets
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord
@@ -94,6 +95,10 @@ class EvalPlan:
         extra_caps: more step caps to report completion at (e.g. ``(15,)``): the episodes are
             run once, at :attr:`run_cap` (the largest cap), and the figures at every other cap
             are derived by truncation (:meth:`~unveiler.core.records.EpisodeRecord.at_cap`).
+        gripper: the name of the gripper preset every episode is played with
+            (:data:`unveiler.core.geometry.GRIPPERS`; a tier's is
+            :func:`unveiler.eval.cases.tier_gripper`); the executors plan for it
+            (:meth:`~unveiler.core.policy_spec.PolicySpec.build` passes them the env's).
     """
 
     policies: tuple[PolicySpec, ...]
@@ -105,8 +110,10 @@ class EvalPlan:
     delta_rates: tuple[float, ...] = DEFAULT_DELTA_RATES
     fallback: bool = True
     extra_caps: tuple[int, ...] = ()
+    gripper: str = "compact"
 
     def __post_init__(self) -> None:
+        gripper_for(self.gripper)  # an unknown name fails here, naming the known ones
         if not self.policies:
             raise ValueError("an evaluation needs at least one policy")
         for cap in (self.max_steps, *self.extra_caps):
@@ -237,13 +244,14 @@ class EvalPlan:
 
     def jobs(self, out: Path) -> list[Job]:
         """Every episode of the plan, policy by policy, condition by condition, in case order,
-        at :attr:`run_cap`; each policy's records go to ``out/episodes/<policy path name>.jsonl.gz``."""
+        at :attr:`run_cap` with the plan's gripper; each policy's records go to
+        ``out/episodes/<policy path name>.jsonl.gz``."""
         jobs = []
         cases = self.case_paths()
         for policy in self.all_policies():
             store = store_path(out / "episodes", policy)
             for case in cases:
-                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}))
+                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}, gripper=self.gripper))
         return jobs
 
 

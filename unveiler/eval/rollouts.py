@@ -4,10 +4,10 @@ Each job is one (policy, case file) pair; its episode record is appended to the 
 store (:class:`~unveiler.core.episode_store.EpisodeStore`, one compressed append-only file per
 policy, ``out/episodes/<policy>.jsonl.gz`` in an evaluation). A job whose record the store
 already holds is not run again, so an interrupted run resumes where it stopped; a record counts
-for a job only when its episode id, case file, condition, step cap and executor fallback are the
-job's. Only this (the parent) process writes, holding each store's writer lock for the run (a
-second run on the same stores is refused): workers send their records back, and each is on disk
-before the next arrives. A store is compacted to one gzip member once it holds every record its
+for a job only when its episode id, case file, condition, step cap, executor fallback and
+gripper are the job's. Only this (the parent) process writes, holding each store's writer lock
+for the run (a second run on the same stores is refused): workers send their records back, and
+each is on disk before the next arrives. A store is compacted to one gzip member once it holds every record its
 jobs need (a record superseded by a rerun of its job is dropped then).
 
 A stored record counts only when it is valid (its schema and types,
@@ -19,8 +19,8 @@ fault during the episode) is run again too unless ``keep_errors``. :class:`RunSu
 what ran again and why; :func:`run_jobs` prints it and returns it with the records.
 
 Every worker process owns one simulator (a ``ClutterEnv``) for its lifetime, built in its own
-scope (:func:`unveiler.sim.pool.simulator_pool`); the step cap of each episode is passed to
-``reset``. A job that fails, or a worker that dies, costs that job an error record and nothing else.
+scope with the jobs' gripper (:func:`unveiler.sim.pool.simulator_pool`; jobs of several grippers
+run one gripper after the other); the step cap of each episode is passed to ``reset``. A job that fails, or a worker that dies, costs that job an error record and nothing else.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any
 from tqdm import tqdm
 
 from unveiler.core.episode_store import STORE_SUFFIX, EpisodeStore
+from unveiler.core.geometry import gripper_for
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord, RecordError
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
@@ -48,14 +49,19 @@ if TYPE_CHECKING:
 
 @dataclass(frozen=True)
 class Job:
-    """One episode to run: a policy on a case file, its record appended to the episode store
-    file ``store`` (see :func:`store_path`)."""
+    """One episode to run: a policy on a case file with the gripper preset ``gripper`` (a name of
+    :data:`unveiler.core.geometry.GRIPPERS`), its record appended to the episode store file
+    ``store`` (see :func:`store_path`)."""
 
     policy: PolicySpec
     case: Path
     store: Path
     max_steps: int = DEFAULT_MAX_STEPS
     info: dict[str, Any] = field(default_factory=dict)
+    gripper: str = "compact"
+
+    def __post_init__(self) -> None:
+        gripper_for(self.gripper)  # an unknown name fails here, naming the known ones
 
     @property
     def episode_id(self) -> str:
@@ -64,20 +70,29 @@ class Job:
     @property
     def key(self) -> tuple[Hashable, ...]:
         """What a stored record must match to count as this job's (:func:`record_key`)."""
-        return (self.episode_id, self.case.name, self.info.get("condition"), self.max_steps, self.policy.fallback)
+        return (self.episode_id, self.case.name, self.info.get("condition"), self.max_steps, self.policy.fallback, self.gripper)
 
     @property
     def meta(self) -> dict[str, Any]:
         """The ``info`` of this job's record: the policy label, its executor fallback, the case
-        file name, and the job's own ``info`` (e.g. the condition)."""
-        return {"policy": self.policy.label, "fallback": self.policy.fallback, "case": self.case.name, **self.info}
+        file name, the job's own ``info`` (e.g. the condition) and the gripper's name."""
+        return {"policy": self.policy.label, "fallback": self.policy.fallback, "case": self.case.name, **self.info, "gripper": self.gripper}
 
 
 def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
     """The :attr:`Job.key` of the job that produced ``record``: its episode id, case file name,
-    condition, step cap and executor fallback (so neither another case's record nor one run under
-    another cap, or with the fallback on where the job has it off, is taken for a job)."""
-    return (record.episode_id, record.info.get("case"), record.info.get("condition"), record.max_steps, record.info.get("fallback"))
+    condition, step cap, executor fallback and gripper (so neither another case's record nor one
+    run under another cap, with the fallback on where the job has it off, or with another
+    gripper, is taken for a job). A record without a gripper (written before there were several)
+    was played with the compact one."""
+    return (
+        record.episode_id,
+        record.info.get("case"),
+        record.info.get("condition"),
+        record.max_steps,
+        record.info.get("fallback"),
+        record.info.get("gripper", "compact"),
+    )
 
 
 def case_sha256(path: str | os.PathLike[str]) -> str:
@@ -88,10 +103,11 @@ def case_sha256(path: str | os.PathLike[str]) -> str:
 
 def record_problem(job: Job, record: EpisodeRecord, case_hash: str | None) -> str | None:
     """Why ``record`` cannot be ``job``'s record, or None when it can: its episode id, policy
-    label, case file name, condition, step cap, fallback or seed differ from the job's, or its
-    ``info["case_sha256"]`` differs from ``case_hash`` (the job's case file now; None: the file
-    cannot be read). A record without a case hash (written before they were kept) is taken on
-    the other fields."""
+    label, case file name, condition, step cap, fallback, gripper or seed differ from the job's,
+    or its ``info["case_sha256"]`` differs from ``case_hash`` (the job's case file now; None: the
+    file cannot be read). A record without a case hash (written before they were kept) is taken
+    on the other fields; one without a gripper (written before there were several) was played
+    with the compact one."""
     meta = job.meta
     expected: tuple[tuple[str, Any, Any], ...] = (
         ("episode_id", job.episode_id, record.episode_id),
@@ -100,6 +116,7 @@ def record_problem(job: Job, record: EpisodeRecord, case_hash: str | None) -> st
         ("condition", meta.get("condition"), record.info.get("condition")),
         ("max_steps", job.max_steps, record.max_steps),
         ("fallback", job.policy.fallback, record.info.get("fallback")),
+        ("gripper", job.gripper, record.info.get("gripper", "compact")),
         ("seed", None, record.seed),
     )
     for name, want, got in expected:
@@ -118,15 +135,19 @@ def store_path(folder: str | os.PathLike[str], policy: PolicySpec) -> Path:
     return Path(folder) / f"{policy.path_name}{STORE_SUFFIX}"
 
 
-def _new_env() -> ClutterEnv:
+def _new_env(gripper: str = "compact") -> ClutterEnv:
     from unveiler.sim.env import ClutterEnv
 
-    return ClutterEnv()
+    return ClutterEnv(gripper=gripper_for(gripper))
 
 
 def play_job(job: Job, env: ClutterEnv, on_step: Callable[..., None] | None = None) -> EpisodeRecord:
     """Run one job on ``env`` (under the job's step cap) and return its record, the sha256 of
-    the case file it played in ``info["case_sha256"]``; writes nothing."""
+    the case file it played in ``info["case_sha256"]``; writes nothing. A ValueError when
+    ``env``'s gripper is not the job's (its episode would be played with another hand)."""
+    spec = getattr(env, "gripper_spec", None)
+    if spec is not None and spec != gripper_for(job.gripper):
+        raise ValueError(f"{job.episode_id} is played with the {job.gripper} gripper, but the simulator has {spec}")
     policy = job.policy.build(env)
     meta = dict(job.meta)
     try:
@@ -336,22 +357,23 @@ BACKENDS = ("local", "ray")
 
 
 class _RayEpisodes:
-    """A Ray actor: one simulator for its lifetime, playing the jobs it is given."""
+    """A Ray actor: one simulator (with the gripper preset ``gripper``) for its lifetime,
+    playing the jobs it is given."""
 
-    def __init__(self) -> None:
+    def __init__(self, gripper: str = "compact") -> None:
         from unveiler.sim.pool import one_torch_thread
 
         one_torch_thread()
-        self.env = _new_env()
+        self.env = _new_env(gripper)
 
     def play(self, job: Job) -> EpisodeRecord:
         return play_job(job, self.env)
 
 
-def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: Callable[[int, EpisodeRecord], None]) -> None:
-    """Each worker a Ray actor (one CPU each) owning a simulator, given one job at a time; the
-    driver writes the records, so the workers need the package and the case files but not the
-    output folder. Joins a running Ray instance (``ray.init(address=...)`` before calling, or
+def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: Callable[[int, EpisodeRecord], None], gripper: str = "compact") -> None:
+    """Each worker a Ray actor (one CPU each) owning a simulator with the ``gripper`` preset
+    (every job of ``todo`` is played with it), given one job at a time; the driver writes the
+    records, so the workers need the package and the case files but not the output folder. Joins a running Ray instance (``ray.init(address=...)`` before calling, or
     RAY_ADDRESS), else starts a local one with ``workers`` CPUs and stops it afterwards."""
     try:
         import ray
@@ -371,14 +393,14 @@ def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: 
                 pending[actor.play.remote(jobs[i])] = (i, actor)
 
         for _ in range(min(max(1, workers), len(todo))):
-            hand_out(actor_class.remote())
+            hand_out(actor_class.remote(gripper))
         while pending:
             (ref,), _ = ray.wait(list(pending), num_returns=1)
             i, actor = pending.pop(ref)
             try:
                 record = ray.get(ref)
             except ray.exceptions.RayActorError as exc:  # the actor's process died: a fresh one takes its place
-                record, actor = _failed(jobs[i], f"the worker process died while running this episode ({type(exc).__name__})"), actor_class.remote()
+                record, actor = _failed(jobs[i], f"the worker process died while running this episode ({type(exc).__name__})"), actor_class.remote(gripper)
             except Exception as exc:  # noqa: BLE001 - a failed task costs its job only
                 cause = getattr(exc, "cause", None) or exc
                 record = _failed(jobs[i], f"{type(cause).__name__}: {cause}")
@@ -395,7 +417,9 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backe
     :class:`RunSummary` as ``.summary`` (printed with ``progress``).
 
     ``workers``: processes (1: this process); ``backend``: ``"local"`` (this process, or a pool
-    of ``workers`` processes) or ``"ray"`` (Ray actors; the extra ``unveiler[ray]``);
+    of ``workers`` processes) or ``"ray"`` (Ray actors; the extra ``unveiler[ray]``); the jobs
+    of each gripper preset (:attr:`Job.gripper`) run on simulators with that gripper, one
+    preset after the other;
     ``keep_errors``: take stored error records as finished instead of running their episodes
     again. Each record is appended to its store as soon as it is back, so an interrupt loses no
     finished episode."""
@@ -412,15 +436,19 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backe
             stores.add(jobs[i], record)
             bar.update()
 
+        by_gripper: dict[str, list[int]] = {}
+        for i in todo:
+            by_gripper.setdefault(jobs[i].gripper, []).append(i)
         try:
-            if backend == "ray":
-                _run_on_ray(jobs, todo, workers, finish)
-            else:
+            for gripper, group in by_gripper.items():
+                if backend == "ray":
+                    _run_on_ray(jobs, group, workers, finish, gripper)
+                    continue
                 from unveiler.sim.pool import simulator_pool
 
-                with simulator_pool(workers) as pool:
-                    for result in pool.results(_play_in_worker, [jobs[i] for i in todo]):
-                        i = todo[result.index]
+                with simulator_pool(workers, gripper_for(gripper)) as pool:
+                    for result in pool.results(_play_in_worker, [jobs[i] for i in group]):
+                        i = group[result.index]
                         finish(i, result.value if result.value is not None else _failed(jobs[i], str(result.error)))
         finally:
             bar.close()

@@ -58,28 +58,31 @@ import os
 from dataclasses import asdict, dataclass, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
+from unveiler.core.geometry import GRIPPERS, N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.registry import register_executor
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, optional_path
+from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, optional_path
 from unveiler.executors.footprints import FingerGeometry, capture_hits, collision_check, finger_sweep_hits, graspable_cells, too_low_reason
 from unveiler.executors.memory import TriedStarts
-from unveiler.nn.checkpoints import load_for_inference, resolve_config, seeded_network
+from unveiler.nn.checkpoints import checkpoint_field, load_for_inference, resolve_config, seeded_network
 from unveiler.perception import normalise_heightmap, paste_reference
 from unveiler.perception.rotation import RotatedScene, pad_for_rotation, rotate_from_bin, rotate_to_bin, rotated_scene, to_bin_frame, unrotate_score_maps
 
 KIND = "fcn"
 UPSAMPLE_MODES = ("bicubic", "bilinear")
 CONDITIONS = ("object", "target")
+RANK_BY = ("success", "product", "imitation")
+CHECKPOINT_FIELDS = ("success_head", "success_hidden")
+"""FCNConfig fields a decoder built from a named configuration takes from its checkpoint."""
 # Fields newer than some checkpoints, with the value those checkpoints were trained with.
-LEGACY_FIELDS = {"upsample": "bilinear", "condition": "object"}
+LEGACY_FIELDS = {"upsample": "bilinear", "condition": "object", "success_head": False, "success_hidden": 0}
 
 
 @dataclass(frozen=True)
@@ -119,6 +122,16 @@ class FCNConfig:
             baseline after Kiatos et al., ``baselines/ppg``): the target's visible heights, or
             when it is hidden its reference pasted at ``target_prior_px``, whichever object the
             selector named; the network itself must learn what to push-grasp to reach it.
+        success_head: a third output map, the logit of the probability that the push-grasp
+            from that start (at that rotation) succeeds: lifts the named object alone
+            (``"object"``) or an object that had to go (``"target"``). It is trained at the
+            executed start of each attempt, with the aperture that attempt used (the
+            exploring decoder's or the analytic planner's), and read at inference at the
+            ranking map's argmax, where the network predicts its own aperture.
+            Trained with binary cross-entropy on executed attempts
+            (:mod:`unveiler.training.outcomes`), the executor ranks starts by it.
+        success_hidden: channels of a 3 x 3 convolution in front of the success head's 1 x 1
+            output (0: the 1 x 1 output alone on the shared features).
     """
 
     name: str = "compact"
@@ -129,6 +142,8 @@ class FCNConfig:
     max_height: float = 0.30
     upsample: str = "bicubic"
     condition: str = "object"
+    success_head: bool = False
+    success_hidden: int = 0
 
     def __post_init__(self) -> None:
         if self.upsample not in UPSAMPLE_MODES:
@@ -195,12 +210,25 @@ class _Stream(nn.Module):
         return shallow, self.deeper(shallow)
 
 
+class DecoderMaps(NamedTuple):
+    """The decoder's per-start outputs, each (B, P, P) in the rotated frames: ``logits`` the
+    imitation score (softmax over starts), ``aperture`` the opening as a fraction of the
+    gripper's range, ``success`` the success logit (None without a success head)."""
+
+    logits: torch.Tensor
+    aperture: torch.Tensor
+    success: torch.Tensor | None
+
+
 class FCNNetwork(nn.Module):
     """(B, 1, P, P) scene and object heights (normalised, in one rotation's frame) ->
-    (B, P, P) grasp logits and (B, P, P) aperture fraction in [0, 1].
+    (B, P, P) grasp logits and (B, P, P) aperture fraction in [0, 1] (``forward``), plus the
+    success logits with ``config.success_head`` (:meth:`maps`).
 
     The fused deep features are upsampled to the stage-1 resolution and joined with both
-    streams' stage-1 features (a skip connection keeps the map precise), then upsampled to P."""
+    streams' stage-1 features (a skip connection keeps the map precise), then upsampled to P.
+    The scene stream depends only on the scene: :meth:`encode_scene` runs it once and
+    :meth:`maps` reuses it for several objects of the same observation."""
 
     def __init__(self, config: FCNConfig) -> None:
         super().__init__()
@@ -218,16 +246,41 @@ class FCNNetwork(nn.Module):
         )
         self.refine = nn.Sequential(nn.Conv2d(3 * c1, c1, 3, padding=1), nn.ReLU(inplace=True))
         self.out = nn.Conv2d(c1, 2, 1)
+        # A separate 1 x 1 head, so that a checkpoint without it loads into the rest unchanged
+        # (fine-tuning the shipped decoder on outcomes starts from its imitation weights).
+        self.success: nn.Module | None = None
+        if config.success_head:
+            hidden = config.success_hidden
+            self.success = nn.Sequential(nn.Conv2d(c1, hidden, 3, padding=1), nn.ReLU(inplace=True), nn.Conv2d(hidden, 1, 1)) if hidden else nn.Conv2d(c1, 1, 1)
 
-    def forward(self, scene: torch.Tensor, obj: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        size = scene.shape[-2:]
-        scene_shallow, scene_deep = self.scene_stream(scene)
+    def encode_scene(self, scene: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The scene stream's stage-1 and deep features of (B, 1, P, P) scene inputs."""
+        shallow, deep = self.scene_stream(scene)
+        return shallow, deep
+
+    def maps(self, scene: torch.Tensor, obj: torch.Tensor, scene_features: tuple[torch.Tensor, torch.Tensor] | None = None) -> DecoderMaps:
+        """All output maps for (B, 1, P, P) inputs. ``scene_features`` (from
+        :meth:`encode_scene` of ``b`` scenes, ``B`` a multiple of ``b``) replaces the scene
+        stream: object ``j`` of the batch is fused with scene ``j % b``, so K objects of one
+        observation over 16 rotations need the scene stream only for the 16."""
+        size = obj.shape[-2:]
+        scene_shallow, scene_deep = scene_features if scene_features is not None else self.encode_scene(scene)
         object_shallow, object_deep = self.object_stream(obj)
+        repeats = object_deep.shape[0] // scene_deep.shape[0]
+        if repeats * scene_deep.shape[0] != object_deep.shape[0]:
+            raise ValueError(f"{object_deep.shape[0]} object inputs cannot share {scene_deep.shape[0]} scene features")
+        if repeats > 1:
+            scene_shallow, scene_deep = scene_shallow.repeat(repeats, 1, 1, 1), scene_deep.repeat(repeats, 1, 1, 1)
         fused = self.fuse(torch.cat([scene_deep, object_deep], dim=1))
         fused = F.interpolate(fused, size=scene_shallow.shape[-2:], mode="bilinear", align_corners=False)
         refined = self.refine(torch.cat([fused, scene_shallow, object_shallow], dim=1))
-        out = upsample(self.out(refined), (int(size[0]), int(size[1])), self.config.upsample)
-        return out[:, 0], torch.sigmoid(out[:, 1])
+        heads = self.out(refined) if self.success is None else torch.cat([self.out(refined), self.success(refined)], dim=1)
+        out = upsample(heads, (int(size[0]), int(size[1])), self.config.upsample)
+        return DecoderMaps(out[:, 0], torch.sigmoid(out[:, 1]), None if self.success is None else out[:, 2])
+
+    def forward(self, scene: torch.Tensor, obj: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        maps = self.maps(scene, obj)
+        return maps.logits, maps.aperture
 
 
 @functools.lru_cache(maxsize=8)
@@ -281,18 +334,56 @@ def conditioning_heights(obs: Observation, index: int, condition: str) -> np.nda
 
 
 def rotated_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, torch.Tensor, Any]:
-    """Scene and conditioning inputs (len(bins), 1, P, P) in each bin's frame, and the padding.
-    The scene's come from the observation's :func:`~unveiler.perception.rotation.rotated_scene`
-    (rotated once per observation); the conditioning heights depend on the object."""
+    """Scene and conditioning inputs (len(bins), 1, P, P) in each bin's frame, and the padding."""
+    scenes, padding = rotated_scene_inputs(obs, config, bins)
+    return scenes, conditioning_inputs(obs, index, config, bins), padding
+
+
+def rotated_scene_inputs(obs: Observation, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> tuple[torch.Tensor, Any]:
+    """The scene stream's inputs (len(bins), 1, P, P) in each bin's frame, from the
+    observation's :func:`~unveiler.perception.rotation.rotated_scene` (rotated once per
+    observation), and the padding."""
     scene = rotated_scene(obs)
+    return torch.from_numpy(np.stack([scene.normalised(k, config.max_height) for k in bins])[:, None]), scene.padding
+
+
+def conditioning_inputs(obs: Observation, index: int, config: FCNConfig, bins: range | list[int] = range(N_ROTATIONS)) -> torch.Tensor:
+    """The second stream's inputs (len(bins), 1, P, P): :func:`conditioning_heights` of object
+    ``index``, normalised, padded and turned to each bin's frame."""
     obj, _ = pad_for_rotation(normalise_heightmap(conditioning_heights(obs, index, config.condition), config.max_height))
-    scenes = np.stack([scene.normalised(k, config.max_height) for k in bins])[:, None]
-    objects = np.stack([rotate_to_bin(obj, k, "linear") for k in bins])[:, None]
-    return torch.from_numpy(scenes), torch.from_numpy(objects), scene.padding
+    return torch.from_numpy(np.stack([rotate_to_bin(obj, k, "linear") for k in bins])[:, None])
 
 
-def default_weights() -> Path:
-    return Path(str(resources.files("unveiler.assets") / "weights" / "fcn-compact.safetensors"))
+@dataclass(frozen=True)
+class _Scored:
+    """One object's checked ranking maps: ``maps`` (16, H, W) float32 in the heightmap frame,
+    -inf where a check vetoes the start; ``widths`` (16, P, P) apertures in metres and
+    ``success`` (16, P, P) success logits (or None) in the rotated frames."""
+
+    obs: Observation
+    maps: np.ndarray
+    widths: np.ndarray
+    success: np.ndarray | None
+    padding: Any
+    info: dict[str, Any]
+
+
+SHIPPED_WEIGHTS = {
+    ("object", "compact"): "fcn-compact.safetensors",
+    ("target", "compact"): "fcn-ppg.safetensors",
+    ("object", "household"): "fcn-household.safetensors",
+    ("target", "household"): "fcn-ppg-household.safetensors",
+}
+"""The shipped decoder for each (condition, gripper preset): the decoder learns apertures as a
+fraction of its gripper's range and where its fingers fit, so each gripper has its own."""
+
+
+def default_weights(condition: str = "object", gripper: GripperSpec | None = None) -> Path:
+    """The shipped decoder weights for ``condition`` and ``gripper`` (:data:`SHIPPED_WEIGHTS`;
+    a gripper that is none of the presets gets the compact gripper's)."""
+    preset = next((name for name, spec in GRIPPERS.items() if spec == gripper), "compact")
+    name = SHIPPED_WEIGHTS.get((condition, preset), SHIPPED_WEIGHTS[("object", "compact")])
+    return Path(str(resources.files("unveiler.assets") / "weights" / name))
 
 
 @register_executor("fcn")
@@ -323,6 +414,20 @@ class FCNExecutor:
         target_guard_margin: metres; while the visible target comes within it of a workspace
             edge, starts whose fingers would sweep over the target are vetoed (module
             docstring). 0 (default) turns it off.
+        rank_by: with a success head, what the argmax is taken over: ``"product"`` (default)
+            the predicted success probability times the imitation softmax, ``"success"`` the
+            probability alone, ``"imitation"`` the imitation logits, as a decoder without the
+            head always does. The head is trained at executed starts only, one per attempt, so
+            away from starts like the executed ones its map is not learned: measured with the
+            oracle selector on 100 tuning cases per 9-12 condition (validation seeds, seen
+            objects), the first outcome-trained decoder ranked by success alone lifted 0 % of
+            its attempts (completion 4 / 3 %, partial / full), by the product 45.3 / 42.3 %
+            (93 / 96 %), by its imitation map 45.0 / 42.3 % (92 / 97 %), the shipped
+            imitation-only decoder 44.4 / 47.5 % (90 / 94 %) (``runs/top1-compact-r1``).
+        gripper_check: refuse weights trained for a gripper preset of another aperture range
+            (the aperture map is a fraction of the training gripper's range). False lets a
+            decoder of one gripper drive another, e.g. as the first exploration prior for a
+            gripper that has no decoder yet.
         reach_check: "no valid action" for an object no taller than the grasp height, and veto
             the starts whose fingers would close on none of the selected object (module
             docstring; object-conditioned decoders only). Measured on the shipped weights,
@@ -349,12 +454,25 @@ class FCNExecutor:
         edge_margin: float = 0.08,
         target_guard_margin: float = 0.0,
         reach_check: bool = True,
+        rank_by: str = "product",
+        gripper_check: bool = True,
         **overrides: Any,
     ) -> None:
-        self.config = resolve_config(config, fcn_config, FCNConfig, overrides, "decoder")
+        weights = optional_path("weights", weights)
         if gripper is not None and not isinstance(gripper, GripperSpec):
             raise OptionError(f"gripper must be a GripperSpec or None, got {gripper!r} ({type(gripper).__name__})")
         self.gripper = gripper or GripperSpec()
+        condition = config.condition if isinstance(config, FCNConfig) else overrides.get("condition", "object")
+        default = default_weights(condition, self.gripper)
+        if not isinstance(config, FCNConfig):
+            # A decoder trained on outcomes carries a success head: its fields come from the
+            # checkpoint, so that ``fcn[weights=...]`` loads it without naming them.
+            for key in CHECKPOINT_FIELDS:
+                value = checkpoint_field(weights, default, key, getattr(FCNConfig(), key))
+                if key not in overrides and value != getattr(FCNConfig(), key):
+                    overrides = {**overrides, key: value}
+        self.config = resolve_config(config, fcn_config, FCNConfig, overrides, "decoder")
+        self.rank_by = one_of("rank_by", rank_by, RANK_BY)
         self.collision_check = boolean("collision_check", collision_check)
         # A target-conditioned decoder (``ppg``) is not told which object to grasp: what it
         # push-grasps to reach the target is its own call, so there is no selected object to reach.
@@ -363,12 +481,32 @@ class FCNExecutor:
         self.edge_margin = non_negative_number("edge_margin (metres)", edge_margin)
         self.target_guard_margin = non_negative_number("target_guard_margin (metres)", target_guard_margin)
         self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
-        weights = optional_path("weights", weights)
         allow_random, seed = boolean("allow_random", allow_random), integer("seed", seed)
         self.network = seeded_network(lambda: FCNNetwork(self.config), seed)
-        self.metadata = load_for_inference(
-            self.network, weights, default_weights(), KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS
-        )
+        self.metadata = load_for_inference(self.network, weights, default, KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS)
+        # Checkpoints from before grippers had names were trained for the compact gripper.
+        trained_name = str(self.metadata.get("gripper", "compact"))
+        trained_for, g = GRIPPERS.get(trained_name), self.gripper
+        is_file = "weights" not in self.metadata  # not a random initialisation
+        if (
+            boolean("gripper_check", gripper_check)
+            and is_file
+            and trained_for is not None
+            and (trained_for.aperture_min, trained_for.aperture_max) != (g.aperture_min, g.aperture_max)
+        ):
+            # The aperture map is a fraction of the training gripper's range: another range
+            # would scale every opening.
+            raise OptionError(
+                f"the decoder weights were trained for the {trained_name!r} gripper (aperture {trained_for.aperture_min}-"
+                f"{trained_for.aperture_max} m), not this one ({g.aperture_min}-{g.aperture_max} m); "
+                "use weights trained for this gripper (unveiler train decoder --gripper ...)"
+            )
+
+    @property
+    def predicts_success(self) -> bool:
+        """Whether plans carry ``success_probability`` (the network has a success head): what
+        the joint decision of :class:`~unveiler.core.policy.FactorisedPolicy` needs."""
+        return self.network.success is not None
 
     def reset(self) -> None:
         """A new episode: forget the starts tried."""
@@ -376,66 +514,155 @@ class FCNExecutor:
             self.tried.reset()
 
     def plan(self, obs: Observation, index: int) -> ExecutionPlan:
-        index = obs.check_index(index)
+        plan = self.plan_objects(obs, [index])[0]
+        self.note_executed(obs, plan)
+        return plan
+
+    def plan_objects(self, obs: Observation, indices: list[int] | tuple[int, ...]) -> list[ExecutionPlan]:
+        """One plan per object of ``indices``, from one batched forward pass: the scene stream
+        runs once over the 16 rotations, the object stream over ``len(indices) x 16``. Each
+        plan is the one :meth:`plan` would give for that object; the episode memory is read (its
+        vetoes apply) but not written: :meth:`note_executed` records the plan that is run."""
+        return [self._plan_of(scored) for scored in self._score_objects(obs, indices)]
+
+    def note_executed(self, obs: Observation, plan: ExecutionPlan) -> None:
+        """Remember ``plan``'s start as tried on this scene (the repeat veto), when it has one."""
+        if self.tried is not None and plan.grasp is not None:
+            self.tried.remember(obs, plan.grasp)
+
+    def sample(self, obs: Observation, index: int, rng: np.random.Generator, temperature: float = 1.0) -> ExecutionPlan:
+        """A push-grasp for object ``index`` drawn from the softmax of its ranking map divided by
+        ``temperature`` over the starts that pass every check (exploration,
+        :mod:`unveiler.training.outcomes`); the memory is not written."""
+        if not temperature > 0:
+            raise OptionError(f"temperature must be a positive number, got {temperature!r}")
+        scored = self._score_objects(obs, [index])[0]
+        if isinstance(scored, ExecutionPlan):
+            return scored
+        finite = np.isfinite(scored.maps)
+        weights = np.zeros(scored.maps.shape, dtype=np.float64)
+        values = scored.maps[finite].astype(np.float64) / temperature
+        weights[finite] = np.exp(values - values.max())
+        flat = int(rng.choice(weights.size, p=(weights / weights.sum()).ravel()))
+        k, r, c = (int(i) for i in np.unravel_index(flat, weights.shape))
+        return self._grasp_plan(scored, k, r, c, {"sampled": True, "temperature": float(temperature)})
+
+    def _score_objects(self, obs: Observation, indices: list[int] | tuple[int, ...]) -> list[_Scored | ExecutionPlan]:
+        """Per object, its checked ranking maps (:class:`_Scored`), or the "no valid action"
+        plan when none is left."""
+        indices = [obs.check_index(i) for i in indices]
+        results: list[_Scored | ExecutionPlan | None] = [None] * len(indices)
         g = self.gripper
-        if self.reach_check:
-            too_low = too_low_reason(obs.heightmap, obs.masks[index], index, g)
+        to_run = []
+        for position, index in enumerate(indices):
+            too_low = too_low_reason(obs.heightmap, obs.masks[index], index, g) if self.reach_check else None
             if too_low is not None:
-                return ExecutionPlan.no_valid_action(too_low, executor="fcn", config=self.config.name)
-        scene = rotated_scene(obs)
-        scenes, objects, padding = rotated_inputs(obs, index, self.config)
-        with torch.inference_mode():
-            logits, aperture = self.network(scenes, objects)
-        logits = logits.numpy()
-        widths = (g.aperture_min + aperture.numpy() * (g.aperture_max - g.aperture_min)).astype(np.float32)
-        info: dict[str, Any] = {"executor": "fcn", "config": self.config.name, "collision_check": self.collision_check, "reach_check": self.reach_check}
+                results[position] = ExecutionPlan.no_valid_action(too_low, executor="fcn", config=self.config.name)
+            else:
+                to_run.append(position)
+        if to_run:
+            scene = rotated_scene(obs)
+            scenes, padding = rotated_scene_inputs(obs, self.config)
+            objects = torch.cat([conditioning_inputs(obs, indices[position], self.config) for position in to_run])
+            with torch.inference_mode():
+                out = self.network.maps(scenes, objects, self.network.encode_scene(scenes))
+            for j, position in enumerate(to_run):
+                rows = slice(j * N_ROTATIONS, (j + 1) * N_ROTATIONS)
+                success = None if out.success is None else out.success[rows].numpy()
+                results[position] = self._checked(obs, indices[position], scene, padding, out.logits[rows].numpy(), out.aperture[rows].numpy(), success)
+        return [r for r in results if r is not None]
+
+    def _checked(
+        self,
+        obs: Observation,
+        index: int,
+        scene: RotatedScene,
+        padding: Any,
+        logits: np.ndarray,
+        aperture: np.ndarray,
+        success: np.ndarray | None,
+    ) -> _Scored | ExecutionPlan:
+        """Object ``index``'s network maps ((16, P, P) each, rotated frames) through the checks
+        (module docstring): the ranking maps in the heightmap frame, or "no valid action"."""
+        g = self.gripper
+        widths = (g.aperture_min + aperture * (g.aperture_max - g.aperture_min)).astype(np.float32)
+        rank_by = self.rank_by if success is not None else "imitation"
+        if rank_by == "success" and success is not None:
+            ranking = success
+        elif rank_by == "product" and success is not None:
+            # log P(success) + the imitation logit: the argmax of P(success | a) * pi_imit(a)
+            # (the softmax's normaliser is the same for every start of the object).
+            ranking = -np.logaddexp(0.0, -success) + logits
+        else:
+            ranking = logits
+        info: dict[str, Any] = {
+            "executor": "fcn",
+            "config": self.config.name,
+            "collision_check": self.collision_check,
+            "reach_check": self.reach_check,
+            "rank_by": rank_by,
+        }
         if self.collision_check:
             free = self._collision_free(scene, widths, obs.pixel_size)
             info["vetoed_fraction"] = float(1.0 - free.mean())
-            logits = np.where(free, logits, -np.inf)
-            if not np.isfinite(logits).any():
+            ranking = np.where(free, ranking, -np.inf)
+            if not np.isfinite(ranking).any():
                 return ExecutionPlan.no_valid_action("no start in view of the decoder's map is collision-free", **info)
         if self.reach_check:
             reaches = self._reaches(graspable_cells(obs.heightmap, obs.masks[index], g), widths, obs.pixel_size)
-            reaching = np.where(reaches, logits, -np.inf)
-            info["reach_vetoed"] = int(np.isfinite(logits).sum() - np.isfinite(reaching).sum())
+            reaching = np.where(reaches, ranking, -np.inf)
+            info["reach_vetoed"] = int(np.isfinite(ranking).sum() - np.isfinite(reaching).sum())
             if not np.isfinite(reaching).any():
                 return ExecutionPlan.no_valid_action(
                     f"no {'collision-free ' if self.collision_check else ''}start of the decoder's map reaches object {index}: "
                     "at the end of every push its fingers would close on none of it",
                     **info,
                 )
-            logits = reaching
+            ranking = reaching
         if self.edge_margin > 0:
             toward_edge = bins_toward_near_edges(obs.masks[index], obs.pixel_size, self.edge_margin)
             if toward_edge.all():  # an object near every edge keeps every bin
                 toward_edge[:] = False
-            logits = np.where(toward_edge[:, None, None], -np.inf, logits)
+            ranking = np.where(toward_edge[:, None, None], -np.inf, ranking)
             info["edge_vetoed_bins"] = [int(k) for k in np.flatnonzero(toward_edge)]
         if self.target_guard_margin > 0 and obs.target_index is not None:
             target = obs.masks[obs.target_index] & (obs.heightmap > g.grasp_height)
             if target.any() and min(edge_gaps(target, obs.pixel_size)) < self.target_guard_margin:
                 sweeps = self._sweeps_over(target, widths, obs.pixel_size)
-                guarded = np.where(sweeps, -np.inf, logits)
+                guarded = np.where(sweeps, -np.inf, ranking)
                 # Where every start left sweeps the target, the guard stands down.
                 info["target_guard"] = bool(np.isfinite(guarded).any())
-                logits = guarded if info["target_guard"] else logits
+                ranking = guarded if info["target_guard"] else ranking
         # Starts outside the workspace are not actions: mark them before turning the maps back.
-        maps = padding.crop(unrotate_score_maps(logits, fill=-np.inf)).astype(np.float32)
+        maps = padding.crop(unrotate_score_maps(ranking, fill=-np.inf)).astype(np.float32)
         if self.tried is not None:
             maps, info["tried_starts"] = self.tried.veto(obs, maps)
         if not np.isfinite(maps).any():
             return ExecutionPlan.no_valid_action(
                 "every start of the decoder's map that passes its checks points toward a near table edge or was tried on this scene", score_maps=maps, **info
             )
-        k, r, c = (int(i) for i in np.unravel_index(int(np.argmax(maps)), maps.shape))
-        # Only the chosen bin's aperture map is needed: turn that one back.
-        aperture_map = padding.crop(rotate_from_bin(widths[k], int(k), "nearest", g.aperture_min))
-        x, y = obs.workspace.pixel_to_world((r, c))
-        grasp = PushGrasp((x, y), bin_angle(int(k)), float(aperture_map[r, c]), pixel=(int(r), int(c)), rotation_bin=int(k))
-        if self.tried is not None:
-            self.tried.remember(obs, grasp)
-        return ExecutionPlan(grasp, score_maps=maps, info=info)
+        return _Scored(obs, maps, widths, success, padding, info)
+
+    def _plan_of(self, scored: _Scored | ExecutionPlan) -> ExecutionPlan:
+        """The argmax of the checked ranking maps."""
+        if isinstance(scored, ExecutionPlan):
+            return scored
+        k, r, c = (int(i) for i in np.unravel_index(int(np.argmax(scored.maps)), scored.maps.shape))
+        return self._grasp_plan(scored, k, r, c, {})
+
+    def _grasp_plan(self, scored: _Scored, k: int, r: int, c: int, extra: dict[str, Any]) -> ExecutionPlan:
+        """The push-grasp from start (r, c) at rotation bin k, with the aperture (and, with a
+        success head, the success probability) the network predicts there."""
+        g = self.gripper
+        # Only the chosen bin's aperture (and success) map is needed: turn that one back.
+        aperture_map = scored.padding.crop(rotate_from_bin(scored.widths[k], k, "nearest", g.aperture_min))
+        info = {**scored.info, **extra}
+        if scored.success is not None:
+            success_logit = float(scored.padding.crop(rotate_from_bin(scored.success[k], k, "nearest", -np.inf))[r, c])
+            info["success_probability"] = float(1.0 / (1.0 + math.exp(-success_logit))) if np.isfinite(success_logit) else 0.0
+        x, y = scored.obs.workspace.pixel_to_world((r, c))
+        grasp = PushGrasp((x, y), bin_angle(k), float(aperture_map[r, c]), pixel=(r, c), rotation_bin=k)
+        return ExecutionPlan(grasp, score_maps=scored.maps, info=info)
 
     def _reaches(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: at the end of the push from that start, at the

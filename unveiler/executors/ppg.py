@@ -16,15 +16,14 @@ from typing import Any
 from unveiler.core.registry import register_executor
 from unveiler.executors.fcn import FCNExecutor
 
-DEFAULT_WEIGHTS = "fcn-ppg.safetensors"
-
 
 @register_executor("ppg")
 class PPGExecutor(FCNExecutor):
     """:class:`FCNExecutor` with the target-conditioned network. ``weights`` defaults to the
-    shipped ``fcn-ppg.safetensors``; every other argument is the decoder's."""
+    shipped target-conditioned decoder of the gripper (``fcn-ppg.safetensors`` for the compact
+    one, :data:`~unveiler.executors.fcn.SHIPPED_WEIGHTS`); every other argument is the decoder's."""
 
-    def __init__(self, weights: str | os.PathLike[str] = DEFAULT_WEIGHTS, **kwargs: Any) -> None:
+    def __init__(self, weights: str | os.PathLike[str] | None = None, **kwargs: Any) -> None:
         if kwargs.get("condition", "target") != "target":
             raise ValueError(f"the ppg executor is target-conditioned; condition={kwargs['condition']!r} is the fcn executor")
         kwargs.pop("condition", None)

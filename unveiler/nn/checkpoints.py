@@ -147,6 +147,27 @@ def seeded_network(build: Callable[[], ModuleT], seed: int) -> ModuleT:
         return build()
 
 
+def checkpoint_path(weights: str | os.PathLike[str] | None, default: Path) -> Path:
+    """The file ``weights`` names (:func:`load_for_inference`'s rule: None is ``default``, a bare
+    file name that is not a file here names a file shipped beside ``default``)."""
+    path = Path(weights) if weights is not None else default
+    if weights is not None and not path.is_file() and path.name == str(weights) and (default.parent / path.name).is_file():
+        path = default.parent / path.name
+    return path
+
+
+def checkpoint_field(weights: str | os.PathLike[str] | None, default: Path, key: str, missing: Any) -> Any:
+    """Configuration field ``key`` of the checkpoint ``weights`` names, ``missing`` when the
+    file does not exist or predates the field (a damaged file fails later, when it is loaded)."""
+    path = checkpoint_path(weights, default)
+    if not path.is_file():
+        return missing
+    try:
+        return read_metadata(path).get("config", {}).get(key, missing)
+    except CheckpointError:
+        return missing
+
+
 def load_for_inference(
     network: torch.nn.Module,
     weights: str | os.PathLike[str] | None,
@@ -165,9 +186,7 @@ def load_for_inference(
     :func:`load_checkpoint`."""
     if weights is not None and not (isinstance(weights, os.PathLike) or (isinstance(weights, str) and weights.strip())):
         raise CheckpointError(f"weights must be a file path (text) or None, got {weights!r} ({type(weights).__name__})")
-    path = Path(weights) if weights is not None else default
-    if weights is not None and not path.is_file() and path.name == str(weights) and (default.parent / path.name).is_file():
-        path = default.parent / path.name
+    path = checkpoint_path(weights, default)
     if path.is_file():
         metadata = load_checkpoint(verified(path), network, kind, config, legacy)
     elif allow_random:

@@ -77,6 +77,10 @@ class ClutterEnv(gym.Env):
         cameras: the RGB-D rig (default: top and front, 256 x 256).
         gui: open the PyBullet GUI.
         object_set: the :class:`~unveiler.sim.objects.ObjectSet` for names outside the embedded library.
+        gripper: the :class:`~unveiler.core.geometry.GripperSpec` the simulated hand is built from
+            (:class:`~unveiler.sim.gripper.Gripper`), which the oracle's fit and the action
+            space's aperture limits use too (``gripper_spec``); default the compact
+            ``GripperSpec()``; the presets are :data:`~unveiler.core.geometry.GRIPPERS`.
 
     ``reset(options={"case": SceneCase | path})`` replays a case file; ``options={"scene": SceneSpec}``
     overrides the spec for that episode, ``options={"max_steps": n}`` its truncation limit (kept in
@@ -109,7 +113,7 @@ class ClutterEnv(gym.Env):
         self.workspace = Workspace()
         h, w = self.workspace.shape
         self.world = World(gui=gui)
-        self.gripper = Gripper(self.world)
+        self.gripper = Gripper(self.world, self.gripper_spec)
         self.oracle = Oracle(self.gripper_spec)
         self.observation_space = spaces.Dict(
             {
@@ -157,7 +161,7 @@ class ClutterEnv(gym.Env):
             case = generate_scene(spec, scene_seed, self.workspace, self.cameras)
         self.case = case
         self.world.reset()
-        self.gripper = Gripper(self.world)
+        self.gripper = Gripper(self.world, self.gripper_spec)
         # A spec built on one's own meshes names them in its cases: the spec's set resolves them.
         object_set = self.object_set if self.object_set is not None else (spec.object_set if isinstance(spec.object_set, ObjectSet) else None)
         self.bodies = instantiate(self.world, case, object_set)

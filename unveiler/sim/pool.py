@@ -4,6 +4,9 @@
 
 from __future__ import annotations
 
+import functools
+
+from unveiler.core.geometry import GripperSpec
 from unveiler.core.workers import WorkerPool
 from unveiler.sim.env import ClutterEnv
 
@@ -16,11 +19,16 @@ def one_torch_thread() -> None:
     torch.set_num_threads(1)
 
 
-def simulator_pool(workers: int) -> WorkerPool[ClutterEnv]:
+def simulator_pool(workers: int, gripper: GripperSpec | None = None) -> WorkerPool[ClutterEnv]:
     """A :class:`~unveiler.core.workers.WorkerPool` whose tasks run as ``work(env, task)`` on a
     ``ClutterEnv`` built once per worker (and closed when the pool closes): ``workers`` processes
     with one torch thread each, or with ``workers <= 1`` this process on one simulator (its torch
-    threads left as they are). The simulator is built at the first task, so a run with nothing
-    left to do builds none."""
+    threads left as they are). Every env has the gripper ``gripper`` (default the compact
+    ``GripperSpec()``; :data:`unveiler.core.geometry.GRIPPERS`). The simulator is built at the
+    first task, so a run with nothing left to do builds none."""
+    if gripper is not None and not isinstance(gripper, GripperSpec):
+        raise TypeError(f"simulator_pool gripper must be a GripperSpec or None, got {type(gripper).__name__}")
     processes = workers if workers > 1 else 0
-    return WorkerPool(ClutterEnv, processes, initializer=one_torch_thread if processes else None, teardown=ClutterEnv.close)
+    # A partial of the class pickles under every start method (the spec is a frozen dataclass).
+    setup = functools.partial(ClutterEnv, gripper=gripper or GripperSpec())
+    return WorkerPool(setup, processes, initializer=one_torch_thread if processes else None, teardown=ClutterEnv.close)

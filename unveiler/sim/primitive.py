@@ -18,7 +18,7 @@ import numpy as np
 
 from unveiler.core.geometry import GripperSpec
 from unveiler.core.types import PushGrasp
-from unveiler.sim.gripper import FINGER_LENGTH, Gripper
+from unveiler.sim.gripper import Gripper
 from unveiler.sim.world import World
 
 APPROACH_CLEARANCE = 0.02
@@ -58,13 +58,18 @@ class PrimitiveResult:
 
 
 def execute_push_grasp(world: World, gripper: Gripper, grasp: PushGrasp, spec: GripperSpec, speeds: PrimitiveSpeeds = PrimitiveSpeeds()) -> PrimitiveResult:
-    """Run one push-grasp in ``world`` and settle the scene afterwards."""
+    """Run one push-grasp in ``world`` with ``gripper`` (built from ``spec``) and settle the
+    scene afterwards. The push runs with the palm's underside at ``spec.grasp_height +
+    spec.finger_length``; a ValueError when ``gripper`` was built from another spec (the planned
+    fingers would not be the simulated ones)."""
+    if gripper.spec != spec:
+        raise ValueError(f"the gripper in the world was built from {gripper.spec}, not from the spec the push-grasp is executed with, {spec}")
     before = world.positions()
     start_z = {b: p[2] for b, p in before.items()}
     x, y = grasp.position
     direction = np.array([math.cos(grasp.angle), math.sin(grasp.angle), 0.0])
-    grasp_palm_z = spec.grasp_height + FINGER_LENGTH
-    approach_z = max(world.top_height() + APPROACH_CLEARANCE, spec.grasp_height) + FINGER_LENGTH
+    grasp_palm_z = spec.grasp_height + spec.finger_length
+    approach_z = max(world.top_height() + APPROACH_CLEARANCE, spec.grasp_height) + spec.finger_length
     ignore = {world.table}
 
     gripper.teleport((x, y, approach_z), grasp.angle, grasp.aperture)

@@ -21,6 +21,11 @@ import numpy as np
 from unveiler.core.types import Observation
 
 
+DEMONSTRATION_SOURCES = ("teacher", "learner")
+"""``Demonstration.explore`` of the rows of ``unveiler collect`` shards (teacher demonstrations,
+DAgger labels): selection labels, unlike exploration outcomes."""
+
+
 @dataclass(frozen=True)
 class Demonstration:
     """One kept step, as the learners read it.
@@ -37,6 +42,14 @@ class Demonstration:
             the executed (or, for DAgger, the teacher's) push-grasp.
         outcome: the step's outcome value, or ``"dagger"``.
         seed: the episode seed; step: the step index in the episode.
+        result: what the executed push-grasp did (:data:`unveiler.training.outcomes.RESULTS`);
+            in a demonstration shard (success-filtered) ``"lifted_named"``, for DAgger labels
+            (never executed) ``""``.
+        grasped_mask: the mask index lifted, -1 for none (or unknown).
+        explore: which part of the exploration policy chose the push-grasp (``"top"``,
+            ``"sampled"``, ``"analytic"``; ``"policy"`` for an attempt recorded from another
+            policy), ``"teacher"`` in a demonstration shard, ``"learner"`` for a DAgger label
+            (:data:`DEMONSTRATION_SOURCES`).
     """
 
     heightmap: np.ndarray
@@ -53,6 +66,9 @@ class Demonstration:
     outcome: str
     seed: int
     step: int
+    result: str = "lifted_named"
+    grasped_mask: int = -1
+    explore: str = "teacher"
 
 
 def shard_meta(path: Path) -> dict[str, Any] | None:
@@ -73,9 +89,11 @@ def iter_shard(path: str | os.PathLike[str]) -> Iterator[Demonstration]:
             return
         offsets = {k: data[f"{k}_offsets"] for k in ("masks", "teacher_probs", "acceptable")}
         ref_ends = np.cumsum([0] + [int(h * w) for h, w in data["reference_shapes"]])
+        has_results = "result" in data
         for i in range(len(data["label"])):
             h, w = data["reference_shapes"][i]
             target = int(data["target_index"][i])
+            outcome = str(data["outcome"][i])
             yield Demonstration(
                 heightmap=data["heightmap"][i],
                 masks=data["masks"][offsets["masks"][i] : offsets["masks"][i + 1]],
@@ -88,9 +106,12 @@ def iter_shard(path: str | os.PathLike[str]) -> Iterator[Demonstration]:
                 grasp_pixel=data["grasp_pixel"][i],
                 grasp_bin=int(data["grasp_bin"][i]),
                 grasp_aperture=float(data["grasp_aperture"][i]),
-                outcome=str(data["outcome"][i]),
+                outcome=outcome,
                 seed=int(meta["seed"]),
                 step=int(data["step"][i]),
+                result=str(data["result"][i]) if has_results else ("" if outcome == "dagger" else "lifted_named"),
+                grasped_mask=int(data["grasped_mask"][i]) if has_results else (int(data["label"][i]) if outcome != "dagger" else -1),
+                explore=str(data["explore"][i]) if has_results else ("learner" if outcome == "dagger" else "teacher"),
             )
 
 

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm import tqdm
 
+from unveiler.core.geometry import GRIPPERS, gripper_for
 from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import StepRecord, atomic_path, to_jsonable, write_text_atomic
@@ -47,6 +48,7 @@ if TYPE_CHECKING:
 SUCCESSFUL = (Outcome.TARGET_RETRIEVED, Outcome.OBSTACLE_REMOVED, Outcome.WRONG_OBJECT_REMOVED)
 TEACHERS = ("heuristic", "oracle")
 SPLITS = ("train", "val")
+_VARIABLE_SIZE = ("masks", "teacher_probs", "acceptable")
 
 
 @dataclass(frozen=True)
@@ -70,8 +72,17 @@ class DemoConfig:
         },
     )
     learner: str | None = field(default=None, metadata={"help": "DAgger: this selector+executor acts (e.g. sre+fcn) while the teacher labels"})
+    gripper: str = field(
+        default="compact",
+        metadata={
+            "help": "the gripper preset the simulator and the executors use (compact for the compact objects, household for household-*)",
+            "choices": tuple(GRIPPERS),
+        },
+    )
 
     def __post_init__(self) -> None:
+        if not isinstance(self.gripper, str) or self.gripper not in GRIPPERS:
+            raise ValueError(f"DemoConfig.gripper must be one of {tuple(GRIPPERS)}, got {self.gripper!r}")
         if self.teacher not in TEACHERS:
             raise ValueError(f"DemoConfig.teacher must be one of {TEACHERS}, got {self.teacher!r}")
         if self.split not in SPLITS:
@@ -86,8 +97,8 @@ class DemoConfig:
         return [split_seed(split, self.first_episode + i) for i in range(self.episodes)]
 
 
-def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | None, outcome: Outcome | str, step: int) -> dict[str, np.ndarray]:
-    """One kept step as arrays (scalars as 0-d arrays, which :func:`_save_shard` stacks)."""
+def pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | None, outcome: Outcome | str, step: int) -> dict[str, np.ndarray]:
+    """One kept step as arrays (scalars as 0-d arrays, which :func:`save_shard` stacks)."""
     grasp = decision.plan.grasp
     if grasp is None or grasp.pixel is None or grasp.rotation_bin is None:
         raise ValueError(f"step {step}: a demonstration needs a push-grasp planned on the heightmap (with pixel and rotation bin), got {grasp!r}")
@@ -108,14 +119,19 @@ def _pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] |
     }
 
 
-def _save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, Any]) -> None:
+def save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, Any]) -> None:
     """All kept steps of one episode in one .npz: fixed-size arrays stacked, variable-size ones
     (masks, reference crops, probabilities, acceptable sets) concatenated with offsets."""
     arrays: dict[str, np.ndarray] = {"meta": np.array(json.dumps(to_jsonable(meta)))}
     if steps:
-        for key in ("heightmap", "target_prior_px", "target_index", "label", "grasp_pixel", "grasp_bin", "grasp_aperture", "outcome", "step"):
-            arrays[key] = np.stack([s[key] for s in steps])
-        for key in ("masks", "teacher_probs", "acceptable"):
+        keys = set(steps[0])
+        odd = next((i for i, step in enumerate(steps) if set(step) != keys), None)
+        if odd is not None:
+            raise ValueError(f"step {odd} of the shard {path} has the fields {sorted(steps[odd])}, step 0 {sorted(keys)}: a shard's steps share one layout")
+        for key in steps[0]:  # fixed-size per step: every key but the concatenated ones below
+            if key not in _VARIABLE_SIZE and key != "target_reference":
+                arrays[key] = np.stack([s[key] for s in steps])
+        for key in _VARIABLE_SIZE:
             arrays[key] = np.concatenate([s[key] for s in steps])
             arrays[f"{key}_offsets"] = np.cumsum([0] + [len(s[key]) for s in steps])
         arrays["reference_shapes"] = np.array([s["target_reference"].shape for s in steps], dtype=np.int32)
@@ -154,7 +170,8 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
     occlusion = str(rng.choice(config.occlusions))
     lo = max(config.n_objects[0], 2 if occlusion != "none" else 1)
     spec = SceneSpec((lo, config.n_objects[1]), occlusion, config.object_set)
-    teacher = FactorisedPolicy(make_selector(config.teacher, env=env), make_executor("analytic", seed=seed, **config.executor), fallback=True)
+    executor = make_executor("analytic", seed=seed, **{"gripper": gripper_for(config.gripper), **config.executor})
+    teacher = FactorisedPolicy(make_selector(config.teacher, env=env), executor, fallback=True)
     kept: list[dict[str, np.ndarray]] = []
     policy: Policy
     if config.learner is None:
@@ -163,7 +180,7 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
         def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
             grasped = step.info.get("grasped_mask")
             if step.outcome in SUCCESSFUL and grasped == decision.selection.index:
-                kept.append(_pack_step(obs, decision, step.acceptable, step.outcome, step.step))
+                kept.append(pack_step(obs, decision, step.acceptable, step.outcome, step.step))
 
     else:
         learner = policy = _LabelledLearner(PolicySpec.parse(config.learner).build(env), teacher)
@@ -171,7 +188,7 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
         def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
             label = learner.labels.pop(id(obs), None)
             if label is not None and label.plan.is_valid:
-                kept.append(_pack_step(obs, label, step.acceptable, "dagger", step.step))
+                kept.append(pack_step(obs, label, step.acceptable, "dagger", step.step))
 
     start = time.perf_counter()
     record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec, "max_steps": config.max_steps}, on_step=keep)
@@ -187,7 +204,7 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
         "error": record.error,
         "seconds": time.perf_counter() - start,
     }
-    _save_shard(folder / f"episode-{seed}.npz", kept, meta)
+    save_shard(folder / f"episode-{seed}.npz", kept, meta)
     return meta
 
 
@@ -204,6 +221,10 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
         previous = json.loads(manifest_path.read_text())
         if previous.get("config", {}).get("teacher") not in (None, config.teacher):
             raise ValueError(f"{folder} holds {previous['config']['teacher']!r} demonstrations; use another folder for {config.teacher!r}")
+        if previous.get("config", {}).get("gripper", "compact") != config.gripper:
+            raise ValueError(
+                f"{folder} holds demonstrations with the {previous['config'].get('gripper', 'compact')!r} gripper; use another folder for {config.gripper!r}"
+            )
         if previous.get("config", {}).get("learner") != config.learner:
             raise ValueError(
                 f"{folder} holds demonstrations with learner {previous['config'].get('learner')!r}; use another folder for learner {config.learner!r}"
@@ -220,7 +241,7 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
         # Each worker (or this process, with one worker) owns one simulator for the whole collection.
         from unveiler.sim.pool import simulator_pool
 
-        with simulator_pool(workers) as pool:
+        with simulator_pool(workers, gripper_for(config.gripper)) as pool:
             for result in pool.results(_collect_in_worker, [(config, seed, folder) for seed in todo]):
                 seed = todo[result.index]
                 # One bad episode (or a dead worker) must not stop the collection; its shard is not written, so a rerun retries it.

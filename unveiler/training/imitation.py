@@ -37,7 +37,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from unveiler.core.geometry import N_ROTATIONS, GripperSpec, bin_angle
+from unveiler.core.geometry import GRIPPERS, N_ROTATIONS, GripperSpec, bin_angle, gripper_for
 from unveiler.core.records import atomic_path, write_text_atomic
 from unveiler.core.seeding import torch_state_kept
 from unveiler.core.types import Observation
@@ -48,7 +48,8 @@ from unveiler.perception.rotation import rotated_scene, to_bin_frame
 from unveiler.selectors.sre import KIND as SRE_KIND
 from unveiler.selectors.sre import SREConfig, SRENetwork, sre_config, sre_inputs, stack_inputs
 from unveiler.training.curves import plot_curves
-from unveiler.training.data import Demonstration, as_observation, load_demonstrations, split_by_scene
+from unveiler.training.data import DEMONSTRATION_SOURCES, Demonstration, as_observation, load_demonstrations, split_by_scene
+from unveiler.training.outcomes import PROGRESS_OUTCOMES
 
 COMPONENTS = ("sre", "decoder")
 LR_SCHEDULES = ("constant", "cosine")
@@ -113,6 +114,17 @@ class TrainConfig:
             with the SRE shipped before the placed target). With the placed-target SRE on the
             100 cases of 9-12 objects (edge guard off): 93 and 91 % against 89 and 96 % for the
             shipped decoder.
+        success_weight: (decoder with ``model_options={"success_head": True}``) weight of the
+            binary cross-entropy of the success head at each executed attempt's (rotation,
+            start) against what it did (:func:`success_label`). The imitation terms (cross-
+            entropy and aperture) then use only the attempts that succeeded: demonstrations,
+            and the successes among executed outcomes (:mod:`unveiler.training.outcomes`).
+        gripper: (decoder) the gripper preset (:data:`unveiler.core.geometry.GRIPPERS`) the
+            examples were executed with: apertures are learned as a fraction of its range, the
+            collision masks use its fingers, and the checkpoint records it (an executor with
+            another gripper refuses the weights).
+        init: a checkpoint to start from (``unveiler train decoder --init fcn-compact.safetensors
+            --model-opt success_head=true`` fine-tunes the shipped decoder with a new head).
     """
 
     # ``help`` is the ``unveiler train`` flag's text (unveiler/cli/config_flags.py); the notes above say more.
@@ -136,6 +148,12 @@ class TrainConfig:
         default_factory=dict,
         metadata={"help": "a field of the model config, e.g. binary_masks=true (SRE ablation) or condition=target (PPG decoder)", "flag": "--model-opt"},
     )
+    success_weight: float = field(default=1.0, metadata={"help": "decoder with success_head=true: weight of the success head's binary cross-entropy"})
+    init: str = field(default="", metadata={"help": "start from these weights (fields they lack, e.g. a new success head, keep their initialisation)"})
+    gripper: str = field(
+        default="compact",
+        metadata={"help": "decoder: the gripper preset its apertures and collision masks are for (compact, household)", "choices": ("compact", "household")},
+    )
 
     def __post_init__(self) -> None:
         if self.component not in COMPONENTS:
@@ -148,6 +166,10 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.model_options must be a dict of config fields, got {type(self.model_options).__name__}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"TrainConfig.val_fraction must be in (0, 1), got {self.val_fraction}")
+        if self.gripper not in GRIPPERS:
+            raise ValueError(f"TrainConfig.gripper must be one of {sorted(GRIPPERS)}, got {self.gripper!r}")
+        if not self.success_weight >= 0:
+            raise ValueError(f"TrainConfig.success_weight must be >= 0, got {self.success_weight}")
 
 
 def model_config_of(config: TrainConfig):
@@ -282,6 +304,7 @@ def decoder_batch(
     if other_bins and (planner is not None or collision_mask):
         raise ValueError("other_bins cannot be combined with feasibility or collision masks (they cover the demonstrated rotation only)")
     scenes, objects, targets, apertures, feasible, allowed = [], [], [], [], [], []
+    labels = [success_label(d, config.condition) for d in demos]
     for d in demos:
         obs = as_observation(d)
         bins = [int(d.grasp_bin), *contrast_bins(int(d.grasp_bin), other_bins, rng)] if other_bins else [int(d.grasp_bin)]
@@ -305,25 +328,57 @@ def decoder_batch(
             allowed.append(torch.from_numpy(free_mask))
     masks = torch.stack(feasible) if feasible else torch.zeros(0)
     free_masks = torch.stack(allowed) if allowed else torch.zeros(0)
-    return torch.cat(scenes), torch.cat(objects), torch.tensor(targets), torch.tensor(apertures, dtype=torch.float32).clamp(0, 1), masks, free_masks
+    success = torch.tensor([math.nan if label is None else float(label) for label in labels], dtype=torch.float32)
+    return (
+        torch.cat(scenes),
+        torch.cat(objects),
+        torch.tensor(targets),
+        torch.tensor(apertures, dtype=torch.float32).clamp(0, 1),
+        masks,
+        free_masks,
+        success,
+    )
 
 
-def decoder_loss(network: FCNNetwork, batch: tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, dict[str, float]]:
+def success_label(d: Demonstration, condition: str) -> bool | None:
+    """Whether example ``d``'s executed push-grasp succeeded, for a decoder conditioned on
+    ``condition``: ``"object"``, it lifted the object it was meant for alone; ``"target"`` (PPG,
+    which names no object), it lifted alone an object that had to go (target retrieved or an
+    acceptable obstacle removed). None when it was never executed (DAgger labels)."""
+    if not d.result:
+        return None
+    if condition == "object":
+        return d.result == "lifted_named"
+    if d.explore in DEMONSTRATION_SOURCES and d.outcome not in PROGRESS_OUTCOMES:
+        # A demonstration that lifted its object but not one that had to go (a heuristic
+        # teacher's wrong removal): imitated as before there were outcomes, not a negative.
+        return None
+    return d.outcome in PROGRESS_OUTCOMES
+
+
+def decoder_loss(network: FCNNetwork, batch: tuple[torch.Tensor, ...], success_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
     """CE at the demonstrated start (over the collision-free starts, with those masks; over the
     starts of every rotation in the batch, with other rotations) + L1 aperture + (with
     feasibility masks) -log of the probability mass on feasible starts: the geometry teaches
-    the map where fingers cannot go. Metrics: the argmax's pixel distance to the demonstrated
-    start (within the demonstrated rotation's map) and, with other rotations, how often the
-    argmax over all of them lies in the demonstrated one."""
-    scene, obj, targets, apertures, feasible, allowed = batch
-    logits, aperture = network(scene, obj)
+    the map where fingers cannot go. The imitation terms cover the examples that succeeded
+    (every demonstration; the successes among executed outcomes). With a success head,
+    ``success_weight`` times the binary cross-entropy of its logit at each executed start
+    against the outcome. Metrics: the argmax's pixel distance to the demonstrated start
+    (within the demonstrated rotation's map), with other rotations how often the argmax over
+    all of them lies in the demonstrated one, and the success head's BCE and accuracy."""
+    scene, obj, targets, apertures, feasible, allowed, success = batch
+    maps = network.maps(scene, obj)
+    logits, aperture = maps.logits, maps.aperture
     b, p = targets.shape[0], logits.shape[-1]
     rotations = logits.shape[0] // b
     flat_index = targets[:, 0] * p + targets[:, 1]
     ranked = logits.reshape(b, -1)
     if allowed.numel():
         ranked = ranked.masked_fill(~allowed.reshape(b, -1), float("-inf"))
-    ce = F.cross_entropy(ranked, flat_index)
+    known = ~torch.isnan(success)
+    imitate = ~known | (success > 0.5)
+    zero = logits.sum() * 0.0  # keeps the graph when a batch holds no example of a term
+    ce = F.cross_entropy(ranked[imitate], flat_index[imitate]) if imitate.any() else zero
     if feasible.numel():
         flat = logits.reshape(b, -1)
         mask = feasible.reshape(b, -1)
@@ -331,16 +386,63 @@ def decoder_loss(network: FCNNetwork, batch: tuple[torch.Tensor, ...]) -> tuple[
         on_feasible = torch.logsumexp(flat.masked_fill(~mask, float("-inf")), dim=1) - torch.logsumexp(flat, dim=1)
         ce = ce - on_feasible[has].mean() if has.any() else ce
     predicted = aperture.reshape(b, -1)[torch.arange(b), flat_index]
-    l1 = (predicted - apertures).abs().mean()
+    l1 = (predicted - apertures)[imitate].abs().mean() if imitate.any() else zero
     best = ranked[:, : p * p].argmax(dim=1)
     distance = torch.sqrt(((best // p - targets[:, 0]) ** 2 + (best % p - targets[:, 1]) ** 2).float())
-    metrics = {"pixel_error": float(distance.mean()), "aperture_l1": float(l1.detach())}
+    metrics = {"pixel_error": float(distance[imitate].mean()) if imitate.any() else float("nan"), "aperture_l1": float(l1.detach())}
     if rotations > 1:
-        metrics["rotation_accuracy"] = float((ranked.argmax(dim=1) < p * p).float().mean())
-    return ce + l1, metrics
+        metrics["rotation_accuracy"] = float((ranked[imitate].argmax(dim=1) < p * p).float().mean()) if imitate.any() else float("nan")
+    loss = ce + l1
+    if maps.success is not None and known.any():
+        at_start = maps.success.reshape(b, -1)[torch.arange(b), flat_index][known]
+        bce = F.binary_cross_entropy_with_logits(at_start, success[known])
+        loss = loss + success_weight * bce
+        metrics["success_bce"] = float(bce.detach())
+        metrics["success_accuracy"] = float(((at_start > 0).float() == success[known]).float().mean())
+    return loss, metrics
+
+
+def predicted_success(network: FCNNetwork, examples: Sequence[Demonstration], batch_size: int = 32) -> np.ndarray:
+    """(N,) float64: the success head's probability for each example's executed push-grasp
+    (its rotation bin and start pixel), ``network`` in eval mode."""
+    if network.success is None:
+        raise ValueError("the decoder has no success head (train it with --model-opt success_head=true)")
+    gripper = GripperSpec()
+    out: list[np.ndarray] = []
+    with torch.inference_mode():
+        for start in range(0, len(examples), batch_size):
+            scene, obj, targets, *_ = decoder_batch(examples[start : start + batch_size], network.config, gripper)
+            success = network.maps(scene, obj).success
+            assert success is not None
+            p = success.shape[-1]
+            logit = success.reshape(len(targets), -1)[torch.arange(len(targets)), targets[:, 0] * p + targets[:, 1]]
+            out.append(torch.sigmoid(logit).double().numpy())
+    return np.concatenate(out) if out else np.zeros(0)
 
 
 # -- the loop ----------------------------------------------------------------------------------
+
+
+def initialise_from(network: torch.nn.Module, path: str, kind: str) -> None:
+    """Copy the tensors of checkpoint ``path`` (a bare name is a shipped file) into ``network``;
+    tensors the file lacks (a head the checkpoint was trained without) keep their
+    initialisation. A tensor of another shape, or a file of another kind, is a ValueError."""
+    from safetensors.torch import load_file
+
+    from unveiler.executors.fcn import default_weights as fcn_weights
+    from unveiler.nn.checkpoints import checkpoint_path, read_metadata, verified
+    from unveiler.selectors.sre import default_weights as sre_weights
+
+    file = verified(checkpoint_path(path, fcn_weights() if kind == FCN_KIND else sre_weights()))
+    if read_metadata(file).get("kind") != kind:
+        raise ValueError(f"TrainConfig.init: {file} holds a {read_metadata(file).get('kind')!r} checkpoint, not {kind!r}")
+    tensors = load_file(str(file))
+    own = network.state_dict()
+    wrong = sorted(name for name, t in tensors.items() if name in own and own[name].shape != t.shape)
+    unknown = sorted(set(tensors) - set(own))
+    if wrong or unknown:
+        raise ValueError(f"TrainConfig.init: {file} does not fit the model (other shapes: {wrong[:3]}, not in the model: {unknown[:3]})")
+    network.load_state_dict(tensors, strict=False)
 
 
 def weights_name(config: TrainConfig) -> str:
@@ -360,10 +462,18 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     demos = [d for folder in data for d in load_demonstrations(folder)]
+    if config.component == "sre":
+        # Exploration outcomes aim at random objects and keep failed attempts: not selection labels.
+        explored = sum(d.explore not in DEMONSTRATION_SOURCES for d in demos)
+        if explored:
+            raise ValueError(
+                f"{explored} of {len(demos)} examples are exploration outcomes (unveiler collect-outcomes), not selection "
+                "demonstrations; train the SRE on `unveiler collect` folders"
+            )
     train_set, val_set = split_by_scene(demos, config.val_fraction, config.seed)
     if not train_set or not val_set:
         raise ValueError(f"need demonstrations from several episodes to split by scene; got {len(demos)} from {len({d.seed for d in demos})}")
-    gripper = GripperSpec()
+    gripper = gripper_for(config.gripper)
     if config.component == "sre":
         model_config = model_config_of(config)
         torch.manual_seed(config.seed)
@@ -382,7 +492,9 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
 
         planner = AnalyticExecutor(gripper=gripper) if config.feasibility else None
         make_batch = lambda ds, rng=None: decoder_batch(ds, model_config, gripper, planner, config.collision_mask, rng, config.other_bins)  # noqa: E731
-        loss_fn, kind = functools.partial(decoder_loss, fcn_network), FCN_KIND
+        loss_fn, kind = functools.partial(decoder_loss, fcn_network, success_weight=config.success_weight), FCN_KIND
+    if config.init:
+        initialise_from(network, config.init, kind)
     optimiser = torch.optim.Adam(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     state_path = out / "state.pt"
     curves: dict[str, list[float]] = {"epoch": [], "train_loss": [], "val_loss": []}
@@ -459,6 +571,7 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
                 data=[str(d) for d in data],
                 train_command=command,
                 seed=config.seed,
+                **({"gripper": config.gripper} if config.component == "decoder" else {}),
             )
         snapshot = {
             "config": asdict(config),
