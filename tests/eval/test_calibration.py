@@ -262,3 +262,41 @@ def test_the_command(attempts, tmp_path, capsys):
     assert "unveiler calibration-report --weights" in (out / "README.md").read_text()
     assert main(["calibration-report", "--weights", str(tmp_path / "none.safetensors"), "--data", str(root / "b"), "--out", str(tmp_path / "x")]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_planner_calibration_reads_the_probability_each_executed_plan_carried(tmp_path):
+    from tests.fakes import observation_from_boxes, square
+    from unveiler.core.episode_store import EpisodeStore
+    from unveiler.core.records import EpisodeRecord, ObservationSummary, StepRecord
+    from unveiler.core.types import ExecutionPlan, Outcome, PushGrasp, Selection, Timings
+    from unveiler.eval.calibration import planner_calibration
+
+    obs = observation_from_boxes([square((20, 20)), square((60, 60))], target=0)
+    grasp = PushGrasp((0.0, 0.0), 0.0, 0.05, pixel=(50, 50), rotation_bin=0)
+
+    def step(t, probability, outcome, grasped):
+        plan = ExecutionPlan(grasp, info={} if probability is None else {"success_probability": probability})
+        return StepRecord(t, ObservationSummary.of(obs), Selection([0.0, 1.0], 1), (1,), plan, outcome, Timings(0.0, 0.0), {"grasped_mask": grasped})
+
+    steps = (
+        step(0, 0.9, Outcome.OBSTACLE_REMOVED, 1),  # lifted the planned object: a success
+        step(1, 0.8, Outcome.WRONG_OBJECT_REMOVED, 0),  # lifted another one: a failure
+        step(2, 0.2, Outcome.GRASP_MISSED, None),
+        step(3, None, Outcome.GRASP_MISSED, None),  # no prediction: not counted
+    )
+    store = EpisodeStore(tmp_path / "p.jsonl.gz")
+    store.append([EpisodeRecord("e1", 1, 6, steps, info={"policy": "p+e", "condition": "9-12-full"})])
+    report = planner_calibration([store.path], tmp_path / "out", bins=2, command="unveiler planner-calibration ...")
+    overall = report["groups"]["p+e"]
+    assert overall["n"] == 3 and overall["base_rate"] == pytest.approx(1 / 3)
+    # bin [0, 0.5): 0.2 predicted, 0 observed; bin [0.5, 1]: 0.85 predicted, 0.5 observed
+    assert overall["ece"] == pytest.approx((0.2 + 2 * 0.35) / 3)
+    assert report["groups"]["p+e @ 9-12-full"]["n"] == 3
+    assert (tmp_path / "out" / "planner.md").read_text().startswith("# Calibration of the planner's own success predictions")
+    assert (tmp_path / "out" / "planner.png").stat().st_size > 0
+    with pytest.raises(FileNotFoundError, match="no episode store"):
+        planner_calibration([tmp_path / "missing.jsonl.gz"], tmp_path / "out")
+    empty = EpisodeStore(tmp_path / "q.jsonl.gz")
+    empty.append([EpisodeRecord("e2", 2, 6, (step(0, None, Outcome.GRASP_MISSED, None),), info={"policy": "q+e"})])
+    with pytest.raises(ValueError, match="success_probability"):
+        planner_calibration([empty.path], tmp_path / "out")

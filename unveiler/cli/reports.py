@@ -145,6 +145,30 @@ def calibration_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _planner_calibration_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--records", nargs="+", required=True, help="episode stores of an evaluation (<out>/episodes/<policy>.jsonl.gz)")
+    p.add_argument("--bins", type=int, default=10, help="equal-width probability bins (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default 0)")
+    p.add_argument("--out", required=True, help="the folder written: planner.json, planner.png, planner.md")
+
+
+def planner_calibration(args: argparse.Namespace) -> int:
+    """Calibration of the success probability the planner acted on, from evaluation records."""
+    from pathlib import Path
+
+    from unveiler.eval.calibration import planner_calibration as report
+
+    try:
+        result = report(args.records, args.out, bins=args.bins, seed=args.seed, command=args.command_line)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ConfigurationError(f"planner-calibration: {exc}") from None
+    for name, entry in sorted(result["groups"].items()):
+        low, high = entry["ece_ci"]
+        print(f"{name}: n={entry['n']} success rate {entry['base_rate']:.3f} ECE {entry['ece']:.3f} [{low:.3f}, {high:.3f}] AUC {entry['auc']:.3f}")
+    print(f"Report: {Path(args.out) / 'planner.md'}")
+    return 0
+
+
 COMMANDS = (
     Command("segmentation-report", "mask precision and recall of the depth segmenter on rendered scenes", _segmentation_arguments, segmentation_report),
     Command("eval-selection", "selection accuracy on labelled RGB-D scenes (the paper's Table IV)", _eval_selection_arguments, eval_selection),
@@ -157,5 +181,11 @@ COMMANDS = (
         "reliability diagram and expected calibration error of the decoder's success head on held-out executed attempts",
         _calibration_arguments,
         calibration_report,
+    ),
+    Command(
+        "planner-calibration",
+        "calibration of the success probability the planner acted on, from evaluation records",
+        _planner_calibration_arguments,
+        planner_calibration,
     ),
 )

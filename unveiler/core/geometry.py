@@ -227,7 +227,12 @@ rotation bins give), resting height 6.1 / 12.8 / 15.3 / 20.1, lowest top 3.0, he
 
 The simulated fingers (:mod:`unveiler.sim.gripper`) keep the compact gripper's 30 N each:
 with the fingers' friction 1.0 and the objects' 0.5-1.0 (combined by product), two fingers
-hold at least 2 x 30 N x 0.5 = 30 N, three times the weight of a 1 kg object."""
+hold at least 2 x 30 N x 0.5 = 30 N, three times the weight of a 1 kg object.
+
+Measured with ``oracle+analytic`` (the clearance planner) on validation-split scenes of seen
+objects: a single object, at most 3 attempts, 40 scenes: 37 lifted (36 at the first attempt)
+against 14 (12) with the compact gripper; 9-12 objects, partial occlusion, at most 6 attempts,
+20 scenes: 12 completed against 1."""
 
 GRIPPERS: Mapping[str, GripperSpec] = MappingProxyType({"compact": GripperSpec(), "household": HOUSEHOLD_GRIPPER})
 """The gripper presets by name: ``compact`` (``GripperSpec()``, the first release's gripper for

@@ -11,10 +11,18 @@ is that task's error result.
 With ``processes=0`` the tasks run in the calling process, on one state built there.
 
 Results are yielded as tasks finish, so a caller can write each one before the next arrives.
+
+Workers start from a fork server (``multiprocessing``'s ``forkserver`` method), not by forking
+the caller: a process forked after torch ran a parallel operation inherits a thread pool whose
+threads it does not have, and the child's first parallel operation deadlocks (measured: an
+evaluation started from a test session that had run a decoder in-process hung in its worker).
+The server is started once, clean, with torch, pybullet and the simulator imported but nothing
+run (:func:`_context`), so each worker still starts in well under a second.
 """
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
@@ -23,6 +31,19 @@ from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
 from types import TracebackType
 from typing import Any, Generic, TypeVar
+
+
+@functools.lru_cache(maxsize=1)
+def _context() -> Any:
+    """The ``forkserver`` start method (module docstring), its server preloading the heavy
+    imports every worker needs, so that they are done once; where the platform has no fork
+    server (Windows, macOS builds without it), ``spawn``."""
+    if "forkserver" not in multiprocessing.get_all_start_methods():
+        return multiprocessing.get_context("spawn")
+    context = multiprocessing.get_context("forkserver")
+    context.set_forkserver_preload(["numpy", "torch", "pybullet", "unveiler.sim"])
+    return context
+
 
 S = TypeVar("S")
 T = TypeVar("T")
@@ -203,8 +224,9 @@ class WorkerPool(Generic[S]):
             yield TaskResult(index, value)
 
     def _start(self) -> _Worker:
-        parent_end, child_end = multiprocessing.Pipe()
-        process = multiprocessing.Process(target=_serve, args=(child_end, self.setup, self.initializer, self.teardown), name="unveiler-worker")
+        context = _context()
+        parent_end, child_end = context.Pipe()
+        process = context.Process(target=_serve, args=(child_end, self.setup, self.initializer, self.teardown), name="unveiler-worker")
         process.start()
         child_end.close()  # the child holds the only copy: its death reads as end-of-file here
         return _Worker(process, parent_end)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 from unveiler.core.episode_store import EpisodeStore
 from unveiler.core.records import EpisodeRecord, portable_path
-from unveiler.eval.cases import case_statistics, failed_seeds, shipped_cases
+from unveiler.eval.cases import case_statistics, failed_seeds, shipped_cases, tier_gripper
 from unveiler.eval.conditions import GRID
 from unveiler.eval.experiments import Experiment, load_experiment
 from unveiler.eval.paired import ALPHA, case_identity, compare, format_p
@@ -52,14 +52,18 @@ def experiment_records(experiment: Experiment, cap: int | None = None) -> dict[s
     seen at ``cap`` (default the spec's ``max_steps``): per case the last record stored (a rerun
     supersedes what it replaces in the append-only store), only those run at ``cap`` or more
     (cut to ``cap`` with :meth:`EpisodeRecord.at_cap`), the first ``episodes`` cases of each
-    condition by case name. An error record counts as a failed episode, as in every report."""
+    condition by case name, played with the experiment's gripper. An error record counts as a
+    failed episode, as in every report."""
     cap = cap or experiment.max_steps
+    gripper = experiment.gripper or tier_gripper(experiment.tier)
     found: dict[str, dict[str, list[EpisodeRecord]]] = {}
     for method in experiment.methods:
         store = EpisodeStore(store_path(experiment.out / "episodes", method.policy))
         last: dict[tuple[Hashable, ...], EpisodeRecord] = {}
         for record in store.read() if store.exists() else []:
-            if record.max_steps >= cap:
+            # A store may hold records of another gripper for the same cases (records before
+            # there were several were played with the compact one).
+            if record.max_steps >= cap and record.info.get("gripper", "compact") == gripper:
                 last[case_identity(record)] = record
         by_condition: dict[str, list[EpisodeRecord]] = {}
         for key in sorted(last, key=lambda k: (str(k[0]), str(k[1]))):

@@ -464,3 +464,69 @@ def markdown(report: Mapping[str, Any]) -> str:
             markdown_table(["predicted in", "attempts", "mean predicted", "observed rate", "gap"], bin_rows, ["left"] + ["right"] * 4),
         ]
     return "\n".join(lines)
+
+
+def planner_calibration(
+    stores: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], bins: int = 10, seed: int = 0, command: str = ""
+) -> dict[str, Any]:
+    """Calibration of the probability the planner acted on: every executed step of the episode
+    records in ``stores`` (``<eval out>/episodes/<policy>.jsonl.gz``) whose plan carries
+    ``success_probability`` (a decoder with a success head, at the start it chose), against
+    whether that push-grasp lifted the object it was planned for alone
+    (:attr:`~unveiler.core.records.StepRecord.removed_selected`). Unlike
+    :func:`calibration_report` this is the probability the joint decision compares, read at the
+    ranking map's argmax with the network's own aperture, on the cases the records were played
+    on. One group per store and per condition. Writes ``planner.json``, ``planner.png`` and
+    ``planner.md`` under ``out``; returns the JSON."""
+    from unveiler.core.episode_store import EpisodeStore
+
+    bins = _checked_bins(bins)
+    groups: dict[str, tuple[list[float], list[float]]] = {}
+    for store in stores:
+        path = Path(store)
+        if not path.is_file():
+            raise FileNotFoundError(f"no episode store at {path}")
+        for record in EpisodeStore(path).read():
+            policy = str(record.info.get("policy", path.name))
+            condition = str(record.info.get("condition", "?"))
+            for step in record.steps:
+                probability = step.plan.info.get("success_probability")
+                if not step.executed or probability is None:
+                    continue
+                for key in (policy, f"{policy} @ {condition}"):
+                    probs, labels = groups.setdefault(key, ([], []))
+                    probs.append(float(probability))
+                    labels.append(float(step.removed_selected))
+    if not groups:
+        raise ValueError(f"no executed step of {[str(s) for s in stores]} carries a success_probability (a decoder with a success head)")
+    summaries = {key: _summary(np.array(p), np.array(y), bins, seed) for key, (p, y) in groups.items()}
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    report = {"command": command, "stores": [str(s) for s in stores], "bins": bins, "groups": summaries}
+    write_text_atomic(folder / "planner.json", json.dumps(to_jsonable(report), indent=1))
+    overall = {key: reliability(np.array(p), np.array(y), bins) for key, (p, y) in groups.items() if " @ " not in key}
+    plot_reliability(overall, folder / "planner.png")
+    header = ["group", "steps", "success rate", "ECE [95% CI]", "MCE", "Brier", "AUC"]
+    lines = [
+        "# Calibration of the planner's own success predictions",
+        "",
+        "Produced by:",
+        "",
+        "```",
+        command or "unveiler.eval.calibration.planner_calibration(...)",
+        "```",
+        "",
+        "Every executed push-grasp of the episode records below whose plan carried the decoder's "
+        "`success_probability` (read at the start the planner chose, with the aperture it predicted), "
+        "labelled by whether it lifted the object it was planned for alone. "
+        f"{bins} equal-width bins; ECE interval: 95 % percentile bootstrap over the steps (seed {seed}).",
+        "",
+        *[f"- `{s}`" for s in stores],
+        "",
+        "![reliability diagram](planner.png)",
+        "",
+        markdown_table(header, [_summary_row(key, summaries[key]) for key in sorted(summaries)]),
+        "",
+    ]
+    write_text_atomic(folder / "planner.md", "\n".join(lines))
+    return report

@@ -90,9 +90,11 @@ def run_demo(
     ``out/episode-<k>/step-<nn>.png`` (the decision overlay of each step of an episode it runs),
     passes one line per episode to ``report``, and returns the summary table (markdown) with a
     closing line on the time taken. The simulator's scene spec (used for a scene only where no
-    case is given) draws from the unseen objects of ``tier`` (:func:`unveiler.eval.cases.tier_object_set`)."""
+    case is given) draws from the unseen objects of ``tier`` (:func:`unveiler.eval.cases.tier_object_set`),
+    and plays with the tier's gripper (:func:`unveiler.eval.cases.tier_gripper`)."""
+    from unveiler.core.geometry import gripper_for
     from unveiler.core.policy_spec import PolicySpec
-    from unveiler.eval.cases import tier_object_set
+    from unveiler.eval.cases import tier_gripper, tier_object_set
     from unveiler.eval.conditions import GRID
     from unveiler.eval.metrics import summarise
     from unveiler.eval.rollouts import Job, RunStores, case_files, play_job
@@ -108,7 +110,9 @@ def run_demo(
     jobs = []
     for k in range(episodes):
         condition = GRID[k % len(GRID)]
-        jobs.append(Job(policy, case_files(Path(cases) / condition.name)[k // len(GRID)], store, max_steps, {"condition": condition.name}))
+        jobs.append(
+            Job(policy, case_files(Path(cases) / condition.name)[k // len(GRID)], store, max_steps, {"condition": condition.name}, gripper=tier_gripper(tier))
+        )
     rows, start = [], time.perf_counter()
     env: ClutterEnv | None = None  # built at the first episode the store does not hold
     try:
@@ -125,7 +129,7 @@ def run_demo(
                     def draw(obs: Observation, decision: Decision, step: Any, frames: Path = frames) -> None:
                         write_overlay(frames / f"step-{step.step:02d}.png", obs, decision)
 
-                    env = env or ClutterEnv(scene=scene)
+                    env = env or ClutterEnv(scene=scene, gripper=gripper_for(tier_gripper(tier)))
                     record = play_job(job, env, on_step=draw)
                     stores.add(job, record)  # on disk now; the store is compacted once every episode is in
                 outcomes = " ".join(s.outcome.value for s in record.steps)

@@ -22,12 +22,13 @@ def first_decisions(plan: EvalPlan, conditions: Sequence[str] = OVERLAY_CONDITIO
     case file's initial observation and every evaluated policy's decision on it, in condition
     then policy order. Builds each policy (learned ones load their weights) and one
     ``ClutterEnv``, closed before returning."""
+    from unveiler.core.geometry import gripper_for
     from unveiler.sim.env import ClutterEnv
 
     evaluated = [c.name for c in plan.conditions]
     chosen = [c for c in conditions if c in evaluated] or evaluated[:1]
     samples = []
-    env = ClutterEnv()
+    env = ClutterEnv(gripper=gripper_for(plan.gripper))
     try:
         for name in chosen:
             case = case_files(plan.cases / name)[0]

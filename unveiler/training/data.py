@@ -20,7 +20,6 @@ import numpy as np
 
 from unveiler.core.types import Observation
 
-
 DEMONSTRATION_SOURCES = ("teacher", "learner")
 """``Demonstration.explore`` of the rows of ``unveiler collect`` shards (teacher demonstrations,
 DAgger labels): selection labels, unlike exploration outcomes."""
