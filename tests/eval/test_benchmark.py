@@ -37,10 +37,14 @@ policy = "sre+fcn"
 """
 
 
-def _record(policy: str, case: int, success: bool, n_steps: int, max_steps: int = 15) -> EpisodeRecord:
+def _record(policy: str, case: int, success: bool, n_steps: int, max_steps: int = 15, gripper: str | None = "household") -> EpisodeRecord:
+    """A record as the runner writes it for the household spec (its tier's gripper); ``gripper``
+    None: a record from before there were several grippers (played with the compact one)."""
     steps = [step(t, 1, Outcome.GRASP_MISSED) for t in range(n_steps - 1)]
     steps.append(step(n_steps - 1, 0, Outcome.TARGET_RETRIEVED if success else Outcome.GRASP_MISSED, acceptable=(0,), grasped=0 if success else None))
     info = {"policy": policy, "condition": "9-12-partial", "case": f"case-{case}.json", "fallback": True}
+    if gripper is not None:
+        info["gripper"] = gripper
     return EpisodeRecord(f"{policy}/case-{case}", None, max_steps, tuple(steps), info=info)
 
 
@@ -126,3 +130,16 @@ def test_a_rerun_supersedes_and_a_shorter_cap_is_left_out(tmp_path):
     records = experiment_records(experiment)
     assert [r.success for r in records["Heur"]["9-12-partial"]] == [True, False]
     assert [r.max_steps for r in records["Heur"]["9-12-partial"]] == [6, 6]
+
+
+def test_records_of_another_gripper_are_left_out(tmp_path):
+    """A household spec reads its tier's gripper's records: a later record of the same case played
+    with the compact gripper (or one from before grippers were recorded) does not replace it."""
+    spec, experiment = _write(tmp_path, {"Heur": [(False, 6)] * 2, "PPG": [(True, 2)] * 2, "SRE IL + PPO": [(True, 2)] * 2})
+    heur = experiment.methods[0]
+    EpisodeStore(store_path(experiment.out / "episodes", heur.policy)).append(
+        [_record(heur.policy.label, 0, True, 3, gripper="compact"), _record(heur.policy.label, 1, True, 2, gripper=None)]
+    )
+    records = experiment_records(experiment)
+    assert [r.success for r in records["Heur"]["9-12-partial"]] == [False, False]
+    assert all(r.info["gripper"] == "household" for r in records["Heur"]["9-12-partial"])
