@@ -58,6 +58,13 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-overlays", action="store_true", help="skip the selection-probability figures")
     p.add_argument("--no-fallback", action="store_true")
     p.add_argument("--keep-errors", action="store_true", help="take stored error records as finished (default: run their episodes again)")
+    p.add_argument(
+        "--record-outcomes",
+        default=None,
+        metavar="DIR",
+        help="also write each played episode's executed push-grasps as outcome shards under DIR/<policy> (training data for the success head: "
+        "record on tuning cases, --cases with validation seeds; training refuses the shipped cases' evaluation seeds)",
+    )
     add_tier_flags(p)
     add_gripper_flag(p)
     p.add_argument("--out", default="runs/eval")
@@ -126,6 +133,7 @@ def evaluate(args: argparse.Namespace) -> int:
             fallback=not args.no_fallback,
             extra_caps=tuple(args.extra_caps or ()),
             gripper=gripper_name(args, args.tier or "compact"),
+            outcomes=Path(args.record_outcomes) if args.record_outcomes else None,
         )
         plan.check(build=True)
         jobs = plan.jobs(Path(args.out))

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from unveiler.cli.common import Command, config_or_exit
+from unveiler.cli.common import Command, ConfigurationError, config_or_exit
 from unveiler.cli.config_flags import add_dataclass_flags, field_help
 
 
@@ -25,7 +25,10 @@ def train_component(args: argparse.Namespace) -> int:
     from unveiler.training.imitation import TrainConfig, train, weights_name
 
     config = config_or_exit(TrainConfig, args, "train")
-    curves = train(config, args.data, args.out, command=args.command_line)
+    try:
+        curves = train(config, args.data, args.out, command=args.command_line)
+    except (ValueError, FileNotFoundError) as exc:  # the data or a resumed state does not fit the configuration
+        raise ConfigurationError(str(exc)) from None
     print(f"done: {len(curves['epoch'])} epochs; best weights in {Path(args.out) / weights_name(config)}")
     return 0
 

@@ -99,6 +99,10 @@ class EvalPlan:
             (:data:`unveiler.core.geometry.GRIPPERS`; a tier's is
             :func:`unveiler.eval.cases.tier_gripper`); the executors plan for it
             (:meth:`~unveiler.core.policy_spec.PolicySpec.build` passes them the env's).
+        outcomes: a folder where each episode that is played also writes its executed
+            push-grasps as labelled examples (:mod:`unveiler.training.outcomes`'s shards,
+            ``<outcomes>/<policy path name>/episode-<case>.npz``), for training the decoder's
+            success head on what evaluations executed; None (default) writes none.
     """
 
     policies: tuple[PolicySpec, ...]
@@ -111,6 +115,7 @@ class EvalPlan:
     fallback: bool = True
     extra_caps: tuple[int, ...] = ()
     gripper: str = "compact"
+    outcomes: Path | None = None
 
     def __post_init__(self) -> None:
         gripper_for(self.gripper)  # an unknown name fails here, naming the known ones
@@ -251,7 +256,8 @@ class EvalPlan:
         for policy in self.all_policies():
             store = store_path(out / "episodes", policy)
             for case in cases:
-                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}, gripper=self.gripper))
+                outcomes = None if self.outcomes is None else str(Path(self.outcomes) / policy.path_name)
+                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}, gripper=self.gripper, outcomes=outcomes))
         return jobs
 
 

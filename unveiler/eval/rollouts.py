@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import zlib
 from collections import Counter, deque
 from collections.abc import Callable, Hashable, Sequence
 from contextlib import ExitStack
@@ -59,6 +60,10 @@ class Job:
     max_steps: int = DEFAULT_MAX_STEPS
     info: dict[str, Any] = field(default_factory=dict)
     gripper: str = "compact"
+    outcomes: str | None = None
+    """A folder where :func:`play_job` also writes the episode's executed push-grasps as an
+    outcome shard (``episode-<case stem>.npz``, :mod:`unveiler.training.outcomes`); not part
+    of the job's :attr:`key`: a record counts for the job whether or not a shard was written."""
 
     def __post_init__(self) -> None:
         gripper_for(self.gripper)  # an unknown name fails here, naming the known ones
@@ -154,9 +159,37 @@ def play_job(job: Job, env: ClutterEnv, on_step: Callable[..., None] | None = No
         meta["case_sha256"] = case_sha256(job.case)
     except OSError:
         pass  # the episode's reset reports the unreadable case
-    return run_episode(
-        policy, env, job.max_steps, options={"case": job.case, "max_steps": job.max_steps}, episode_id=job.episode_id, info=meta, on_step=on_step
-    )
+    if job.outcomes is None:
+        return run_episode(
+            policy, env, job.max_steps, options={"case": job.case, "max_steps": job.max_steps}, episode_id=job.episode_id, info=meta, on_step=on_step
+        )
+    from unveiler.training.demonstrations import save_shard
+    from unveiler.training.outcomes import pack_attempt
+
+    attempts: list[dict[str, Any]] = []
+
+    def keep(obs: Any, decision: Any, step: Any) -> None:
+        packed = pack_attempt(obs, decision, step)
+        if packed is not None:
+            attempts.append(packed)
+        if on_step is not None:
+            on_step(obs, decision, step)
+
+    record = run_episode(policy, env, job.max_steps, options={"case": job.case, "max_steps": job.max_steps}, episode_id=job.episode_id, info=meta, on_step=keep)
+    folder = Path(job.outcomes)
+    folder.mkdir(parents=True, exist_ok=True)
+    scene = case_scene_id(job.case)
+    shard_meta = {"seed": scene, "case": job.case.name, "policy": job.policy.label, "gripper": job.gripper, "kept": len(attempts), "steps": record.n_steps}
+    save_shard(folder / f"episode-{scene}.npz", attempts, shard_meta)
+    return record
+
+
+def case_scene_id(case: Path) -> int:
+    """A number naming the scene of case file ``case`` for outcome shards (they are split into
+    training and validation by it): the seed in a shipped case's name (``case-<seed>.json``),
+    else the CRC-32 of the file name."""
+    tail = case.stem.rsplit("-", 1)[-1]
+    return int(tail) if tail.isdigit() else zlib.crc32(case.name.encode("utf-8"))
 
 
 def _failed(job: Job, error: str) -> EpisodeRecord:

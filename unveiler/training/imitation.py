@@ -39,7 +39,7 @@ from tqdm import tqdm
 
 from unveiler.core.geometry import GRIPPERS, N_ROTATIONS, GripperSpec, bin_angle, gripper_for
 from unveiler.core.records import atomic_path, write_text_atomic
-from unveiler.core.seeding import torch_state_kept
+from unveiler.core.seeding import SPLIT_OFFSETS, SPLIT_SIZE, torch_state_kept
 from unveiler.core.types import Observation
 from unveiler.executors.fcn import KIND as FCN_KIND
 from unveiler.executors.fcn import FCNConfig, FCNNetwork, collision_free, fcn_config, rotated_inputs
@@ -462,6 +462,15 @@ def _train(config: TrainConfig, data: Sequence[str | os.PathLike[str]], out: str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     demos = [d for folder in data for d in load_demonstrations(folder)]
+    evaluation = SPLIT_OFFSETS["eval"]
+    held_out = sorted({d.seed for d in demos if evaluation <= d.seed < evaluation + SPLIT_SIZE})
+    if held_out:
+        # Outcomes recorded by `unveiler eval --record-outcomes` on the shipped cases are the
+        # evaluation scenes: training on them would report a fit to the test set.
+        raise ValueError(
+            f"{len(held_out)} scene(s) of the training data use evaluation-split seeds (e.g. {held_out[0]}): record outcomes on "
+            "training or validation scenes (collect-outcomes, or eval --record-outcomes with tuning cases), never the shipped cases"
+        )
     if config.component == "sre":
         # Exploration outcomes aim at random objects and keep failed attempts: not selection labels.
         explored = sum(d.explore not in DEMONSTRATION_SOURCES for d in demos)
