@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -212,6 +212,33 @@ def _collect_in_worker(env: ClutterEnv, task: tuple[DemoConfig, int, Path]) -> d
     return collect_episode(env, *task)
 
 
+def run_episodes(
+    work: Callable[[ClutterEnv, Any], dict[str, Any]], config: Any, seeds: Sequence[int], folder: Path, gripper: str, workers: int, progress: bool, desc: str
+) -> tuple[dict[int, dict[str, Any]], list[int], float]:
+    """The resumable loop of a collection: the shards already in ``folder`` (``episode-<seed>.npz``)
+    are read back, every other seed runs as ``work(env, (config, seed, folder))`` (which writes
+    its shard) on simulators with the ``gripper`` preset. One bad episode (or a dead worker)
+    does not stop the collection: its shard is not written, so a rerun retries it. Returns the
+    per-seed metadata, the seeds run now and their wall time in seconds."""
+    metas: dict[int, dict[str, Any]] = {}
+    for seed in seeds:
+        meta = shard_meta(folder / f"episode-{seed}.npz")
+        if meta is not None:
+            metas[seed] = meta
+    todo = [s for s in seeds if s not in metas]
+    start = time.perf_counter()
+    with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=desc, unit="ep", disable=not progress) as bar:
+        # Each worker (or this process, with one worker) owns one simulator for the whole collection.
+        from unveiler.sim.pool import simulator_pool
+
+        with simulator_pool(workers, gripper_for(gripper)) as pool:
+            for result in pool.results(work, [(config, seed, folder) for seed in todo]):
+                seed = todo[result.index]
+                metas[seed] = result.value if result.value is not None else {"seed": seed, "kept": 0, "steps": 0, "error": result.error}
+                bar.update()
+    return metas, todo, time.perf_counter() - start
+
+
 def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1, progress: bool = True) -> dict[str, Any]:
     """Collect (or resume collecting) demonstrations into ``folder``; returns the manifest."""
     folder = Path(folder)
@@ -230,24 +257,7 @@ def collect(config: DemoConfig, folder: str | os.PathLike[str], workers: int = 1
                 f"{folder} holds demonstrations with learner {previous['config'].get('learner')!r}; use another folder for learner {config.learner!r}"
             )
     seeds = config.seeds()
-    metas: dict[int, dict[str, Any]] = {}
-    for seed in seeds:
-        meta = shard_meta(folder / f"episode-{seed}.npz")
-        if meta is not None:
-            metas[seed] = meta
-    todo = [s for s in seeds if s not in metas]
-    start = time.perf_counter()
-    with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc=f"{config.teacher} demos", unit="ep", disable=not progress) as bar:
-        # Each worker (or this process, with one worker) owns one simulator for the whole collection.
-        from unveiler.sim.pool import simulator_pool
-
-        with simulator_pool(workers, gripper_for(config.gripper)) as pool:
-            for result in pool.results(_collect_in_worker, [(config, seed, folder) for seed in todo]):
-                seed = todo[result.index]
-                # One bad episode (or a dead worker) must not stop the collection; its shard is not written, so a rerun retries it.
-                metas[seed] = result.value if result.value is not None else {"seed": seed, "kept": 0, "steps": 0, "error": result.error}
-                bar.update()
-    wall = time.perf_counter() - start
+    metas, todo, wall = run_episodes(_collect_in_worker, config, seeds, folder, config.gripper, workers, progress, f"{config.teacher} demos")
     new_kept = sum(metas[s]["kept"] for s in todo)
     episodes = [metas[s] for s in seeds]
     by_level: dict[str, dict[str, int]] = {}

@@ -39,7 +39,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from tqdm import tqdm
 
 from unveiler.core.geometry import GRIPPERS, gripper_for
 from unveiler.core.options import parse_component
@@ -49,8 +48,7 @@ from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.runner import run_episode
 from unveiler.core.seeding import as_split, split_seed
 from unveiler.core.types import Decision, ExecutionPlan, Observation, Outcome, Selection, Timings
-from unveiler.training.data import shard_meta
-from unveiler.training.demonstrations import SPLITS, pack_step, save_shard
+from unveiler.training.demonstrations import SPLITS, pack_step, run_episodes, save_shard
 
 if TYPE_CHECKING:
     from unveiler.sim.env import ClutterEnv
@@ -269,23 +267,7 @@ def collect_outcomes(config: ExploreConfig, folder: str | os.PathLike[str], work
                 f"{folder} holds outcomes with the {previous['config'].get('gripper', 'compact')!r} gripper; use another folder for {config.gripper!r}"
             )
     seeds = config.seeds()
-    metas: dict[int, dict[str, Any]] = {}
-    for seed in seeds:
-        meta = shard_meta(folder / f"episode-{seed}.npz")
-        if meta is not None:
-            metas[seed] = meta
-    todo = [s for s in seeds if s not in metas]
-    start = time.perf_counter()
-    with tqdm(total=len(seeds), initial=len(seeds) - len(todo), desc="exploration", unit="ep", disable=not progress) as bar:
-        from unveiler.sim.pool import simulator_pool
-
-        with simulator_pool(workers, gripper_for(config.gripper)) as pool:
-            for result in pool.results(_explore_in_worker, [(config, seed, folder) for seed in todo]):
-                seed = todo[result.index]
-                # One bad episode (or a dead worker) must not stop the collection; its shard is not written, so a rerun retries it.
-                metas[seed] = result.value if result.value is not None else {"seed": seed, "kept": 0, "steps": 0, "error": result.error}
-                bar.update()
-    wall = time.perf_counter() - start
+    metas, todo, wall = run_episodes(_explore_in_worker, config, seeds, folder, config.gripper, workers, progress, "exploration")
     new_attempts = sum(metas[s]["kept"] for s in todo)
     episodes = [metas[s] for s in seeds]
     results: Counter[str] = Counter()
