@@ -1,5 +1,7 @@
 """Perception benchmarks: fusing two RGB-D views into the heightmap, the 16 rotations, the depth
-segmenter, and the RGB-D planner from one frame to a removal."""
+and learned segmenters, and the RGB-D planner from one frame to a removal with either."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,7 +40,6 @@ def test_unrotate_16_score_maps(benchmark):
 
 @pytest.fixture(scope="module")
 def example_scene():
-    from pathlib import Path
 
     from unveiler.perception.scenes import load_scene
 
@@ -55,15 +56,39 @@ def test_depth_segmenter_on_an_exported_heightmap(benchmark, example_scene):
     assert len(masks) >= 5
 
 
-def test_rgbd_planner_frame_to_removal(benchmark, example_scene):
-    """One 640 x 480 frame to a removal: heightmap, segmentation, target matching, shipped SRE + decoder (2 threads)."""
+SEGMENTER_WEIGHTS = Path(__file__).resolve().parents[1] / "unveiler" / "assets" / "weights" / "segmenter-unet.safetensors"
+
+
+@pytest.mark.skipif(not SEGMENTER_WEIGHTS.is_file(), reason="no shipped segmenter weights")
+def test_learned_segmenter_on_an_exported_heightmap(benchmark, example_scene):
+    """The learned segmenter (2 torch threads) on the 100 x 100 heightmap of one exported frame, colour given."""
     import torch
 
-    from unveiler.planner import RGBDPlanner
+    from unveiler.perception.learned_segmenter import LearnedSegmenter
+    from unveiler.perception.rgbd import heightmap_from_rgbd
+    from unveiler.perception.segmentation import segment_fused
 
     torch.set_num_threads(2)
     s = example_scene
-    planner = RGBDPlanner(workspace=s.workspace, executor_config={"avoid_repeats": False})
+    fused = heightmap_from_rgbd(s.depth, s.intrinsics, s.camera_pose, s.workspace, s.color)
+    masks = benchmark(segment_fused, LearnedSegmenter(), fused)
+    assert len(masks) >= 5
+
+
+@pytest.mark.parametrize("segmenter", ["depth", "learned"])
+def test_rgbd_planner_frame_to_removal(benchmark, example_scene, segmenter):
+    """One 640 x 480 frame to a removal: heightmap, segmentation (the depth segmenter, the first
+    release's default, or the learned one), target matching, shipped SRE + decoder (2 threads)."""
+    import torch
+
+    from unveiler.perception.segmentation import make_segmenter
+    from unveiler.planner import RGBDPlanner
+
+    if segmenter == "learned" and not SEGMENTER_WEIGHTS.is_file():
+        pytest.skip("no shipped segmenter weights")
+    torch.set_num_threads(2)
+    s = example_scene
+    planner = RGBDPlanner(workspace=s.workspace, executor_config={"avoid_repeats": False}, segmenter=make_segmenter(segmenter))
 
     def plan():
         return planner.plan(s.depth, s.intrinsics, s.camera_pose, s.reference, tuple(s.prior_world), s.color)

@@ -124,7 +124,7 @@ def test_tiny_clip_writes_a_model_the_clip_selector_loads(tmp_path, capsys):
 @pytest.mark.sim
 def test_segmentation_report_scores_the_depth_segmenter_on_rendered_scenes(tmp_path, capsys):
     assert main(["segmentation-report", "--scenes", "2", "--conditions", "2-6-partial", "--out", str(tmp_path)]) == 0
-    result = json.loads((tmp_path / "segmentation.json").read_text())["results"]["2-6-partial"]
+    result = json.loads((tmp_path / "segmentation.json").read_text())["results"]["depth"]["2-6-partial"]
     assert result["scenes"] == 2 and 0 <= result["precision"] <= 1 and result["true_masks"] >= 4
     with pytest.raises(SystemExit, match="edge_stp"):
         main(["segmentation-report", "--segmenter-opt", "edge_stp=0.1", "--out", str(tmp_path)])

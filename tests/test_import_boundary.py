@@ -11,7 +11,9 @@ import unveiler
 
 PACKAGE = Path(unveiler.__file__).parent
 SIMULATOR_FREE = ("core", "perception", "selectors", "executors")
-FOUNDATION = {"core": ("core",), "perception": ("core", "perception")}
+# nn (network building blocks and checkpoints) imports only core; the learned segmenter in
+# perception builds on it, as the learned selectors and executors do.
+FOUNDATION = {"core": ("core",), "nn": ("core", "nn"), "perception": ("core", "nn", "perception")}
 """Layer -> the packages of unveiler its modules may import."""
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from unveiler.perception.camera import PerceptionError
+from unveiler.perception.rgbd import RGBDFrame, heightmap_from_rgbd
 from unveiler.perception.scenes import load_scene
 from unveiler.planner import RGBDPlanner
 
@@ -36,3 +37,45 @@ def test_the_example_script_runs_without_the_simulator():
     code = f"import runpy, sys; sys.argv = ['plan', sys.argv[1]]; runpy.run_path({str(script)!r}, run_name='__main__'); print('pybullet' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code, str(SCENES[0])], capture_output=True, text=True, check=True).stdout
     assert "push-grasp at" in out and out.strip().endswith("False")
+
+
+def test_todays_call_and_one_frame_give_the_same_removal():
+    scene = load_scene(SCENES[0])
+    frame = RGBDFrame(scene.depth, scene.intrinsics, scene.camera_pose, scene.color, scene.depth_units)
+    old = RGBDPlanner("heuristic", "analytic", workspace=scene.workspace)
+    new = RGBDPlanner("heuristic", "analytic", workspace=scene.workspace)
+    a = old.plan(scene.depth, scene.intrinsics, scene.camera_pose, scene.reference, tuple(scene.prior_world), scene.color, scene.depth_units)
+    b = new.plan(frame, scene.reference, prior_world=tuple(scene.prior_world))
+    c = new.plan([frame], scene.reference)  # the same scene again: the executor's memory moves the grasp
+    assert a.observation == b.observation == c.observation and a.grasp == b.grasp and a.index == b.index == c.index
+    fused = heightmap_from_rgbd(scene.depth, scene.intrinsics, scene.camera_pose, scene.workspace, scene.color, scene.depth_units)
+    np.testing.assert_array_equal(a.observation.heightmap, fused.filled)
+    assert (a.observation.unknown is None) == (not fused.unknown.any())
+
+
+def test_oblique_frames_give_unknown_cells_that_no_mask_covers_and_no_finger_touches():
+    from tests.executors.test_unknown_cells import finger_cells
+    from tests.perception.test_multiview import BACK, FRONT, K, render
+
+    reference = np.full((12, 12), 0.05, dtype=np.float32)  # the 5 cm box seen alone
+    one = [RGBDFrame(render(K, FRONT), K, FRONT)]
+    two = [*one, RGBDFrame(render(K, BACK), K, BACK)]
+    removals = []
+    for frames in (one, two):
+        planner = RGBDPlanner("heuristic", "analytic")
+        removal = planner.plan(frames, reference, prior_world=(0.08, 0.09))
+        obs = removal.observation
+        assert obs.n_objects == 3 and obs.masks[obs.target_index].sum() > 100
+        assert removal.grasp is not None
+        if obs.unknown is not None:
+            assert not (obs.masks & obs.unknown).any() and not (finger_cells(removal.grasp, obs) & obs.unknown).any()
+        removals.append(removal)
+    unknown_one = removals[0].observation.unknown
+    assert unknown_one is not None and unknown_one.sum() > 150
+    unknown_two = removals[1].observation.unknown
+    assert unknown_two is None or unknown_two.sum() < 0.1 * unknown_one.sum()
+    # The shadow behind the 12 cm box reads as tall as the box, and is no object's.
+    r, c = removals[0].observation.workspace.world_to_pixel(np.array([[-0.17, 0.0]]))[0]
+    assert unknown_one[r, c] and removals[0].observation.heightmap[r, c] == pytest.approx(0.12, abs=0.002)
+    with pytest.raises(PerceptionError, match="frames\\[1\\] must be an RGBDFrame"):
+        RGBDPlanner("heuristic", "analytic").plan([one[0], "depth.png"], reference, prior_world=(0.08, 0.09))

@@ -9,13 +9,24 @@ coordinates. It never imports the simulator::
     removal = planner.plan(depth_mm, intrinsics, camera_pose, target_reference, prior_world=(0.02, -0.05))
     removal.grasp.position, removal.grasp.angle   # metres and radians in the camera pose's world frame
 
+Several registered cameras (or one camera moved around the table) go in as
+:class:`~unveiler.perception.rgbd.RGBDFrame` values, fused into one heightmap::
+
+    frames = [RGBDFrame(depth_a, intrinsics_a, pose_a), RGBDFrame(depth_b, intrinsics_b, pose_b)]
+    removal = planner.plan(frames, target_reference, prior_world=(0.02, -0.05))
+
+Cells no frame saw are unknown (``removal.observation.unknown``): no mask covers them, they read
+as tall as the tallest observed cell around them, and the executors put no finger down on them.
+
 The planner remembers where the target was last seen: call :meth:`RGBDPlanner.reset` for a new
 task. ``examples/plan_from_rgbd.py`` runs it on an exported scene folder.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any, overload
 
 import numpy as np
 
@@ -24,9 +35,9 @@ from unveiler.core.policy import FactorisedPolicy
 from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.types import Decision, Observation, PushGrasp
 from unveiler.perception.camera import CameraIntrinsics, PerceptionError
-from unveiler.perception.rgbd import heightmap_from_rgbd
-from unveiler.perception.segmentation import DepthSegmenter, Segmenter
-from unveiler.perception.target_matching import TargetMatcher, TargetTracker
+from unveiler.perception.rgbd import RGBDFrame, heightmap_from_frames
+from unveiler.perception.segmentation import Segmenter, make_segmenter, segment_fused
+from unveiler.perception.target_matching import TargetMatcher, TargetTracker, apply_match
 
 
 @dataclass(frozen=True)
@@ -39,7 +50,8 @@ class PlannedRemoval:
         is_target: whether that object is the target (grasping it ends the task).
         grasp: the push-grasp, world (x, y) metres, angle radians, aperture metres; None when
             the executor found none for any object.
-        observation: the heightmap, masks, target index and reference the decision saw.
+        observation: the heightmap, masks, target index, reference and unknown cells the
+            decision saw.
         decision: the selector's distribution and the executor's plan, with their timings.
     """
 
@@ -74,7 +86,7 @@ class RGBDPlanner:
     ) -> None:
         self.policy = FactorisedPolicy(make_selector(selector, **(selector_config or {})), make_executor(executor, **(executor_config or {})), fallback=True)
         self.workspace = workspace or Workspace()
-        self.segmenter = segmenter or DepthSegmenter()
+        self.segmenter = segmenter or make_segmenter()
         self.matcher = matcher or TargetMatcher()
         self.tracker: TargetTracker | None = None
 
@@ -83,6 +95,10 @@ class RGBDPlanner:
         self.tracker = None
         self.policy.reset()
 
+    @overload
+    def plan(self, depth: RGBDFrame | Sequence[RGBDFrame], target_reference: np.ndarray, prior_world: tuple[float, float] | None = None) -> PlannedRemoval: ...
+
+    @overload
     def plan(
         self,
         depth: np.ndarray,
@@ -92,11 +108,17 @@ class RGBDPlanner:
         prior_world: tuple[float, float] | None = None,
         color: np.ndarray | None = None,
         depth_units: str | None = None,
-    ) -> PlannedRemoval:
-        """The next removal for one frame.
+    ) -> PlannedRemoval: ...
+
+    def plan(self, depth: Any, *args: Any, **kwargs: Any) -> PlannedRemoval:
+        """The next removal for one frame, ``plan(depth, intrinsics, camera_pose,
+        target_reference, prior_world=None, color=None, depth_units=None)``, or for one or
+        several registered frames, ``plan(frames, target_reference, prior_world=None)``
+        (:meth:`plan_frames`).
 
         Args:
-            depth: (H, W) depth image (uint16 mm or float m; ``depth_units`` overrides).
+            depth: (H, W) depth image (uint16 mm or float m; ``depth_units`` overrides), or an
+                :class:`~unveiler.perception.rgbd.RGBDFrame` or a sequence of them.
             intrinsics, camera_pose: the camera (pose: camera-to-world, OpenCV axes, the table
                 top at z = 0 in that world).
             target_reference: (h, w) float32 top-down heights of the target alone, metres, at
@@ -107,8 +129,42 @@ class RGBDPlanner:
         Raises:
             PerceptionError: bad input, nothing segmented, or no prior on a task's first call.
         """
-        fused = heightmap_from_rgbd(depth, intrinsics, camera_pose, self.workspace, color, depth_units)
-        masks = self.segmenter.segment(fused.heightmap, fused.color if color is not None else None)
+        if isinstance(depth, RGBDFrame) or (isinstance(depth, (list, tuple)) and (len(depth) == 0 or any(isinstance(f, RGBDFrame) for f in depth))):
+            return self.plan_frames(depth, *args, **kwargs)
+        return self._plan_depth(depth, *args, **kwargs)
+
+    def _plan_depth(
+        self,
+        depth: np.ndarray,
+        intrinsics: CameraIntrinsics,
+        camera_pose: np.ndarray,
+        target_reference: np.ndarray,
+        prior_world: tuple[float, float] | None = None,
+        color: np.ndarray | None = None,
+        depth_units: str | None = None,
+    ) -> PlannedRemoval:
+        return self.plan_frames(RGBDFrame(depth, intrinsics, camera_pose, color, depth_units), target_reference, prior_world)
+
+    def plan_frames(
+        self, frames: RGBDFrame | Sequence[RGBDFrame], target_reference: np.ndarray, prior_world: tuple[float, float] | None = None
+    ) -> PlannedRemoval:
+        """The next removal for one or several registered frames (their poses in one world,
+        the table top at z = 0), fused by :func:`~unveiler.perception.rgbd.heightmap_from_frames`.
+
+        The segmenter and the target matcher read the measured heights, with the unknown cells
+        at the table's height (a shadow between two objects joins neither) and the narrow gaps
+        filled; the masks lose any unknown cell
+        (:func:`~unveiler.perception.segmentation.segment_fused`). A target the segmenter split
+        is fused into one mask, one merged with a neighbour is cut out of it, one left out is
+        added (:meth:`~unveiler.perception.target_matching.TargetMatcher.match_pieces`). The observation holds the filled heightmap
+        (unknown cells as tall as the tallest observed cell around them) and the unknown cells,
+        which the executor keeps its fingers off. Arguments and errors as for :meth:`plan`.
+        """
+        fused = heightmap_from_frames(frames, self.workspace)
+        with_color = all(frame.color is not None for frame in ([frames] if isinstance(frames, RGBDFrame) else frames))
+        color = fused.color if with_color else None
+        heights = np.where(fused.unknown, np.float32(0.0), fused.filled)
+        masks = segment_fused(self.segmenter, fused, with_color)
         if len(masks) == 0:
             raise PerceptionError("the segmenter found no object on the table")
         if prior_world is not None:
@@ -118,16 +174,17 @@ class RGBDPlanner:
         if self.tracker is None:
             raise PerceptionError("the first plan of a task needs prior_world: roughly where the target is, world (x, y) metres")
         reference = np.asarray(target_reference, dtype=np.float32)
-        target = self.tracker.update(fused.heightmap, masks, reference)
+        masks, target = apply_match(masks, self.tracker.update_match(heights, masks, reference))
         obs = Observation(
-            heightmap=fused.heightmap,
+            heightmap=fused.filled,
             masks=masks,
             target_reference=reference,
             target_prior_px=self.tracker.prior_px,
             target_index=target,
-            color=fused.color if color is not None else None,
+            color=color,
             pixel_size=self.workspace.pixel_size,
             bounds=self.workspace.bounds,
+            unknown=fused.unknown,
         )
         decision = self.policy.act(obs)
         index = decision.selection.index

@@ -130,8 +130,8 @@ def test_the_pool_builds_its_simulators_with_the_gripper():
 
     pool = simulator_pool(2, HOUSEHOLD)
     setup = pickle.loads(pickle.dumps(pool.setup))  # what a worker process receives
-    assert setup.keywords == {"gripper": HOUSEHOLD}
-    assert simulator_pool(1).setup.keywords == {"gripper": COMPACT}
+    assert setup.keywords == {"gripper": HOUSEHOLD, "masks": "true"}
+    assert simulator_pool(1).setup.keywords == {"gripper": COMPACT, "masks": "true"}
     with pytest.raises(TypeError, match="must be a GripperSpec"):
         simulator_pool(1, "household")  # type: ignore[arg-type]
 

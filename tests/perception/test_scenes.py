@@ -192,3 +192,83 @@ def test_malformed_files_are_perception_errors_naming_them(tmp_path, how, names)
     _damage(folder, spec, how)
     with pytest.raises(PerceptionError, match=names):
         load_scene(folder)
+
+
+def _with_truth(folder, spec, array=None, **truth):
+    """Add a truth entry (issue 20, item 5) to a hand-written scene folder: by default two
+    instances, the target (2) and one right next removal (1)."""
+    if array is None:
+        array = np.zeros((100, 100), np.int16)
+        array[10:20, 10:20], array[50:60, 50:60], array[0, 0] = 1, 2, -1
+    np.save(folder / "truth_labels.npy", array)
+    spec = {**spec, "truth": {"labels": "truth_labels.npy", "target_label": 2, "correct_labels": [1], **truth}}
+    (folder / "scene.json").write_text(json.dumps(spec))
+    return spec
+
+
+def test_a_real_scene_has_no_truth_and_no_exact_pose(tmp_path):
+    scene = load_scene(_scene_folder(tmp_path / "scene")[0])
+    assert scene.truth is None and scene.camera_pose_exact is None
+
+
+def test_the_truth_of_a_scene_loads_as_instance_masks(tmp_path):
+    folder, spec = _scene_folder(tmp_path / "scene")
+    exact = np.array(spec["camera_pose"], dtype=float)
+    exact[0, 3] = 0.01
+    _with_truth(folder, {**spec, "camera_pose_exact": exact.tolist()})
+    scene = load_scene(folder)
+    truth = scene.truth
+    assert truth.n_instances == 2 and truth.target_label == 2 and truth.target_index == 1 and truth.correct_labels == (1,)
+    masks = truth.masks()
+    assert masks.shape == (2, 100, 100) and masks.sum(axis=(1, 2)).tolist() == [100, 100] and masks[1, 55, 55] and not masks[:, 0, 0].any()
+    assert np.array_equal(scene.camera_pose_exact, exact)
+    _with_truth(folder, spec, target_label=None)
+    assert load_scene(folder).truth.target_index is None  # the target unseen by this camera
+
+
+@pytest.mark.parametrize(
+    "how, message",
+    [
+        ("outside", "truth.labels"),
+        ("climbs", "truth.labels"),
+        ("missing", "truth labels not found"),
+        ("float", "integers of the workspace's shape"),
+        ("shape", "integers of the workspace's shape"),
+        ("below", "-1, 0 or instance labels"),
+        ("gap", "without gaps"),
+        ("target_range", "truth.target_label"),
+        ("target_bool", "truth.target_label"),
+        ("target_text", "truth.target_label"),
+        ("correct_text", "truth.correct_labels"),
+        ("correct_range", "truth.correct_labels"),
+        ("truth_list", "truth must be a JSON object"),
+        ("no_labels", "missing 'labels'"),
+        ("exact_pose", "camera_pose_exact"),
+    ],
+)
+def test_malformed_truth_is_a_perception_error_naming_it(tmp_path, how, message):
+    folder, spec = _scene_folder(tmp_path / "scene")
+    labels = np.zeros((100, 100), np.int16)
+    labels[10:20, 10:20], labels[50:60, 50:60] = 1, 2
+    np.save(tmp_path / "outside.npy", labels)
+    edits = {
+        "outside": {"labels": str(tmp_path / "outside.npy")},
+        "climbs": {"labels": "../outside.npy"},
+        "missing": {"labels": "nothing.npy"},
+        "target_range": {"target_label": 3},
+        "target_bool": {"target_label": True},
+        "target_text": {"target_label": "2"},
+        "correct_text": {"correct_labels": "1"},
+        "correct_range": {"correct_labels": [0]},
+    }
+    arrays = {"float": labels.astype(np.float32), "shape": labels[:50], "below": labels - 2, "gap": np.where(labels == 1, 3, labels)}
+    spec = _with_truth(folder, spec, arrays.get(how), **edits.get(how, {}))
+    if how == "truth_list":
+        spec["truth"] = ["truth_labels.npy"]
+    elif how == "no_labels":
+        del spec["truth"]["labels"]
+    elif how == "exact_pose":
+        spec["camera_pose_exact"] = [[1, 0], [0]]
+    (folder / "scene.json").write_text(json.dumps(spec))
+    with pytest.raises(PerceptionError, match=message):
+        load_scene(folder)

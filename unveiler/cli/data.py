@@ -1,12 +1,13 @@
-"""``make-cases`` (evaluation case files), ``export-scenes`` (labelled RGB-D scene folders) and
-``collect`` (teacher demonstrations) and ``collect-outcomes`` (executed push-grasps)."""
+"""``make-cases`` (evaluation case files), ``export-scenes`` (labelled RGB-D scene folders),
+``collect`` (teacher demonstrations), ``collect-outcomes`` (executed push-grasps) and
+``collect-segmentation`` (rendered scenes with instance labels for the learned segmenter)."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-from unveiler.cli.common import Command, add_cases_flag, add_conditions_flag, conditions, config_or_exit
+from unveiler.cli.common import Command, ConfigurationError, add_cases_flag, add_conditions_flag, conditions, config_or_exit
 from unveiler.cli.config_flags import add_dataclass_flags
 
 
@@ -44,22 +45,54 @@ def make_cases(args: argparse.Namespace) -> int:
 def _export_scenes_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--per-condition", type=int, default=10)
     add_conditions_flag(p, "2-6-partial")
-    p.add_argument("--seed", type=int, default=0, help="the sensor noise's seed")
+    p.add_argument("--seed", type=int, default=0, help="the sensor noise's and the pose error's seed")
     add_cases_flag(p)
     p.add_argument("--out", required=True)
+    p.add_argument("--elevation", type=float, default=None, help="the camera's elevation, degrees: 90 = top-down (the default), 30-75 oblique")
+    p.add_argument(
+        "--azimuth", type=float, default=None, help="where the camera stands, degrees counter-clockwise about +z from +x (default 0; no effect top-down)"
+    )
+    p.add_argument("--distance", type=float, default=None, help="the camera's distance from the table centre, metres (default 0.5)")
+    p.add_argument(
+        "--views",
+        nargs="+",
+        default=None,
+        metavar="VIEW",
+        help="several cameras, one folder each (OUT/VIEW/CASE) instead of --elevation/--azimuth/--distance: top (today's camera), "
+        "oblique (45 degrees, 0.8 m) or oblique-E (elevation E degrees, 0.8 m), each with an optional -dM (distance, metres) and -aA "
+        "(azimuth, degrees), e.g. --views top oblique-45 oblique-30-d1.0-a90",
+    )
+    p.add_argument(
+        "--pose-error-deg",
+        type=float,
+        default=0.0,
+        help="the written camera pose is off by this rotation, degrees (a rough calibration; the exact pose is kept too)",
+    )
+    p.add_argument("--pose-error-m", type=float, default=0.0, help="the written camera pose is off by this shift, metres")
 
 
 def export_scenes(args: argparse.Namespace) -> int:
     """Write simulated scenes as labelled RGB-D scene folders through the sensor model."""
     from unveiler.eval.cases import condition_case_files
+    from unveiler.sim.export import SensorModel, view_sensor
     from unveiler.sim.export import export_scenes as export
 
+    placement = {name: value for name in ("elevation", "azimuth", "distance") if (value := getattr(args, name)) is not None}
+    if args.views and placement:
+        raise SystemExit(f"export-scenes: give the camera either with --views or with {', '.join('--' + n for n in placement)}, not both")
+    try:
+        sensor = SensorModel(pose_error_deg=args.pose_error_deg, pose_error_m=args.pose_error_m, **placement)
+        views = {view: view_sensor(view, sensor) for view in args.views} if args.views else None
+    except ValueError as exc:
+        raise SystemExit(f"export-scenes: {exc}") from None
+    if args.views and len(views or {}) != len(args.views):
+        raise SystemExit(f"export-scenes: --views names a view twice: {args.views}")
     try:
         files = condition_case_files(args.cases, conditions(args.conditions), args.per_condition)
     except FileNotFoundError as exc:
         raise SystemExit(f"export-scenes: {exc}") from None
-    folders = export(files, args.out, seed=args.seed)
-    print(f"{len(folders)} scene folders under {args.out}")
+    folders = export(files, args.out, sensor=sensor, seed=args.seed) if views is None else export(files, args.out, seed=args.seed, views=views)
+    print(f"{len(folders)} scene folders under {args.out}{f' ({len(files)} cases x views {list(views)})' if views else ''}")
     return 0
 
 
@@ -111,9 +144,39 @@ def collect_outcomes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _collect_segmentation_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.sim.segmentation_data import SegmentationDataConfig
+
+    add_dataclass_flags(p, SegmentationDataConfig)
+    p.add_argument("--workers", type=int, default=1, help="shards rendered in parallel processes (default 1)")
+    p.add_argument("--out", required=True, help="the collection folder (a rerun resumes it)")
+
+
+def collect_segmentation(args: argparse.Namespace) -> int:
+    """Render randomised scenes and cameras with their true instance labels, for the learned segmenter (resumable)."""
+    from unveiler.sim.segmentation_data import SegmentationDataConfig, collect_segmentation_data
+
+    config = config_or_exit(SegmentationDataConfig, args, "collect-segmentation")
+    try:
+        totals = collect_segmentation_data(config, args.out, workers=args.workers)
+    except ValueError as exc:  # another collection's settings in --out
+        raise ConfigurationError(str(exc)) from None
+    print(
+        f"{totals['shards_written']} shards written this run, {totals['examples']} examples; {len(totals['scene_errors'])} scenes could not be built, "
+        f"{len(totals['failed_shards'])} shards failed{': ' + '; '.join(totals['failed_shards'][:3]) if totals['failed_shards'] else ''}"
+    )
+    return 1 if totals["failed_shards"] else 0
+
+
 COMMANDS = (
     Command("make-cases", "generate the evaluation case files of the grid", _make_cases_arguments, make_cases),
     Command("export-scenes", "write simulated scenes as labelled RGB-D scene folders (a realistic sensor model)", _export_scenes_arguments, export_scenes),
     Command("collect", "collect teacher demonstrations for imitation learning (resumable)", _collect_arguments, collect),
     Command("collect-outcomes", "execute and label push-grasps for the decoder's success head (resumable)", _collect_outcomes_arguments, collect_outcomes),
+    Command(
+        "collect-segmentation",
+        "render randomised scenes and cameras with true instance labels for the learned segmenter (resumable)",
+        _collect_segmentation_arguments,
+        collect_segmentation,
+    ),
 )

@@ -36,6 +36,8 @@ package (never ``ship-weights``, which rewrites the package's weights and manife
 
 
 def _eval_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.perception.segmentation import MASK_SOURCES
+
     p.add_argument("--selector", help="one pair: the selector, options in brackets, e.g. 'noisy[rate=0.2]'")
     p.add_argument("--executor", help="one pair: the executor, e.g. 'fcn[collision_check=false]'")
     p.add_argument("--policies", nargs="+", help="several pairs, e.g. heuristic+analytic sre+fcn")
@@ -67,6 +69,13 @@ def _eval_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_tier_flags(p)
     add_gripper_flag(p)
+    p.add_argument(
+        "--masks",
+        choices=MASK_SOURCES,
+        default="true",
+        help="where the observations' masks and target index come from: the simulator's (true, default) or a segmenter run on the rendered "
+        "RGB-D with the target matcher (segmenter: the default one; learned; depth), i.e. perception in the loop",
+    )
     p.add_argument("--out", default="runs/eval")
 
 
@@ -134,6 +143,7 @@ def evaluate(args: argparse.Namespace) -> int:
             extra_caps=tuple(args.extra_caps or ()),
             gripper=gripper_name(args, args.tier or "compact"),
             outcomes=Path(args.record_outcomes) if args.record_outcomes else None,
+            masks=args.masks,
         )
         plan.check(build=True)
         jobs = plan.jobs(Path(args.out))
@@ -150,7 +160,8 @@ def evaluate(args: argparse.Namespace) -> int:
 
 def played_on(cases: str, plan: EvalPlan) -> str:
     """What a report says the episodes were played on: the cases in words and the gripper."""
-    return f"{cases} with the {plan.gripper} gripper"
+    masks = "" if plan.masks == "true" else f", masks and target from the {plan.masks!r} segmenter and the target matcher (perception in the loop)"
+    return f"{cases} with the {plan.gripper} gripper{masks}"
 
 
 def caps_line(plan: EvalPlan) -> str:

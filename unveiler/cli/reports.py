@@ -1,4 +1,4 @@
-"""``segmentation-report`` (the depth segmenter on rendered scenes), ``eval-selection``
+"""``segmentation-report`` (segmenters on rendered cases or exported scenes), ``eval-selection``
 (selectors on labelled RGB-D scenes, the paper's Table IV), ``selection-report`` (held-out
 selection accuracy on demonstrations), ``benchmark-report`` (the tiers' experiment grids
 beside the paper's Table II, with the paper's orderings tested) and ``calibration-report``
@@ -27,30 +27,61 @@ def _selectors(texts: list[str], command: str, options: dict[str, dict[str, Any]
 
 
 def _segmentation_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--scenes", type=int, default=30, help="case files per condition (default 30)")
+    from unveiler.perception.segmentation import SEGMENTERS
+
+    p.add_argument("--segmenters", nargs="+", choices=SEGMENTERS, default=["depth"], help="the segmenters to score (default: depth)")
+    p.add_argument(
+        "--scene-dirs",
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="score on exported scene folders with truth labels (`unveiler export-scenes --views ...`; every folder below DIR holding a scene.json), "
+        "grouped by view, instead of the simulator's rendered cases",
+    )
+    p.add_argument("--scenes", type=int, default=30, help="case files per condition (default 30; with --scene-dirs: all scenes)")
     add_conditions_flag(p)
     p.add_argument("--iou", type=float, default=0.5, help="IoU a match needs (default 0.5)")
-    p.add_argument("--segmenter-opt", action="append", default=[], metavar="KEY=VALUE", help="a DepthSegmenter field, e.g. edge_step=0.015; repeatable")
+    p.add_argument(
+        "--segmenter-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a field of the segmenter (one segmenter only), e.g. edge_step=0.015; repeatable",
+    )
     add_cases_flag(p)
     p.add_argument("--out", default="reports/perception")
 
 
 def segmentation_report(args: argparse.Namespace) -> int:
-    """Mask precision and recall of the depth segmenter on the shipped rendered scenes."""
+    """Mask precision and recall of segmenters on the simulator's rendered cases or on exported scene folders."""
     from pathlib import Path
 
     from unveiler.core.options import parse_options
-    from unveiler.eval.segmentation import markdown, segmentation_accuracy, write_segmentation_report
-    from unveiler.perception.segmentation import DepthSegmenter
+    from unveiler.eval.segmentation import scene_segmentation_accuracy, segmentation_accuracy, write_segmentation_report
+    from unveiler.nn.checkpoints import CheckpointError
+    from unveiler.perception.segmentation import make_segmenter
 
     try:
         options = {k: v for pair in args.segmenter_opt for k, v in parse_options(pair, f"--segmenter-opt {pair}").items()}
-        segmenter, chosen = DepthSegmenter(**options), conditions(args.conditions)
-    except (TypeError, ValueError) as exc:
+        if options and len(args.segmenters) > 1:
+            raise ValueError("--segmenter-opt applies to one segmenter: name one with --segmenters")
+        segmenters = {name: make_segmenter(name, **options) for name in args.segmenters}
+        chosen = conditions(args.conditions)
+    except (TypeError, ValueError, CheckpointError) as exc:
         raise SystemExit(f"segmentation-report: {exc}") from None
-    results = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou)
-    print(markdown(results))
-    print(f"Report: {write_segmentation_report(args.out, segmenter, results, args.iou, args.command_line)}")
+    results: dict[str, Any] = {}
+    if args.scene_dirs:
+        folders = sorted({p.parent for d in args.scene_dirs for p in Path(d).rglob("scene.json")})
+        if not folders:
+            raise SystemExit(f"segmentation-report: no scene.json below {' '.join(args.scene_dirs)}")
+        for name, segmenter in segmenters.items():
+            results[name] = scene_segmentation_accuracy(folders, segmenter, args.iou)
+    else:
+        for name, segmenter in segmenters.items():
+            results[name] = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou)
+    report = write_segmentation_report(args.out, segmenters, results, args.iou, args.command_line, scenes=bool(args.scene_dirs))
+    print(report.read_text(encoding="utf-8"))
+    print(f"Report: {report}")
     return 0
 
 
@@ -169,8 +200,56 @@ def planner_calibration(args: argparse.Namespace) -> int:
     return 0
 
 
+def _compare_runs_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.perception.segmentation import MASK_SOURCES
+
+    p.add_argument("a", help="an evaluation folder (the --out of unveiler eval or experiment)")
+    p.add_argument("b", help="another evaluation folder with the same policies on the same cases")
+    p.add_argument("--names", nargs=2, default=["A", "B"], metavar=("NAME_A", "NAME_B"), help="what to call the two runs in the table")
+    p.add_argument(
+        "--masks", nargs=2, default=["true", "true"], choices=MASK_SOURCES, metavar=("MASKS_A", "MASKS_B"), help="the mask source each run was played with"
+    )
+    p.add_argument("--max-steps", type=int, default=6, help="the step cap the runs are compared at (default 6)")
+    p.add_argument("--gripper", default="compact", help="the gripper preset both were played with (default compact)")
+    p.add_argument("--out", default=None, help="also write comparison.md and comparison.json into this folder")
+
+
+def compare_runs_command(args: argparse.Namespace) -> int:
+    """Two evaluation folders side by side with paired tests (e.g. true against segmented masks)."""
+    import json
+    from pathlib import Path
+
+    from unveiler.core.records import write_text_atomic
+    from unveiler.eval.compare_runs import compare_runs
+
+    try:
+        table, rows = compare_runs(args.a, args.b, args.max_steps, args.masks, args.names, args.gripper)
+    except (FileNotFoundError, ValueError) as exc:
+        raise ConfigurationError(str(exc)) from None
+    text = (
+        f"# {args.names[0]} against {args.names[1]}\n\nProduced by `{args.command_line}`: the records of `{args.a}` (masks {args.masks[0]!r}) and "
+        f"`{args.b}` (masks {args.masks[1]!r}) at {args.max_steps} steps, paired by case (exact McNemar test on completion, 5 %).\n\n{table}\n"
+    )
+    print(text)
+    if args.out:
+        write_text_atomic(Path(args.out) / "comparison.md", text)
+        write_text_atomic(Path(args.out) / "comparison.json", json.dumps({"command": args.command_line, "rows": rows}, indent=1))
+    return 0
+
+
 COMMANDS = (
-    Command("segmentation-report", "mask precision and recall of the depth segmenter on rendered scenes", _segmentation_arguments, segmentation_report),
+    Command(
+        "compare-runs",
+        "two evaluation folders side by side with paired tests (e.g. true against segmented masks)",
+        _compare_runs_arguments,
+        compare_runs_command,
+    ),
+    Command(
+        "segmentation-report",
+        "mask precision and recall of segmenters on rendered cases or exported scene folders",
+        _segmentation_arguments,
+        segmentation_report,
+    ),
     Command("eval-selection", "selection accuracy on labelled RGB-D scenes (the paper's Table IV)", _eval_selection_arguments, eval_selection),
     Command(
         "benchmark-report", "the tiers' experiment grids beside the paper's Table II, its orderings tested pair by pair", _benchmark_arguments, benchmark_report

@@ -94,8 +94,34 @@ def ship_weights(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_segmenter_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.training.segmenter import SegmenterTrainConfig
+
+    p.add_argument("--data", nargs="+", required=True, help="collections from `unveiler collect-segmentation`")
+    add_dataclass_flags(p, SegmenterTrainConfig)
+    p.add_argument("--out", required=True, help="the run folder (a rerun resumes it)")
+
+
+def train_segmenter(args: argparse.Namespace) -> int:
+    """Train the learned instance segmenter on rendered collections (resumable in the same --out folder)."""
+    from unveiler.training.segmenter import SegmenterTrainConfig
+    from unveiler.training.segmenter import train_segmenter as run_training
+
+    config = config_or_exit(SegmenterTrainConfig, args, "train-segmenter")
+    try:
+        result = run_training(args.data, args.out, config, command=args.command_line)
+    except (ValueError, FileNotFoundError) as exc:  # the data or a resumed state does not fit
+        raise ConfigurationError(str(exc)) from None
+    best = result["best"]
+    print(
+        f"done: best epoch {best['epoch']} (validation precision {best['val']['precision']:.3f}, recall {best['val']['recall']:.3f}); weights in {Path(args.out) / 'best.safetensors'}"
+    )
+    return 0
+
+
 COMMANDS = (
     Command("train", "imitation learning of the SRE or the action decoder (resumable)", _train_arguments, train_component),
+    Command("train-segmenter", "train the learned instance segmenter on rendered scenes (resumable)", _train_segmenter_arguments, train_segmenter),
     Command("ppo", "PPO fine-tuning of the SRE from its imitation weights (resumable)", _ppo_arguments, finetune),
     Command("mdp-eval", "greedy SRE episodes in the selection MDP, to compare weights under one transition model", _mdp_eval_arguments, mdp_eval),
     Command("ship-weights", "copy trained weights into the package with a SHA-256 manifest", _ship_weights_arguments, ship_weights),

@@ -137,6 +137,15 @@ class Observation:
         color: optional (H, W, 3) uint8 colour map aligned with the heightmap.
         pixel_size: metres per heightmap cell.
         bounds: (3, 2) workspace bounds in metres; ``heightmap`` must cover them exactly.
+        unknown: optional (H, W) bool, True where no camera saw the cell (an occlusion
+            shadow, a part of the workspace out of view); None (the default) when every cell
+            was observed. An array without a True cell is stored as None. Unknown cells keep a
+            height in ``heightmap``, a fill chosen by whoever made the observation (the RGB-D
+            path: the tallest observed cell bordering the unseen region,
+            :func:`unveiler.perception.rgbd.heightmap_from_frames`), so that a component that
+            reads heights alone sees them as possibly occupied; no mask covers an unknown cell,
+            and the executors never put a finger down on one
+            (:mod:`unveiler.executors.footprints`).
 
     Values derived from the observation alone that several components need at one decision
     (perception's rotated heightmap) are computed once and kept with it: :meth:`memo`.
@@ -150,6 +159,7 @@ class Observation:
     color: np.ndarray | None = None
     pixel_size: float = DEFAULT_PIXEL_SIZE
     bounds: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_BOUNDS, dtype=np.float64))
+    unknown: np.ndarray | None = None
     # Not part of the value: no argument, not compared, not shown; a copy made with
     # dataclasses.replace starts with an empty one.
     _memo: dict[str, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -190,6 +200,20 @@ class Observation:
         if not np.all(own):
             raise ObservationError(f"masks {np.flatnonzero(~own).tolist()} overlap other masks everywhere (no pixel of their own)")
 
+        unknown = self.unknown
+        if unknown is not None:
+            unknown = _as_array(unknown, "unknown", np.bool_, exact=True)
+            if unknown.shape != (h, w):
+                raise ObservationError(f"unknown must have the heightmap's shape ({h}, {w}), got {unknown.shape}")
+            covering = (masks & unknown).reshape(masks.shape[0], -1).any(axis=1)
+            if np.any(covering):
+                raise ObservationError(
+                    f"masks {np.flatnonzero(covering).tolist()} cover unknown cells: a mask holds only cells a camera saw (clear them with masks & ~unknown)"
+                )
+            # No unknown cell is the same observation as None: one representation, so that
+            # every component's None path (the simulator's) covers it too.
+            unknown = _readonly(unknown) if unknown.any() else None
+
         reference = _as_array(self.target_reference, "target_reference", np.float32)
         if reference.ndim != 2 or reference.size == 0:
             raise ObservationError(f"target_reference must be a non-empty (h, w) depth crop, got shape {reference.shape}")
@@ -224,6 +248,7 @@ class Observation:
         object.__setattr__(self, "target_prior_px", (float(prior[0]), float(prior[1])))
         object.__setattr__(self, "target_index", target)
         object.__setattr__(self, "color", color)
+        object.__setattr__(self, "unknown", unknown)
         object.__setattr__(self, "pixel_size", pixel_size)
         object.__setattr__(self, "bounds", workspace.bounds)
         object.__setattr__(self, "_workspace", workspace)
@@ -237,6 +262,8 @@ class Observation:
             all(np.array_equal(getattr(self, a), getattr(other, a)) for a in arrays)
             and (self.color is None) == (other.color is None)
             and (self.color is None or other.color is None or np.array_equal(self.color, other.color))
+            and (self.unknown is None) == (other.unknown is None)
+            and (self.unknown is None or other.unknown is None or np.array_equal(self.unknown, other.unknown))
             and (self.target_prior_px, self.target_index, self.pixel_size) == (other.target_prior_px, other.target_index, other.pixel_size)
         )
 

@@ -27,6 +27,7 @@ from unveiler.eval.conditions import Condition
 from unveiler.eval.decomposition import BoundCheck, DeltaEstimate, check_bound, estimate_delta
 from unveiler.eval.metrics import Summary, summarise
 from unveiler.eval.rollouts import Job, case_files, run_jobs, store_path
+from unveiler.perception.segmentation import check_mask_source
 
 DEFAULT_DELTA_RATES = (0.25, 0.5)
 
@@ -103,6 +104,10 @@ class EvalPlan:
             push-grasps as labelled examples (:mod:`unveiler.training.outcomes`'s shards,
             ``<outcomes>/<policy path name>/episode-<case>.npz``), for training the decoder's
             success head on what evaluations executed; None (default) writes none.
+        masks: where every episode's masks and target index come from: ``"true"`` (the
+            simulator's, default) or a segmenter (``"segmenter"``, ``"learned"``, ``"depth"``:
+            :data:`~unveiler.perception.segmentation.MASK_SOURCES`), which segments the
+            rendered RGB-D and matches the target on its masks (perception in the loop).
     """
 
     policies: tuple[PolicySpec, ...]
@@ -116,9 +121,11 @@ class EvalPlan:
     extra_caps: tuple[int, ...] = ()
     gripper: str = "compact"
     outcomes: Path | None = None
+    masks: str = "true"
 
     def __post_init__(self) -> None:
         gripper_for(self.gripper)  # an unknown name fails here, naming the known ones
+        check_mask_source(self.masks)
         if not self.policies:
             raise ValueError("an evaluation needs at least one policy")
         for cap in (self.max_steps, *self.extra_caps):
@@ -257,7 +264,7 @@ class EvalPlan:
             store = store_path(out / "episodes", policy)
             for case in cases:
                 outcomes = None if self.outcomes is None else str(Path(self.outcomes) / policy.path_name)
-                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}, gripper=self.gripper, outcomes=outcomes))
+                jobs.append(Job(policy, case, store, self.run_cap, {"condition": case.parent.name}, gripper=self.gripper, masks=self.masks, outcomes=outcomes))
         return jobs
 
 

@@ -43,6 +43,7 @@ from unveiler.core.geometry import gripper_for
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord, RecordError
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
+from unveiler.perception.segmentation import check_mask_source
 
 if TYPE_CHECKING:
     from unveiler.sim.env import ClutterEnv
@@ -60,6 +61,9 @@ class Job:
     max_steps: int = DEFAULT_MAX_STEPS
     info: dict[str, Any] = field(default_factory=dict)
     gripper: str = "compact"
+    masks: str = "true"
+    """Where the observations' masks come from (``ClutterEnv(masks=)``: ``"true"``, the
+    simulator's; a segmenter name: perception in the loop); part of :attr:`key`."""
     outcomes: str | None = None
     """A folder where :func:`play_job` also writes the episode's executed push-grasps as an
     outcome shard (``episode-<case stem>.npz``, :mod:`unveiler.training.outcomes`); not part
@@ -67,6 +71,7 @@ class Job:
 
     def __post_init__(self) -> None:
         gripper_for(self.gripper)  # an unknown name fails here, naming the known ones
+        check_mask_source(self.masks)
 
     @property
     def episode_id(self) -> str:
@@ -75,21 +80,29 @@ class Job:
     @property
     def key(self) -> tuple[Hashable, ...]:
         """What a stored record must match to count as this job's (:func:`record_key`)."""
-        return (self.episode_id, self.case.name, self.info.get("condition"), self.max_steps, self.policy.fallback, self.gripper)
+        return (self.episode_id, self.case.name, self.info.get("condition"), self.max_steps, self.policy.fallback, self.gripper, self.masks)
 
     @property
     def meta(self) -> dict[str, Any]:
         """The ``info`` of this job's record: the policy label, its executor fallback, the case
-        file name, the job's own ``info`` (e.g. the condition) and the gripper's name."""
-        return {"policy": self.policy.label, "fallback": self.policy.fallback, "case": self.case.name, **self.info, "gripper": self.gripper}
+        file name, the job's own ``info`` (e.g. the condition), the gripper's name and the mask source."""
+        return {
+            "policy": self.policy.label,
+            "fallback": self.policy.fallback,
+            "case": self.case.name,
+            **self.info,
+            "gripper": self.gripper,
+            "masks": self.masks,
+        }
 
 
 def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
     """The :attr:`Job.key` of the job that produced ``record``: its episode id, case file name,
     condition, step cap, executor fallback and gripper (so neither another case's record nor one
     run under another cap, with the fallback on where the job has it off, or with another
-    gripper, is taken for a job). A record without a gripper (written before there were several)
-    was played with the compact one."""
+    gripper or mask source, is taken for a job). A record without a gripper (written before there
+    were several) was played with the compact one, one without a mask source with the
+    simulator's masks."""
     return (
         record.episode_id,
         record.info.get("case"),
@@ -97,6 +110,7 @@ def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
         record.max_steps,
         record.info.get("fallback"),
         record.info.get("gripper", "compact"),
+        record.info.get("masks", "true"),
     )
 
 
@@ -122,6 +136,7 @@ def record_problem(job: Job, record: EpisodeRecord, case_hash: str | None) -> st
         ("max_steps", job.max_steps, record.max_steps),
         ("fallback", job.policy.fallback, record.info.get("fallback")),
         ("gripper", job.gripper, record.info.get("gripper", "compact")),
+        ("masks", job.masks, record.info.get("masks", "true")),
         ("seed", None, record.seed),
     )
     for name, want, got in expected:
@@ -140,10 +155,10 @@ def store_path(folder: str | os.PathLike[str], policy: PolicySpec) -> Path:
     return Path(folder) / f"{policy.path_name}{STORE_SUFFIX}"
 
 
-def _new_env(gripper: str = "compact") -> ClutterEnv:
+def _new_env(gripper: str = "compact", masks: str = "true") -> ClutterEnv:
     from unveiler.sim.env import ClutterEnv
 
-    return ClutterEnv(gripper=gripper_for(gripper))
+    return ClutterEnv(gripper=gripper_for(gripper), masks=masks)
 
 
 def play_job(job: Job, env: ClutterEnv, on_step: Callable[..., None] | None = None) -> EpisodeRecord:
@@ -153,6 +168,9 @@ def play_job(job: Job, env: ClutterEnv, on_step: Callable[..., None] | None = No
     spec = getattr(env, "gripper_spec", None)
     if spec is not None and spec != gripper_for(job.gripper):
         raise ValueError(f"{job.episode_id} is played with the {job.gripper} gripper, but the simulator has {spec}")
+    source = getattr(env, "mask_source", "true")
+    if source != job.masks:
+        raise ValueError(f"{job.episode_id} is played with masks from {job.masks!r}, but the simulator's come from {source!r}")
     policy = job.policy.build(env)
     meta = dict(job.meta)
     try:
@@ -393,17 +411,19 @@ class _RayEpisodes:
     """A Ray actor: one simulator (with the gripper preset ``gripper``) for its lifetime,
     playing the jobs it is given."""
 
-    def __init__(self, gripper: str = "compact") -> None:
+    def __init__(self, gripper: str = "compact", masks: str = "true") -> None:
         from unveiler.sim.pool import one_torch_thread
 
         one_torch_thread()
-        self.env = _new_env(gripper)
+        self.env = _new_env(gripper, masks)
 
     def play(self, job: Job) -> EpisodeRecord:
         return play_job(job, self.env)
 
 
-def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: Callable[[int, EpisodeRecord], None], gripper: str = "compact") -> None:
+def _run_on_ray(
+    jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: Callable[[int, EpisodeRecord], None], gripper: str = "compact", masks: str = "true"
+) -> None:
     """Each worker a Ray actor (one CPU each) owning a simulator with the ``gripper`` preset
     (every job of ``todo`` is played with it), given one job at a time; the driver writes the
     records, so the workers need the package and the case files but not the output folder. Joins a running Ray instance (``ray.init(address=...)`` before calling, or
@@ -426,14 +446,17 @@ def _run_on_ray(jobs: Sequence[Job], todo: Sequence[int], workers: int, finish: 
                 pending[actor.play.remote(jobs[i])] = (i, actor)
 
         for _ in range(min(max(1, workers), len(todo))):
-            hand_out(actor_class.remote(gripper))
+            hand_out(actor_class.remote(gripper, masks))
         while pending:
             (ref,), _ = ray.wait(list(pending), num_returns=1)
             i, actor = pending.pop(ref)
             try:
                 record = ray.get(ref)
             except ray.exceptions.RayActorError as exc:  # the actor's process died: a fresh one takes its place
-                record, actor = _failed(jobs[i], f"the worker process died while running this episode ({type(exc).__name__})"), actor_class.remote(gripper)
+                record, actor = (
+                    _failed(jobs[i], f"the worker process died while running this episode ({type(exc).__name__})"),
+                    actor_class.remote(gripper, masks),
+                )
             except Exception as exc:  # noqa: BLE001 - a failed task costs its job only
                 cause = getattr(exc, "cause", None) or exc
                 record = _failed(jobs[i], f"{type(cause).__name__}: {cause}")
@@ -451,8 +474,8 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backe
 
     ``workers``: processes (1: this process); ``backend``: ``"local"`` (this process, or a pool
     of ``workers`` processes) or ``"ray"`` (Ray actors; the extra ``unveiler[ray]``); the jobs
-    of each gripper preset (:attr:`Job.gripper`) run on simulators with that gripper, one
-    preset after the other;
+    of each gripper preset and mask source (:attr:`Job.gripper`, :attr:`Job.masks`) run on
+    simulators with them, one setting after the other;
     ``keep_errors``: take stored error records as finished instead of running their episodes
     again. Each record is appended to its store as soon as it is back, so an interrupt loses no
     finished episode."""
@@ -469,17 +492,17 @@ def run_jobs(jobs: Sequence[Job], workers: int = 1, progress: bool = True, backe
             stores.add(jobs[i], record)
             bar.update()
 
-        by_gripper: dict[str, list[int]] = {}
+        by_setting: dict[tuple[str, str], list[int]] = {}
         for i in todo:
-            by_gripper.setdefault(jobs[i].gripper, []).append(i)
+            by_setting.setdefault((jobs[i].gripper, jobs[i].masks), []).append(i)
         try:
-            for gripper, group in by_gripper.items():
+            for (gripper, masks), group in by_setting.items():
                 if backend == "ray":
-                    _run_on_ray(jobs, group, workers, finish, gripper)
+                    _run_on_ray(jobs, group, workers, finish, gripper, masks)
                     continue
                 from unveiler.sim.pool import simulator_pool
 
-                with simulator_pool(workers, gripper_for(gripper)) as pool:
+                with simulator_pool(workers, gripper_for(gripper), masks) as pool:
                     for result in pool.results(_play_in_worker, [jobs[i] for i in group]):
                         i = group[result.index]
                         finish(i, result.value if result.value is not None else _failed(jobs[i], str(result.error)))

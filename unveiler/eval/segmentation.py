@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +14,8 @@ import numpy as np
 from unveiler.core.records import write_text_atomic
 from unveiler.eval.conditions import Condition
 from unveiler.eval.tables import fmt, markdown_table, pct
-from unveiler.perception.segmentation import DepthSegmenter, Segmenter, mask_iou, mask_precision_recall
-from unveiler.perception.target_matching import TargetMatcher
+from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall
+from unveiler.perception.target_matching import TargetMatcher, resolve_target
 
 
 def _target_correct(found: int | None, masks: np.ndarray, true_masks: np.ndarray, true_index: int | None, iou_threshold: float) -> bool:
@@ -44,7 +44,7 @@ def segmentation_accuracy(
             files = sorted((cases / condition.name).glob("*.json"))[:scenes]
             if not files:
                 raise FileNotFoundError(f"no case files in {cases / condition.name}")
-            rows, on_true, on_segmented = [], [], []
+            rows, on_true, on_segmented, on_tolerant = [], [], [], []
             for case in files:
                 _, info = env.reset(options={"case": case})
                 obs = info["observation"]
@@ -55,18 +55,13 @@ def segmentation_accuracy(
                 on_segmented.append(
                     _target_correct(matcher.match(obs.heightmap, masks, *args) if len(masks) else None, masks, obs.masks, obs.target_index, iou_threshold)
                 )
-            tp, predicted, true = (sum(r[k] for r in rows) for k in ("true_positives", "predicted", "true"))
-            ious = [r["mean_iou"] for r in rows if r["true_positives"]]
+                resolved, index = resolve_target(matcher, obs.heightmap, masks, *args)
+                on_tolerant.append(_target_correct(index, resolved, obs.masks, obs.target_index, iou_threshold))
             results[condition.name] = {
-                "scenes": len(rows),
-                "true_masks": true,
-                "predicted_masks": predicted,
-                "matched": tp,
-                "precision": tp / predicted if predicted else float("nan"),
-                "recall": tp / true if true else float("nan"),
-                "mean_iou_of_matches": float(np.mean(ious)) if ious else float("nan"),
+                **_pooled(rows),
                 "target_matching_true_masks": float(np.mean(on_true)),
                 "target_matching_segmented": float(np.mean(on_segmented)),
+                "target_matching_tolerant": float(np.mean(on_tolerant)),
             }
     finally:
         env.close()
@@ -74,21 +69,15 @@ def segmentation_accuracy(
 
 
 def markdown(results: dict[str, dict[str, Any]]) -> str:
-    """The table of :func:`segmentation_accuracy`'s results, one row per condition."""
-    header = [
-        "condition",
-        "scenes",
-        "true masks",
-        "predicted",
-        "matched",
-        "precision",
-        "recall",
-        "mean IoU of matches",
-        "target matched (true masks)",
-        "target matched (segmented)",
-    ]
-    rows = [
-        [
+    """The table of :func:`segmentation_accuracy`'s or :func:`scene_segmentation_accuracy`'s
+    results, one row per condition or view."""
+    scenes = any("segment_ms" in r for r in results.values())
+    header = ["condition" if not scenes else "view", "scenes", "true masks", "predicted", "matched", "precision", "recall", "mean IoU of matches"]
+    header += ["target matched (segmented)", "target matched (segmented, tolerant)"]
+    header += ["segmenter ms (median)"] if scenes else ["target matched (true masks)"]
+    rows = []
+    for name, r in results.items():
+        row = [
             name,
             r["scenes"],
             r["true_masks"],
@@ -97,29 +86,119 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
             fmt(r["precision"], 3),
             fmt(r["recall"], 3),
             fmt(r["mean_iou_of_matches"], 3),
-            f"{pct(r['target_matching_true_masks'])} %",
-            f"{pct(r['target_matching_segmented'])} %",
         ]
-        for name, r in results.items()
-    ]
+        row += [f"{pct(r['target_matching_segmented'])} %", f"{pct(r['target_matching_tolerant'])} %"]
+        row += [fmt(r["segment_ms"], 1)] if scenes else [f"{pct(r['target_matching_true_masks'])} %"]
+        rows.append(row)
     return markdown_table(header, rows)
 
 
-def write_segmentation_report(out: str | Path, segmenter: DepthSegmenter, results: dict[str, dict[str, Any]], iou_threshold: float, command: str) -> Path:
-    """Write ``segmentation.md`` (what was measured, how, and the :func:`markdown` table) and
-    ``segmentation.json`` (the command, the segmenter's settings and ``results``) under ``out``;
-    returns the markdown file's path."""
+def _settings(segmenter: Segmenter) -> dict[str, Any]:
+    """A segmenter's settings for the report: a dataclass's fields (a learned one's weights by
+    their metadata's training command rather than its network)."""
+    if not is_dataclass(segmenter):
+        return {"type": type(segmenter).__name__}
+    settings = {f.name: getattr(segmenter, f.name) for f in fields(segmenter) if f.name not in ("config", "threads", "allow_random")}
+    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in settings.items()}
+    metadata = getattr(segmenter, "metadata", None)
+    if isinstance(metadata, dict):
+        settings["trained_by"] = metadata.get("train_command")
+        settings["validation"] = metadata.get("val")
+    return {"type": type(segmenter).__name__, **settings}
+
+
+def write_segmentation_report(
+    out: str | Path, segmenters: dict[str, Segmenter], results: dict[str, dict[str, dict[str, Any]]], iou_threshold: float, command: str, scenes: bool = False
+) -> Path:
+    """Write ``segmentation.md`` (what was measured, how, and one :func:`markdown` table per
+    segmenter) and ``segmentation.json`` (the command, each segmenter's settings and
+    ``results``) under ``out``; returns the markdown file's path. ``scenes``: the results are
+    :func:`scene_segmentation_accuracy`'s (exported scene folders), else the rendered cases'."""
     out = Path(out)
-    settings = asdict(segmenter)
+    settings = {name: _settings(s) for name, s in segmenters.items()}
+    if scenes:
+        source = (
+            "exported scene folders (`unveiler export-scenes`: one RGB-D camera with the sensor model's depth errors, through the real-camera path "
+            "`heightmap_from_rgbd`), against each folder's true visible instances"
+        )
+    else:
+        source = "the heightmap of each case's first observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks"
     text = (
-        f"# Segmentation without learned weights\n\nProduced by `{command}`: `DepthSegmenter` {settings} on the heightmap of each case's first "
-        "observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks; a predicted mask counts when its "
-        f"one-to-one (Hungarian) match reaches IoU {iou_threshold}. Target matched: the share of scenes where `TargetMatcher` (defaults) names the "
-        "target's mask (on the segmented masks: one overlapping the true target's by that IoU), or none while it is hidden.\n\n"
-        f"{markdown(results)}"
+        f"# Segmentation\n\nProduced by `{command}` on {source}; a predicted mask counts when its one-to-one (Hungarian) match reaches IoU "
+        f"{iou_threshold}. Target matched: the share of scenes where `TargetMatcher` (defaults) names a mask overlapping the true target's by that "
+        "IoU, or none while the target is hidden; *plain* scores each mask alone (`match`), *tolerant* fuses a split target, carves it out of a "
+        "merged mask or adds it when no mask holds it (`match_pieces` + `apply_match`).\n"
     )
+    for name, rows in results.items():
+        text += f"\n## {name}\n\nSettings: `{settings[name]}`\n\n{markdown(rows)}\n"
     write_text_atomic(out / "segmentation.md", text)
-    write_text_atomic(
-        out / "segmentation.json", json.dumps({"command": command, "segmenter": settings, "iou_threshold": iou_threshold, "results": results}, indent=1)
-    )
+    payload = {"command": command, "segmenters": settings, "iou_threshold": iou_threshold, "source": "scenes" if scenes else "cases", "results": results}
+    write_text_atomic(out / "segmentation.json", json.dumps(payload, indent=1, default=str))
     return out / "segmentation.md"
+
+
+def scene_segmentation_accuracy(
+    folders: Sequence[Path], segmenter: Segmenter, iou_threshold: float = 0.5, matcher: TargetMatcher | None = None
+) -> dict[str, dict[str, Any]]:
+    """Mask precision and recall on labelled scene folders with a ``truth`` (exported by
+    ``unveiler export-scenes``), grouped by the view each was exported with: the real-camera
+    path (the depth image to a heightmap, the segmenter on it and its colour, cells no point
+    fell into marked unknown) against the true visible instances. Target matching as in
+    :func:`segmentation_accuracy`, on the segmented masks, by the plain match
+    (``target_matching_segmented``) and by the tolerant one, which fuses a split target and
+    carves it out of a merged mask (``target_matching_tolerant``,
+    :func:`~unveiler.perception.target_matching.resolve_target`); ``segment_ms``: the segmenter's
+    median wall time per heightmap. Folders without a truth are an error (a real scene has no
+    right answer to score against)."""
+    import time
+
+    from unveiler.perception.rgbd import heightmap_from_rgbd
+    from unveiler.perception.scenes import load_scene
+    from unveiler.perception.segmentation import segment_fused
+
+    matcher = matcher or TargetMatcher()
+    groups: dict[str, dict[str, list[Any]]] = {}
+    for folder in folders:
+        scene = load_scene(folder)
+        if scene.truth is None:
+            raise ValueError(f"{folder}: the scene has no truth labels to score against (export it with unveiler export-scenes)")
+        view = str(scene.meta.get("view", {}).get("name") or Path(folder).parent.name)
+        fused = heightmap_from_rgbd(scene.depth, scene.intrinsics, scene.camera_pose, scene.workspace, scene.color, scene.depth_units)
+        began = time.perf_counter()
+        masks = segment_fused(segmenter, fused, with_color=scene.color is not None)
+        elapsed = time.perf_counter() - began
+        truth = scene.truth.masks()
+        row = groups.setdefault(view, {"scores": [], "target": [], "tolerant": [], "ms": []})
+        row["scores"].append(mask_precision_recall(masks, truth, iou_threshold))
+        ws = scene.workspace
+        prior = tuple(float(v) for v in ws.world_to_pixel(scene.prior_world[None])[0])
+        found = matcher.match(fused.heightmap, masks, scene.reference, prior) if len(masks) else None
+        row["target"].append(_target_correct(found, masks, truth, scene.truth.target_index, iou_threshold))
+        resolved, index = resolve_target(matcher, fused.heightmap, masks, scene.reference, prior)
+        row["tolerant"].append(_target_correct(index, resolved, truth, scene.truth.target_index, iou_threshold))
+        row["ms"].append(1000 * elapsed)
+    results: dict[str, dict[str, Any]] = {}
+    for view, row in groups.items():
+        summary = _pooled(row["scores"])
+        results[view] = {
+            **summary,
+            "target_matching_segmented": float(np.mean(row["target"])),
+            "target_matching_tolerant": float(np.mean(row["tolerant"])),
+            "segment_ms": float(np.median(row["ms"])),
+        }
+    return results
+
+
+def _pooled(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Pooled precision (matched / predicted) and recall (matched / true) of per-scene scores."""
+    tp, predicted, true = (sum(r[k] for r in rows) for k in ("true_positives", "predicted", "true"))
+    ious = [r["mean_iou"] for r in rows if r["true_positives"]]
+    return {
+        "scenes": len(rows),
+        "true_masks": true,
+        "predicted_masks": predicted,
+        "matched": tp,
+        "precision": tp / predicted if predicted else float("nan"),
+        "recall": tp / true if true else float("nan"),
+        "mean_iou_of_matches": float(np.mean(ious)) if ious else float("nan"),
+    }

@@ -41,6 +41,12 @@ Two variants behind one name (``make_executor("analytic", variant=...)``):
   of the fingers' swept path occupied by anything (the clutter the fingers would shove),
   intrusion the fraction of the pad area other objects fill. The map holds
   ``score / temperature`` as logits, -inf where infeasible.
+
+Unknown cells (``Observation.unknown``, cells no camera saw): the clearance variant treats them
+as blocked for the fingers' descent, like a cell above the grasp height
+(:class:`~unveiler.executors.footprints.CollisionCheck`); everything else reads the heights the
+observation holds there. The sample variant models no finger (Algorithm 2 checks the gripper
+centre alone): it takes no start on an unknown cell. Without unknown cells both are unchanged.
 """
 
 from __future__ import annotations
@@ -56,7 +62,7 @@ from unveiler.core.registry import register_executor
 from unveiler.core.seeding import observation_rng
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, positive_number
-from unveiler.executors.footprints import BoxSums, CollisionCheck, FingerGeometry, capture_hits, too_low_reason
+from unveiler.executors.footprints import BoxSums, CollisionCheck, FingerGeometry, capture_hits, too_low_reason, unknown_in_bins
 from unveiler.executors.memory import TriedStarts
 from unveiler.perception.masks import mask_contours
 from unveiler.perception.rotation import rotate_from_bin, rotated_scene, to_bin_frame
@@ -138,6 +144,8 @@ class AnalyticExecutor:
         valid = np.zeros(obs.shape, dtype=bool)
         valid[reach : h - reach, reach : w - reach] = True
         valid &= obs.heightmap < g.grasp_height
+        if obs.unknown is not None:
+            valid &= ~obs.unknown
         contour = mask_contours(obs.masks[index])
         push_px = max(1, round(g.push_distance / s))
         # L-inf distance < push_px from some contour point: a square dilation of the contour.
@@ -166,6 +174,7 @@ class AnalyticExecutor:
         if too_low is not None:
             return ExecutionPlan.no_valid_action(too_low, variant="clearance")
         scene = rotated_scene(obs)
+        unknown = unknown_in_bins(obs)
         padding = scene.padding
         geometry = FingerGeometry.of(g, s, self.descent_margin)
         finger_px, margin = geometry.finger_px, geometry.margin
@@ -198,7 +207,9 @@ class AnalyticExecutor:
                 reasons["cannot_capture"] = reasons.get("cannot_capture", 0) + 1
                 continue
             band = (first, stop)
-            collisions = CollisionCheck(rot_heights, k, obs.shape, geometry, g, self.descent_margin, anchor_rows=band)
+            collisions = CollisionCheck(
+                rot_heights, k, obs.shape, geometry, g, self.descent_margin, anchor_rows=band, unknown=None if unknown is None else unknown[k]
+            )
             others = occupied & ~rot_object
 
             finger_rows = ((-outer, -(inner + 1)), (inner + 1, outer))
@@ -227,6 +238,8 @@ class AnalyticExecutor:
             score_maps[feasible_bin] = padding.crop(rotate_from_bin(logits[feasible_bin], feasible_bin, "nearest", -np.inf))
         # The aperture belongs to the bin: with it, every finite map entry is a complete action.
         info: dict[str, Any] = {"variant": "clearance", "infeasible_bins": reasons, "bin_apertures": [None if np.isnan(a) else float(a) for a in apertures]}
+        if obs.unknown is not None:
+            info["unknown_cells"] = int(obs.unknown.sum())
         if self.tried is not None:
             score_maps, info["tried_starts"] = self.tried.veto(obs, score_maps)
         if not np.isfinite(score_maps).any():

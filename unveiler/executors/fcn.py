@@ -26,6 +26,13 @@ would on a real arm. Measured without it (reports/learned-vs-heuristic), the shi
 argmax often lands a pixel or two off a free start, the fingers hit a neighbour, the scene
 does not change and the same collision repeats until the step cap.
 
+Unknown cells (``Observation.unknown``: no camera saw them) are blocked for the fingers: the
+collision check counts them as cells a finger would land on
+(:class:`~unveiler.executors.footprints.CollisionCheck`), and with ``collision_check=False`` the
+starts whose fingers would descend onto one are still vetoed (the network alone is not checked
+against heights, but no finger goes where nothing was seen). The network reads the heights the
+observation holds there. Without unknown cells nothing changes.
+
 Reach check (on by default, ``reach_check=False`` turns it off): the decoder answers "no valid
 action" (so the policy's fallback can act) for an object no taller than the grasp height (the
 analytic planner's rule), and vetoes the starts from which the push-grasp cannot touch the
@@ -69,7 +76,16 @@ from unveiler.core.geometry import GRIPPERS, N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.registry import register_executor
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, optional_path
-from unveiler.executors.footprints import FingerGeometry, capture_hits, collision_check, finger_sweep_hits, graspable_cells, too_low_reason
+from unveiler.executors.footprints import (
+    FingerGeometry,
+    capture_hits,
+    collision_check,
+    finger_descent_hits,
+    finger_sweep_hits,
+    graspable_cells,
+    too_low_reason,
+    unknown_in_bins,
+)
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import checkpoint_field, load_for_inference, resolve_config, seeded_network
 from unveiler.perception import normalise_heightmap, paste_reference
@@ -602,12 +618,21 @@ class FCNExecutor:
             "reach_check": self.reach_check,
             "rank_by": rank_by,
         }
+        unknown = unknown_in_bins(obs)
+        if obs.unknown is not None:
+            info["unknown_cells"] = int(np.count_nonzero(obs.unknown))
         if self.collision_check:
-            free = self._collision_free(scene, widths, obs.pixel_size)
+            free = self._collision_free(scene, widths, obs.pixel_size, unknown)
             info["vetoed_fraction"] = float(1.0 - free.mean())
             ranking = np.where(free, ranking, -np.inf)
             if not np.isfinite(ranking).any():
                 return ExecutionPlan.no_valid_action("no start in view of the decoder's map is collision-free", **info)
+        elif unknown is not None:
+            seen = self._off_unknown(unknown, obs.shape, widths, obs.pixel_size)
+            info["unknown_vetoed_fraction"] = float(1.0 - seen.mean())
+            ranking = np.where(seen, ranking, -np.inf)
+            if not np.isfinite(ranking).any():
+                return ExecutionPlan.no_valid_action("every start in view of the decoder's map puts a finger down on a cell no camera saw", **info)
         if self.reach_check:
             reaches = self._reaches(graspable_cells(obs.heightmap, obs.masks[index], g), widths, obs.pixel_size)
             reaching = np.where(reaches, ranking, -np.inf)
@@ -697,14 +722,28 @@ class FCNExecutor:
 
         return _test_starts_in_view(cells.shape, widths, sweeps)
 
-    def _collision_free(self, scene: RotatedScene, widths: np.ndarray, pixel_size: float) -> np.ndarray:
+    def _collision_free(self, scene: RotatedScene, widths: np.ndarray, pixel_size: float, unknown: np.ndarray | None = None) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: the start is free for the aperture ``widths``
-        (metres, same shape) the network predicts there."""
+        (metres, same shape) the network predicts there; ``unknown`` is the observation's
+        :func:`~unveiler.executors.footprints.unknown_in_bins` (blocked for the fingers)."""
 
         def free(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
-            return collision_free(scene, k, apertures, self.gripper, pixel_size, self.descent_margin, at)
+            return collision_free(scene, k, apertures, self.gripper, pixel_size, self.descent_margin, at, unknown)
 
         return _test_starts_in_view(scene.shape, widths, free)
+
+    def _off_unknown(self, unknown: np.ndarray, shape: tuple[int, int], widths: np.ndarray, pixel_size: float) -> np.ndarray:
+        """(16, P, P) bool in each bin's frame: neither finger (grown by the descent margin, as
+        in the collision check) descends onto an unknown cell (``unknown``, (16, P, P) from
+        :func:`~unveiler.executors.footprints.unknown_in_bins` of an (H, W) = ``shape``
+        heightmap) at the aperture ``widths`` predicts there. The veto that stays when
+        ``collision_check`` is off."""
+        geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
+
+        def off(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
+            return finger_descent_hits(unknown[k], geometry, *geometry.finger_rows(apertures), at) == 0
+
+        return _test_starts_in_view(shape, widths, off)
 
 
 def collision_free(
@@ -715,15 +754,18 @@ def collision_free(
     pixel_size: float,
     descent_margin: float,
     at: np.ndarray | None = None,
+    unknown: np.ndarray | None = None,
 ) -> np.ndarray:
     """The decoder's collision filter in bin ``rotation_bin``'s frame: whether the fingers, at
     ``aperture`` metres (one for every start, or one per start of ``at``), and the palm descend
     free and the fingers stay on the workspace (:class:`~unveiler.executors.footprints.CollisionCheck`
     with a ``descent_margin`` metres clearance). (P, P) bool, or one per start of ``at`` (flat
-    pixel indices). Training masks its cross-entropy with it (``TrainConfig.collision_mask``)."""
+    pixel indices). Training masks its cross-entropy with it (``TrainConfig.collision_mask``).
+    ``unknown``: the same observation's :func:`~unveiler.executors.footprints.unknown_in_bins`
+    ((16, P, P), blocked for the fingers), or None when every cell was observed."""
     geometry = FingerGeometry.of(gripper, pixel_size, descent_margin)
     inner, outer = geometry.finger_rows(aperture)
-    return collision_check(scene, rotation_bin, geometry, gripper, descent_margin).free(inner, outer, at)
+    return collision_check(scene, rotation_bin, geometry, gripper, descent_margin, unknown).free(inner, outer, at)
 
 
 def _test_starts_in_view(shape: tuple[int, int], widths: np.ndarray, test: Any) -> np.ndarray:

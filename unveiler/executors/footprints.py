@@ -7,6 +7,13 @@ fingers would descend onto something). In the frame of bin k (push along +col, s
 its fingers on rows ``inner + 1 .. outer`` either side of r and columns ``pad_cols`` around c,
 and sweeps them to ``end_cols``; the palm spans ``palm_rows`` x ``palm_cols`` around (r, c).
 
+Unknown cells (:attr:`~unveiler.core.types.Observation.unknown`: no camera saw them) are
+blocked for the fingers: :func:`unknown_in_bins` turns them to every bin's frame with the
+rotation the heights get, and :class:`CollisionCheck` counts them as cells a finger would land
+on, exactly as a cell taller than the grasp height (grown by the descent margin alike: what
+hides in them is as unknown as a sloped side). The palm and every height-based term read the
+heights the observation's maker filled them with. Without unknown cells nothing changes.
+
 Box sums over every start use one integral image per map (OpenCV's ``cv2.integral``), which
 makes each box O(1) per pixel; no library offers "sum over a box at a fixed offset from every
 pixel" directly.
@@ -23,6 +30,7 @@ import cv2
 import numpy as np
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec
+from unveiler.core.types import Observation
 from unveiler.perception.rotation import RotatedScene, to_bin_frame
 
 
@@ -225,6 +233,9 @@ class CollisionCheck:
             analytic planner's band of rows that can capture the object): the sums cover just
             the rows those starts reach, results without ``at`` are (stop - first, P), and
             ``at`` must lie on those rows.
+        unknown: optional (P, P) bool in the same bin's frame (one bin of
+            :func:`unknown_in_bins`): cells no camera saw, where no finger may descend. None
+            (the default): every cell was observed.
     """
 
     def __init__(
@@ -236,6 +247,7 @@ class CollisionCheck:
         gripper: GripperSpec,
         descent_margin: float,
         anchor_rows: tuple[int, int] | None = None,
+        unknown: np.ndarray | None = None,
     ) -> None:
         g, m = geometry, geometry.margin
         p = rot_heights.shape[0]
@@ -243,9 +255,15 @@ class CollisionCheck:
         self._workspace = _workspace_rows(tuple(shape), geometry)[rotation_bin]
         if self._workspace.size != p:
             raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
+        blocked = rot_heights > gripper.grasp_height - descent_margin
+        if unknown is not None:
+            unknown = np.asarray(unknown)
+            if unknown.shape != rot_heights.shape or unknown.dtype != np.bool_:
+                raise ValueError(f"unknown must be a {rot_heights.shape} bool map in the bin's frame, got {unknown.shape} {unknown.dtype}")
+            blocked = blocked | unknown
         # Grown outward and along the push only: toward the object, the planner's side margin
         # keeps the fingers clear of it.
-        self._near = _RowWindowSums(rot_heights > gripper.grasp_height - descent_margin, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), m, anchor_rows)
+        self._near = _RowWindowSums(blocked, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), m, anchor_rows)
         under_palm = rot_heights > gripper.grasp_height + gripper.finger_length
         palm = (-g.palm_rows, g.palm_rows), (-g.palm_cols, g.palm_cols)
         self._palm_hits = BoxSums(under_palm, m, anchor_rows).box(*palm) if under_palm.any() else None
@@ -292,12 +310,62 @@ class CollisionCheck:
         return (self.descent_hits(inner, outer, at) == 0) & self.fingers_inside(inner, outer, at)
 
 
-def collision_check(scene: RotatedScene, rotation_bin: int, geometry: FingerGeometry, gripper: GripperSpec, descent_margin: float) -> CollisionCheck:
+def unknown_in_bins(obs: Observation) -> np.ndarray | None:
+    """(16, P, P) bool, read-only: ``obs.unknown`` padded and turned to every rotation bin's frame
+    (:func:`~unveiler.perception.rotation.to_bin_frame`, nearest neighbour, False outside the
+    heightmap, where the workspace test already keeps the fingers off), the rotation
+    :func:`~unveiler.perception.rotation.rotated_scene` gives the heights, so that bin k's map
+    lines up cell for cell with ``rotated_scene(obs).nearest[k]``. None when every cell was
+    observed. Built once and kept with the observation (:meth:`Observation.memo`)."""
+    unknown = obs.unknown
+    if unknown is None:
+        return None
+
+    def build() -> np.ndarray:
+        stack = np.stack([to_bin_frame(unknown, k) for k in range(N_ROTATIONS)])
+        stack.flags.writeable = False
+        return stack
+
+    return obs.memo("footprints.unknown_in_bins", build)
+
+
+def collision_check(
+    scene: RotatedScene, rotation_bin: int, geometry: FingerGeometry, gripper: GripperSpec, descent_margin: float, unknown: np.ndarray | None = None
+) -> CollisionCheck:
     """The :class:`CollisionCheck` of bin ``rotation_bin`` of ``scene``'s heights for one
-    footprint, built once and kept with the scene (it depends on the heights alone): every plan
-    on an observation, the decoder's collision filter and training share it."""
-    key = ("footprints.collision_check", int(rotation_bin), geometry, gripper, float(descent_margin))
-    return scene.memo(key, lambda: CollisionCheck(scene.nearest[rotation_bin], rotation_bin, scene.shape, geometry, gripper, descent_margin))
+    footprint, built once and kept with the scene (it depends on the observation alone): every
+    plan on an observation, the decoder's collision filter and training share it.
+
+    ``unknown`` is the same observation's :func:`unknown_in_bins` (16, P, P), or None: the
+    scene and the unknown cells come from one observation, so the kept check tells the two
+    cases apart and nothing else."""
+    key = ("footprints.collision_check", int(rotation_bin), geometry, gripper, float(descent_margin), unknown is not None)
+    return scene.memo(
+        key,
+        lambda: CollisionCheck(
+            scene.nearest[rotation_bin],
+            rotation_bin,
+            scene.shape,
+            geometry,
+            gripper,
+            descent_margin,
+            unknown=None if unknown is None else unknown[rotation_bin],
+        ),
+    )
+
+
+def finger_descent_hits(
+    rot_cells: np.ndarray, geometry: FingerGeometry, inner: np.ndarray | int, outer: np.ndarray | int, at: np.ndarray | None = None
+) -> np.ndarray:
+    """Cells of ``rot_cells`` ((P, P) bool in a bin's frame) under either finger where it
+    descends, grown by the descent margin outward and along the push: the finger part of
+    :meth:`CollisionCheck.descent_hits` for one map (e.g. the unknown cells alone); (P, P) int,
+    or one per start of ``at``. ``inner``/``outer`` as in :class:`CollisionCheck`."""
+    grow = geometry.grow
+    if int(np.min(inner)) < 0 or int(np.max(outer)) + grow >= geometry.margin:
+        raise ValueError(f"finger rows inner={int(np.min(inner))}..outer={int(np.max(outer)) + grow} are outside 0..{geometry.margin - 1}")
+    sums = _RowWindowSums(rot_cells, (geometry.pad_cols[0] - grow, geometry.pad_cols[1] + grow), geometry.margin)
+    return sums.rows(-outer - grow, -inner - 1, at) + sums.rows(inner + 1, outer + grow, at)
 
 
 def finger_sweep_hits(

@@ -9,10 +9,12 @@ from unveiler.perception.heightmap import (
     NO_LABEL,
     CameraView,
     FusedHeightmap,
+    fill_unseen,
     fuse_views,
     heightmap_from_points,
     normalise_heightmap,
     to_network_input,
+    unseen_regions,
 )
 from unveiler.perception.masks import (
     boundary_distance,
@@ -23,7 +25,15 @@ from unveiler.perception.masks import (
     mask_contours,
     masks_from_labels,
 )
-from unveiler.perception.rgbd import TableCalibration, calibrate_table, depth_in_metres, heightmap_from_rgbd
+from unveiler.perception.rgbd import (
+    RGBDFrame,
+    RGBDHeightmap,
+    TableCalibration,
+    calibrate_table,
+    depth_in_metres,
+    heightmap_from_frames,
+    heightmap_from_rgbd,
+)
 from unveiler.perception.rotation import (
     Padding,
     pad_for_rotation,
@@ -42,13 +52,17 @@ __all__ = [
     "FusedHeightmap",
     "Padding",
     "PerceptionError",
+    "RGBDFrame",
+    "RGBDHeightmap",
     "TableCalibration",
     "boundary_distance",
     "calibrate_table",
     "depth_in_metres",
     "depth_to_points",
     "dilate_mask",
+    "fill_unseen",
     "fuse_views",
+    "heightmap_from_frames",
     "heightmap_from_points",
     "heightmap_from_rgbd",
     "look_at_pose",
@@ -69,4 +83,5 @@ __all__ = [
     "target_crop",
     "to_network_input",
     "unrotate_score_maps",
+    "unseen_regions",
 ]

@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from unveiler.core.geometry import Workspace
@@ -152,6 +153,79 @@ def fuse_views(views: Sequence[CameraView], workspace: Workspace) -> FusedHeight
         colors=np.concatenate(all_colors) if with_color else None,
         labels=np.concatenate(all_labels) if with_labels else None,
     )
+
+
+_NEIGHBOURS = np.ones((3, 3), np.uint8)
+
+
+def _tallest_neighbour(heights: np.ndarray) -> np.ndarray:
+    """(H, W) float32: the largest of each cell's 3 x 3 neighbourhood, -inf outside the map."""
+    grown: np.ndarray = cv2.dilate(heights, _NEIGHBOURS, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf)
+    return grown
+
+
+def unseen_regions(observed: np.ndarray, close_radius: int = 1) -> np.ndarray:
+    """(H, W) bool: the cells without a point (``~observed``, (H, W) bool) that a morphological
+    closing of the observed cells by a (2 r + 1)-cell square (r = ``close_radius``) leaves
+    open. The closing fills the gaps at most 2 r cells wide between observed cells: a sampling
+    gap (a camera whose pixels land further apart than a cell leaves rows and columns of cells
+    without a point) or a dropped pixel, too narrow to hide an object; an occlusion shadow or a
+    part of the workspace out of view stays. 0: every cell without a point."""
+    observed = np.asarray(observed, dtype=bool)
+    if close_radius <= 0 or observed.all():
+        return ~observed
+    kernel = np.ones((2 * close_radius + 1, 2 * close_radius + 1), np.uint8)
+    # OpenCV pads a dilation with 0 and an erosion with 1: beyond the map edge nothing is
+    # added, and nothing removed.
+    closed = np.asarray(cv2.erode(cv2.dilate(observed.astype(np.uint8), kernel), kernel), dtype=bool)
+    unknown: np.ndarray = ~(observed | closed)
+    return unknown
+
+
+def fill_unseen(heightmap: np.ndarray, observed: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """Heights for the cells without a point.
+
+    A gap (a cell without a point that is not ``unknown``, see :func:`unseen_regions`) takes
+    the tallest of the observed cells nearest to it: the surface it lies in. Each 8-connected
+    region of ``unknown`` cells takes the tallest cell bordering it (8-neighbours, gaps
+    filled): an occlusion shadow borders the object that casts it, so it reads as tall as that
+    object, an upper bound of what it can hide (nothing in it rises above the ray that grazed
+    the occluder's top). A region with nothing around it (nothing observed) reads 0.
+
+    Args:
+        heightmap: (H, W) heights in metres; the values of cells without a point are ignored.
+        observed: (H, W) bool, True where the cell has a point.
+        unknown: (H, W) bool, cells without a point that no camera saw (a subset of ~observed).
+    Returns:
+        (H, W) float32 metres, ``heightmap`` where observed.
+    """
+    heights = np.asarray(heightmap, dtype=np.float32)
+    observed, unknown = np.asarray(observed, dtype=bool), np.asarray(unknown, dtype=bool)
+    if heights.ndim != 2 or observed.shape != heights.shape or unknown.shape != heights.shape:
+        raise PerceptionError(f"heightmap (H, W), observed and unknown of one shape expected, got {heights.shape}, {observed.shape} and {unknown.shape}")
+    if np.any(unknown & observed):
+        raise PerceptionError("unknown cells must be cells without a point (unknown & observed is not empty)")
+    work = np.where(observed, heights, -np.inf).astype(np.float32)
+    gaps = ~observed & ~unknown
+    # Gaps: grown from the observed cells one ring at a time (the nearest ones, the tallest of
+    # those); a gap cut off from every observed cell by unknown ones joins the regions.
+    while gaps.any():
+        grown = _tallest_neighbour(work)
+        reached = gaps & np.isfinite(grown)
+        if not reached.any():
+            break
+        work[reached] = grown[reached]
+        gaps &= ~reached
+    regions = unknown | gaps
+    if regions.any():
+        count, labels = cv2.connectedComponents(regions.astype(np.uint8), connectivity=8)
+        border = _tallest_neighbour(work)  # regions' cells are -inf in work: only their surroundings count
+        tallest = np.full(count, -np.inf, dtype=np.float32)
+        np.maximum.at(tallest, labels[regions], border[regions])
+        tallest[~np.isfinite(tallest)] = 0.0
+        work[regions] = tallest[labels[regions]]
+    result: np.ndarray = np.where(observed, heights, work).astype(np.float32)
+    return result
 
 
 def normalise_heightmap(heightmap: np.ndarray, max_height: float = 0.30) -> np.ndarray:

@@ -6,15 +6,29 @@ A scene is a folder::
                      "camera_pose": 4 x 4 camera-to-world (OpenCV axes, table top at z = 0),
                      "depth_units": "mm" | "m", "workspace": {"bounds": 3 x 2, "pixel_size": m},
                      "target": {"reference": "reference.npy", "prior_world": [x, y]},
-                     "correct_next_world": [[x, y], ...], "note": "..."}
+                     "correct_next_world": [[x, y], ...], "note": "...",
+                     optional: "camera_pose_exact": 4 x 4, "truth": {"labels": "truth_labels.npy",
+                     "target_label": k | null, "correct_labels": [k, ...]}}
     depth.png       uint16 depth (16-bit PNG), or depth.npy (float metres)
     color.png       optional RGB image registered to the depth (stored as an ordinary PNG)
     reference.npy   (h, w) float32 top-down heights of the target alone at the workspace's pixel size
+    truth_labels.npy  optional (H, W) int16 true visible instances in the heightmap frame
 
 ``correct_next_world`` holds one world point (metres) on each object that is a right next
 removal (one point suffices: the object whose mask contains it is correct). A person labels a
 real scene by clicking those objects; :mod:`unveiler.sim.export` writes simulated scenes in
 the same format with the oracle's acceptable set.
+
+The optional keys are for simulated scenes, whose right answers are known beyond the labels
+(a real scene has neither; they load as None). ``camera_pose_exact`` is the camera's true pose
+when ``camera_pose`` carries a calibration error (to try
+:func:`~unveiler.perception.rgbd.calibrate_table` on). ``truth`` scores a segmenter and a
+target matcher: its ``labels`` file, a file inside the folder, holds for each cell of the
+workspace's heightmap (the workspace's shape, DESIGN section 3 layout) 0 where the camera sees
+no object, 1..K for the K object instances it sees (each of at least 4 cells, what the
+simulator's masks keep), -1 on cells of objects seen on fewer cells; ``target_label`` is the
+target's instance (null when this camera does not see it) and ``correct_labels`` the instances
+of the right next removals that the camera sees.
 
 :func:`observation_from_scene` runs the real-robot path: the depth image to a heightmap, the
 segmenter to masks, the target matcher to the target's index, the labels to mask indices.
@@ -34,15 +48,48 @@ from unveiler.core.geometry import Workspace
 from unveiler.core.types import Observation
 from unveiler.perception.camera import CameraIntrinsics, PerceptionError, check_pose
 from unveiler.perception.rgbd import heightmap_from_rgbd
-from unveiler.perception.segmentation import DepthSegmenter, Segmenter
-from unveiler.perception.target_matching import TargetMatcher
+from unveiler.perception.segmentation import Segmenter, make_segmenter, segment_fused
+from unveiler.perception.target_matching import TargetMatcher, resolve_target
 
 SCHEMA = "unveiler.scene/1"
+TRUTH_LABELS = "truth_labels.npy"
+"""File name of the true instance labels that exported scenes carry."""
+
+
+@dataclass(frozen=True)
+class SceneTruth:
+    """The true visible instances of a simulated scene (module docstring).
+
+    Attributes:
+        labels: (H, W) int16 in the heightmap frame: 0 no object, 1..K instances, -1 cells of
+            objects seen on too few cells.
+        target_label: the target's instance in 1..K, or None when the camera does not see it.
+        correct_labels: instances of the right next removals that the camera sees.
+    """
+
+    labels: np.ndarray
+    target_label: int | None
+    correct_labels: tuple[int, ...]
+
+    @property
+    def n_instances(self) -> int:
+        return int(self.labels.max(initial=0))
+
+    def masks(self) -> np.ndarray:
+        """(K, H, W) bool, mask k - 1 for instance k (the order of ``target_index``)."""
+        masks: np.ndarray = self.labels[None] == np.arange(1, self.n_instances + 1, dtype=self.labels.dtype)[:, None, None]
+        return masks
+
+    @property
+    def target_index(self) -> int | None:
+        """The target's row in :meth:`masks` (None when unseen)."""
+        return None if self.target_label is None else self.target_label - 1
 
 
 @dataclass(frozen=True)
 class LabelledScene:
-    """One scene folder, loaded and checked (module docstring for the fields)."""
+    """One scene folder, loaded and checked (module docstring for the fields); the optional
+    ``camera_pose_exact`` and ``truth`` are None when the folder has none (a real scene)."""
 
     path: Path
     depth: np.ndarray
@@ -55,6 +102,8 @@ class LabelledScene:
     prior_world: np.ndarray
     correct_next_world: np.ndarray
     meta: dict[str, Any]
+    camera_pose_exact: np.ndarray | None = None
+    truth: SceneTruth | None = None
 
 
 DEPTH_UNITS = ("mm", "m")
@@ -112,8 +161,9 @@ def _inside(folder: Path, name: Any, where: Path, field: str) -> Path:
 def load_scene(folder: str | Path) -> LabelledScene:
     """Read one scene folder; any missing or malformed part is a PerceptionError naming the file
     and the field (damaged JSON, .npy or PNG files, text that is not UTF-8, wrong types). The
-    target reference must be a file inside the folder: an absolute path or one with ``..`` is
-    refused."""
+    target reference and the truth labels must be files inside the folder: an absolute path or
+    one with ``..`` is refused. The optional ``camera_pose_exact`` and ``truth`` load as None
+    when absent."""
     folder = Path(folder)
     spec_path = folder / "scene.json"
     try:
@@ -170,30 +220,65 @@ def load_scene(folder: str | Path) -> LabelledScene:
     correct = correct.reshape(-1, 2)
     if len(correct) == 0:
         raise PerceptionError(f"{spec_path}: correct_next_world is empty (label at least one object)")
-    return LabelledScene(folder, depth, color, intrinsics, pose, str(depth_units), workspace, reference, prior, correct, data)
+    exact = data.get("camera_pose_exact")
+    if exact is not None:
+        exact = check_pose(_floats(exact, spec_path, "camera_pose_exact"), f"{spec_path} camera_pose_exact")
+    truth = _truth(data["truth"], folder, spec_path, workspace) if data.get("truth") is not None else None
+    return LabelledScene(folder, depth, color, intrinsics, pose, str(depth_units), workspace, reference, prior, correct, data, exact, truth)
+
+
+def _label(value: Any, where: Path, field: str, largest: int) -> int:
+    """``value`` as an instance label in 1..``largest``, or PerceptionError naming ``field``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= largest:
+        raise PerceptionError(f"{where}: {field} must be an instance label in 1..{largest} of the truth labels, got {value!r}")
+    return value
+
+
+def _truth(spec: Any, folder: Path, where: Path, workspace: Workspace) -> SceneTruth:
+    """The ``truth`` entry of scene.json and its label file, checked (module docstring)."""
+    path = _inside(folder, _need(spec, "labels", where, "truth"), where, "truth.labels")
+    labels = _npy(path, "the truth labels")
+    if labels.dtype.kind not in "iu" or labels.shape != workspace.shape:
+        raise PerceptionError(f"{path}: the truth labels must be integers of the workspace's shape {workspace.shape}, got {labels.shape} {labels.dtype}")
+    if labels.min() < -1 or labels.max() > np.iinfo(np.int16).max:
+        raise PerceptionError(f"{path}: the truth labels must be -1, 0 or instance labels 1..K, got values {labels.min()}..{labels.max()}")
+    labels = labels.astype(np.int16)
+    largest = int(labels.max(initial=0))
+    missing = sorted(set(range(1, largest + 1)) - set(np.unique(labels).tolist()))
+    if missing:
+        raise PerceptionError(f"{path}: the truth labels must number the instances 1..{largest} without gaps; {missing} label no cell")
+    target = spec.get("target_label")
+    target = None if target is None else _label(target, where, "truth.target_label", largest)
+    correct = spec.get("correct_labels", [])
+    if not isinstance(correct, list):
+        raise PerceptionError(f"{where}: truth.correct_labels must be a list of instance labels, got {correct!r}")
+    return SceneTruth(labels, target, tuple(_label(k, where, "truth.correct_labels", largest) for k in correct))
 
 
 def observation_from_scene(scene: LabelledScene, segmenter: Segmenter | None = None, matcher: TargetMatcher | None = None) -> tuple[Observation, list[int]]:
-    """The observation the real-robot path makes of a scene, and the indices of the masks the
-    labels name (the right next removals). Raises PerceptionError when nothing is segmented or
-    no label falls on a mask."""
-    segmenter = segmenter or DepthSegmenter()
+    """The observation the real-robot path makes of a scene (as :class:`~unveiler.planner.RGBDPlanner`
+    makes it: the segmenter on the gap-filled heights, the target matched so that a split,
+    merged or unsegmented target is one mask, the unknown cells kept), and the indices of the
+    masks the labels name (the right next removals). Raises PerceptionError when nothing is
+    segmented or no label falls on a mask."""
+    segmenter = segmenter or make_segmenter()
     matcher = matcher or TargetMatcher()
     fused = heightmap_from_rgbd(scene.depth, scene.intrinsics, scene.camera_pose, scene.workspace, scene.color, scene.depth_units)
-    masks = segmenter.segment(fused.heightmap, fused.color if scene.color is not None else None)
+    masks = segment_fused(segmenter, fused, with_color=scene.color is not None)
     if len(masks) == 0:
         raise PerceptionError(f"{scene.path}: the segmenter found no object")
     ws = scene.workspace
     prior_row, prior_col = ws.world_to_pixel(scene.prior_world[None])[0]
     prior_px = (float(prior_row), float(prior_col))
-    target = matcher.match(fused.heightmap, masks, scene.reference, prior_px)
+    heights = np.where(fused.unknown, np.float32(0.0), fused.filled)
+    masks, target = resolve_target(matcher, heights, masks, scene.reference, prior_px)
     h, w = ws.shape
     cells = np.clip(ws.world_to_pixel(scene.correct_next_world), 0, [h - 1, w - 1])
     correct = sorted({int(i) for r, c in cells for i in np.flatnonzero(masks[:, r, c])})
     if not correct:
         raise PerceptionError(f"{scene.path}: no labelled point falls on a segmented object")
     obs = Observation(
-        heightmap=fused.heightmap,
+        heightmap=fused.filled,
         masks=masks,
         target_reference=scene.reference,
         target_prior_px=prior_px,
@@ -201,5 +286,6 @@ def observation_from_scene(scene: LabelledScene, segmenter: Segmenter | None = N
         color=fused.color if scene.color is not None else None,
         pixel_size=ws.pixel_size,
         bounds=ws.bounds,
+        unknown=fused.unknown,
     )
     return obs, correct

@@ -21,6 +21,7 @@ one mask: that is the merge error the simulator's ``MaskDegradation`` models.
 
 from __future__ import annotations
 
+import inspect
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -29,6 +30,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from unveiler.perception.camera import PerceptionError
+from unveiler.perception.heightmap import FusedHeightmap
 
 
 @runtime_checkable
@@ -158,3 +160,81 @@ def mask_precision_recall(predicted: np.ndarray, truth: np.ndarray, iou_threshol
         "recall": tp / len(truth),
         "mean_iou": float(iou[rows, cols][matched].mean()) if tp else float("nan"),
     }
+
+
+SEGMENTERS = ("learned", "depth")
+"""Names :func:`make_segmenter` builds: the learned segmenter
+(:class:`~unveiler.perception.learned_segmenter.LearnedSegmenter`, shipped weights) and the
+classical :class:`DepthSegmenter`."""
+DEFAULT_SEGMENTER = "depth"
+"""What a real-camera pipeline segments with unless told otherwise (``RGBDPlanner``, the
+simulator's ``masks="segmenter"``)."""
+
+
+def make_segmenter(name: str = DEFAULT_SEGMENTER, **options: object) -> Segmenter:
+    """A segmenter by name (:data:`SEGMENTERS`) with its constructor ``options``; an unknown
+    name is a ValueError that lists the known ones."""
+    if name == "depth":
+        return DepthSegmenter(**options)  # type: ignore[arg-type]
+    if name == "learned":
+        from unveiler.perception.learned_segmenter import LearnedSegmenter  # torch: only when asked for
+
+        return LearnedSegmenter(**options)  # type: ignore[arg-type]
+    raise ValueError(f"unknown segmenter {name!r}; known: {', '.join(SEGMENTERS)}")
+
+
+MASK_SOURCES = ("true", "segmenter", *SEGMENTERS)
+"""Where a simulated observation's masks can come from (``ClutterEnv(masks=)``, ``unveiler eval
+--masks``): ``"true"`` the simulator's, ``"segmenter"`` :data:`DEFAULT_SEGMENTER`, or a named
+segmenter."""
+
+
+def check_mask_source(name: str) -> str:
+    """``name`` when it is one of :data:`MASK_SOURCES`, else a ValueError listing them."""
+    if name not in MASK_SOURCES:
+        raise ValueError(f"mask source must be one of {', '.join(MASK_SOURCES)}, got {name!r}")
+    return name
+
+
+def segment_observed(segmenter: Segmenter, heightmap: np.ndarray, color: np.ndarray | None, unknown: np.ndarray | None) -> np.ndarray:
+    """``segmenter``'s (N, H, W) masks of a heightmap with cells no camera saw (``unknown``,
+    (H, W) bool, or None), which no mask may cover: a segmenter that takes ``unknown`` is
+    given it, any other has those cells cut from its masks; masks left empty are dropped."""
+    if unknown is None:
+        return np.asarray(segmenter.segment(heightmap, color), dtype=bool)
+    if "unknown" in inspect.signature(segmenter.segment).parameters:
+        masks = segmenter.segment(heightmap, color, unknown=unknown)  # type: ignore[call-arg]
+    else:
+        masks = segmenter.segment(heightmap, color)
+    masks = np.asarray(masks, dtype=bool) & ~np.asarray(unknown, dtype=bool)[None]
+    kept: np.ndarray = masks[masks.any(axis=(1, 2))] if masks.ndim == 3 else masks
+    return kept
+
+
+def segmentation_input(heightmap: np.ndarray, observed: np.ndarray, close_radius: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """What a segmenter reads of a fused heightmap ((H, W) metres, 0 where no point fell) and
+    its observed cells ((H, W) bool): the heights with the narrow sampling gaps filled and the
+    cells no camera saw at the table's height (a shadow between two objects joins neither),
+    and those unknown cells ((H, W) bool; :func:`~unveiler.perception.heightmap.unseen_regions`,
+    :func:`~unveiler.perception.heightmap.fill_unseen`). The learned segmenter is trained on
+    exactly this."""
+    from unveiler.perception.heightmap import fill_unseen, unseen_regions
+
+    observed = np.asarray(observed, dtype=bool)
+    unknown = unseen_regions(observed, close_radius)
+    heights = np.where(unknown, np.float32(0.0), fill_unseen(heightmap, observed, unknown)).astype(np.float32)
+    return heights, unknown
+
+
+def segment_fused(segmenter: Segmenter, fused: FusedHeightmap, with_color: bool = True) -> np.ndarray:
+    """(N, H, W) masks of a fused heightmap (one or several cameras): the segmenter on
+    :func:`segmentation_input` (an :class:`~unveiler.perception.rgbd.RGBDHeightmap`'s own
+    ``filled`` and ``unknown`` when it has them) and the colour when ``with_color``; no mask
+    covers an unknown cell (:func:`segment_observed`)."""
+    unknown = getattr(fused, "unknown", None)
+    filled = getattr(fused, "filled", None)
+    if unknown is None or filled is None:
+        heights, unknown = segmentation_input(fused.heightmap, fused.observed)
+    else:
+        heights = np.where(unknown, np.float32(0.0), filled).astype(np.float32)
+    return segment_observed(segmenter, heights, fused.color if with_color else None, unknown)

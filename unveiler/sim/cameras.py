@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pybullet
@@ -51,6 +52,28 @@ class SimCamera:
         intrinsics = CameraIntrinsics(fx=focal, fy=focal, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height)
         return cls(intrinsics, look_at_pose(eye, target))
 
+    @classmethod
+    def orbit(
+        cls,
+        elevation: float,
+        azimuth: float,
+        distance: float,
+        target=(0.0, 0.0, 0.0),
+        width: int = 640,
+        height: int = 480,
+        focal: float = 450.0,
+    ) -> SimCamera:
+        """A camera on a sphere about ``target`` looking at it: ``elevation`` (radians, pi/2 =
+        straight down, 0 = level with the table), ``azimuth`` (radians, counter-clockwise about
+        +z from +x: where the camera stands, seen from the target) and ``distance`` (metres)."""
+        if not 0 < elevation <= math.pi / 2 + 1e-9:
+            raise ValueError(f"SimCamera.orbit: elevation must be in (0, pi/2] radians, got {elevation}")
+        if not distance > 0:
+            raise ValueError(f"SimCamera.orbit: distance must be positive metres, got {distance}")
+        target = np.asarray(target, dtype=np.float64)
+        direction = np.array([math.cos(elevation) * math.cos(azimuth), math.cos(elevation) * math.sin(azimuth), math.sin(elevation)])
+        return cls.looking_at(target + distance * direction, target, width=width, height=height, focal=focal)
+
     def view_matrix(self) -> list[float]:
         """PyBullet's view matrix (world -> OpenGL camera), column-major."""
         world_from_gl = self.pose @ _GL_FROM_CV
@@ -61,12 +84,18 @@ class SimCamera:
         fov_y = math.degrees(2 * math.atan(k.height / (2 * k.fy)))
         return list(pybullet.computeProjectionMatrixFOV(fov_y, k.width / k.height, NEAR, FAR))
 
-    def render(self, world: World) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render(self, world: World, lighting: dict[str, Any] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Depth (H, W) float32 metres along the optical axis, colour (H, W, 3) uint8 and
-        segmentation (H, W) int32 (body id; -1 for background)."""
+        segmentation (H, W) int32 (body id; -1 for background).
+
+        ``lighting``: optional keyword arguments of PyBullet's ``getCameraImage`` for the light
+        (``lightDirection``, ``lightColor``, ``lightAmbientCoeff``, ``lightDiffuseCoeff``,
+        ``lightSpecularCoeff``, ``shadow``); None renders with the renderer's default light and
+        no shadow."""
         k = self.intrinsics
+        light = {"shadow": 0, **(lighting or {})}
         _, _, rgba, depth_buffer, segmentation = world.client.getCameraImage(
-            k.width, k.height, self.view_matrix(), self.projection_matrix(), renderer=pybullet.ER_TINY_RENDERER, shadow=0
+            k.width, k.height, self.view_matrix(), self.projection_matrix(), renderer=pybullet.ER_TINY_RENDERER, **light
         )
         depth_buffer = np.asarray(depth_buffer, dtype=np.float64).reshape(k.height, k.width)
         depth = FAR * NEAR / (FAR - (FAR - NEAR) * depth_buffer)

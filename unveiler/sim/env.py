@@ -36,10 +36,12 @@ from unveiler.core.geometry import GripperSpec, Workspace
 from unveiler.core.runner import DEFAULT_MAX_STEPS
 from unveiler.core.types import ActionError, Observation, Outcome, PushGrasp
 from unveiler.perception import target_crop
+from unveiler.perception.segmentation import MASK_SOURCES, Segmenter, make_segmenter
+from unveiler.perception.target_matching import TargetMatcher
 from unveiler.sim.cameras import SimCamera, default_cameras
 from unveiler.sim.gripper import Gripper
 from unveiler.sim.objects import ObjectSet
-from unveiler.sim.observe import MaskDegradation, observation_from_world, render_heightmap
+from unveiler.sim.observe import MaskDegradation, observation_from_world, render_heightmap, segmented_observation
 from unveiler.sim.oracle import Oracle, OracleLabels
 from unveiler.sim.primitive import execute_push_grasp
 from unveiler.sim.scenes import SceneCase, SceneSpec, generate_scene, instantiate
@@ -81,6 +83,14 @@ class ClutterEnv(gym.Env):
             (:class:`~unveiler.sim.gripper.Gripper`), which the oracle's fit and the action
             space's aperture limits use too (``gripper_spec``); default the compact
             ``GripperSpec()``; the presets are :data:`~unveiler.core.geometry.GRIPPERS`.
+        masks: where the observation's masks and target index come from: ``"true"`` (the
+            simulator's segmentation and target, the default), ``"segmenter"`` (the default
+            real-camera segmenter, :data:`~unveiler.perception.segmentation.DEFAULT_SEGMENTER`),
+            a segmenter name (``"learned"``, ``"depth"``) or a
+            :class:`~unveiler.perception.segmentation.Segmenter`; with a segmenter the target
+            index is the :class:`~unveiler.perception.target_matching.TargetMatcher`'s on its
+            masks (perception in the loop), and ``mask_bodies()`` says which bodies each mask
+            covers (:func:`~unveiler.sim.observe.mask_groups`). ``mask_source`` names the choice.
 
     ``reset(options={"case": SceneCase | path})`` replays a case file; ``options={"scene": SceneSpec}``
     overrides the spec for that episode, ``options={"max_steps": n}`` its truncation limit (kept in
@@ -99,9 +109,12 @@ class ClutterEnv(gym.Env):
         object_set=None,
         gripper: GripperSpec | None = None,
         render_mode: str | None = None,
+        masks: Any = "true",
     ) -> None:
         super().__init__()
         _check_arguments(scene, max_steps, degradation, cameras, gui, object_set, gripper, render_mode)
+        self.mask_source, self.segmenter = _mask_source(masks, degradation)
+        self.matcher = TargetMatcher()
         self.scene_spec = scene or SceneSpec()
         self.max_steps = int(max_steps)
         self.step_cap = self.max_steps  # the current episode's truncation limit (reset's "max_steps" option)
@@ -319,9 +332,13 @@ class ClutterEnv(gym.Env):
         position = self.world.pose(self.target_body)[0][:2]
         h, w = self.workspace.shape
         r, c = np.clip(self.workspace.world_to_pixel(position), 0, [h - 1, w - 1])
-        self._obs, self._groups = observation_from_world(
-            fused, self.target_body, self.case.target_reference, (float(r), float(c)), self.workspace, self.degradation, self._mask_rng
-        )
+        prior = (float(r), float(c))
+        if self.segmenter is None:
+            self._obs, self._groups = observation_from_world(
+                fused, self.target_body, self.case.target_reference, prior, self.workspace, self.degradation, self._mask_rng
+            )
+        else:
+            self._obs, self._groups = segmented_observation(fused, self.case.target_reference, prior, self.workspace, self.segmenter, self.matcher)
         self._labels = self.oracle.label(self.world, self.target_body)
 
     def oracle_labels(self) -> OracleLabels | None:
@@ -401,3 +418,20 @@ def _check_arguments(scene: Any, max_steps: Any, degradation: Any, cameras: Any,
         raise TypeError(f"ClutterEnv gripper must be a GripperSpec or None, got {type(gripper).__name__}")
     if render_mode is not None and render_mode not in ClutterEnv.metadata["render_modes"]:
         raise ValueError(f"ClutterEnv render_mode must be one of {ClutterEnv.metadata['render_modes']} or None, got {render_mode!r}")
+
+
+def _mask_source(masks: Any, degradation: MaskDegradation | None) -> tuple[str, Segmenter | None]:
+    """(the name of the mask source, the segmenter or None for the simulator's masks)."""
+    if isinstance(masks, str):
+        if masks not in MASK_SOURCES:
+            raise ValueError(f"ClutterEnv masks must be one of {MASK_SOURCES} or a Segmenter, got {masks!r}")
+        if masks == "true":
+            return masks, None
+        segmenter = make_segmenter() if masks == "segmenter" else make_segmenter(masks)
+    elif isinstance(masks, Segmenter):
+        segmenter = masks
+    else:
+        raise TypeError(f"ClutterEnv masks must be one of {MASK_SOURCES} or a Segmenter, got {type(masks).__name__}")
+    if degradation is not None and degradation.active:
+        raise ValueError("ClutterEnv: degraded masks model a segmenter's errors; with masks from a segmenter, leave degradation out")
+    return (masks if isinstance(masks, str) else type(masks).__name__), segmenter

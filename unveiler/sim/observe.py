@@ -2,21 +2,30 @@
 
 Cameras render, :mod:`unveiler.perception` fuses the views into the heightmap (the code a
 real camera uses), the simulator's segmentation gives the masks in the heightmap frame.
-:func:`degrade_masks` models the paper's segmentation mismatch.
+:func:`degrade_masks` models the paper's segmentation mismatch; :func:`segmented_observation`
+replaces the simulator's masks and target index by a segmenter's and a target matcher's, as on
+a real robot (perception in the loop).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from unveiler.core.geometry import Workspace
 from unveiler.core.types import Observation
 from unveiler.perception import FusedHeightmap, dilate_mask, fuse_views, masks_from_labels
+from unveiler.perception.segmentation import segment_fused
+from unveiler.perception.target_matching import resolve_target
 from unveiler.sim.cameras import SimCamera
 from unveiler.sim.world import World
+
+if TYPE_CHECKING:
+    from unveiler.perception.segmentation import Segmenter
+    from unveiler.perception.target_matching import TargetMatcher
 
 MIN_MASK_AREA = 4
 """Cells a visible object needs to get a mask (a sliver is not a graspable object)."""
@@ -129,3 +138,69 @@ def observation_from_world(
         bounds=workspace.bounds,
     )
     return obs, groups
+
+
+GROUP_SHARE = 0.5
+"""A body belongs to a segmented mask when at least this share of the body's visible cells, or
+of the mask's cells, is the other's (:func:`mask_groups`)."""
+
+
+def mask_groups(masks: np.ndarray, body_labels: np.ndarray) -> list[tuple[int, ...]]:
+    """For each of the (N, H, W) masks, the simulator bodies it covers: those with at least
+    :data:`GROUP_SHARE` of their visible cells inside it (a merged mask covers both objects),
+    or making up at least that share of it (a piece of a split object covers that object).
+    ``body_labels`` is the (H, W) body id of each cell (negative: no object). A mask over no
+    object (a false detection) covers none: ``()``."""
+    bodies, areas = np.unique(body_labels[body_labels >= 0], return_counts=True)
+    groups = []
+    for mask in masks:
+        inside = body_labels[mask]
+        hit, counts = np.unique(inside[inside >= 0], return_counts=True)
+        size = max(int(mask.sum()), 1)
+        chosen = [int(b) for b, n in zip(hit, counts) if n >= GROUP_SHARE * areas[np.searchsorted(bodies, b)] or n >= GROUP_SHARE * size]
+        groups.append(tuple(chosen))
+    return groups
+
+
+def segmented_observation(
+    fused: FusedHeightmap,
+    target_reference: np.ndarray,
+    target_prior_px: tuple[float, float],
+    workspace: Workspace,
+    segmenter: Segmenter,
+    matcher: TargetMatcher,
+) -> tuple[Observation | None, list[tuple[int, ...]]]:
+    """The observation a robot's own perception makes of a fused heightmap: the segmenter's
+    masks (:func:`~unveiler.perception.segmentation.segment_fused`: from the heightmap and
+    colour; cells no camera saw are left out) and the target from
+    the reference and the prior, matched so that a split, merged or unsegmented target comes
+    out as one mask (:func:`~unveiler.perception.target_matching.resolve_target`), with, for each mask, the bodies it covers
+    (:func:`mask_groups`, for the oracle's labels and the outcomes). (None, []) when the
+    segmenter finds nothing."""
+    masks = segment_fused(segmenter, fused)
+    if len(masks) == 0:
+        return None, []
+    masks, target_index = resolve_target(matcher, fused.heightmap, masks, target_reference, target_prior_px)
+    obs = Observation(
+        heightmap=fused.heightmap,
+        masks=masks,
+        target_reference=target_reference,
+        target_prior_px=target_prior_px,
+        target_index=target_index,
+        color=fused.color,
+        pixel_size=workspace.pixel_size,
+        bounds=workspace.bounds,
+    )
+    return obs, mask_groups(masks, fused.labels)
+
+
+def instance_labels(fused: FusedHeightmap) -> np.ndarray:
+    """(H, W) int16: 0 where no object is seen, 1..K for the visible instances of at least
+    :data:`MIN_MASK_AREA` cells (in body-id order), -1 for object cells of smaller ones."""
+    body_map = fused.labels
+    out = np.zeros(body_map.shape, np.int16)
+    out[body_map >= 0] = -1
+    values, counts = np.unique(body_map[body_map >= 0], return_counts=True)
+    for k, body in enumerate(values[counts >= MIN_MASK_AREA]):
+        out[body_map == body] = k + 1
+    return out

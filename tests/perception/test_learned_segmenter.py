@@ -1,0 +1,350 @@
+"""The learned segmenter: its U-Net, its input planes, the post-processing from probability maps
+to instances, the segmenter's checks and its registry (issue 20, item 1)."""
+
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from unveiler.nn.checkpoints import CheckpointError
+from unveiler.nn.unet import UNet
+from unveiler.perception.camera import PerceptionError
+from unveiler.perception.learned_segmenter import (
+    IN_CHANNELS,
+    OUTPUTS,
+    SHIPPED_WEIGHTS,
+    LearnedSegmenter,
+    SegmenterNetConfig,
+    instances_from_maps,
+    network_inputs,
+)
+from unveiler.perception.segmentation import (
+    DEFAULT_SEGMENTER,
+    MASK_SOURCES,
+    SEGMENTERS,
+    DepthSegmenter,
+    Segmenter,
+    check_mask_source,
+    make_segmenter,
+)
+
+SMALL = SegmenterNetConfig(widths=(4, 8))
+SHIPPED = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))
+
+# Two 20 x 15 squares side by side in a 40 x 40 map: A in columns 5-19, B in columns 20-34.
+SIDE = 40
+SQUARE_A = np.zeros((SIDE, SIDE), bool)
+SQUARE_A[10:30, 5:20] = True
+SQUARE_B = np.zeros((SIDE, SIDE), bool)
+SQUARE_B[10:30, 20:35] = True
+LOW, HIGH = 0.05, 0.95
+
+
+def maps(foreground_cells, boundary_cells=None):
+    """(foreground, boundary) float32 probability maps: HIGH on the given cells, LOW elsewhere."""
+    fg = np.where(foreground_cells, HIGH, LOW).astype(np.float32)
+    bd = np.full(fg.shape, LOW, np.float32) if boundary_cells is None else np.where(boundary_cells, HIGH, LOW).astype(np.float32)
+    return fg, bd
+
+
+def instances(fg, bd, min_seed_px=3, min_area_px=8):
+    return instances_from_maps(fg, bd, 0.5, 0.5, min_seed_px, min_area_px)
+
+
+def assert_disjoint_masks(masks, shape):
+    assert masks.dtype == np.bool_ and masks.ndim == 3 and masks.shape[1:] == shape
+    assert masks.sum(axis=0).max(initial=0) <= 1  # no cell in two masks
+
+
+# -- the U-Net ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape", [(100, 100), (37, 53), (1, 1), (16, 5)])
+def test_the_unet_keeps_the_input_size_for_any_size(shape):
+    net = UNet(3, 2, (4, 8, 8)).eval()
+    with torch.inference_mode():
+        out = net(torch.zeros(2, 3, *shape))
+    assert out.shape == (2, 2, *shape)
+
+
+def test_the_unet_trains_on_odd_sizes_and_every_parameter_gets_a_gradient():
+    torch.manual_seed(0)
+    net = UNet(IN_CHANNELS, len(OUTPUTS), (4, 8))
+    out = net(torch.randn(2, IN_CHANNELS, 37, 53))
+    assert out.shape == (2, 2, 37, 53)
+    out.square().mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.parameters())
+
+
+@pytest.mark.parametrize("widths", [(8,), (), (8, 0), (4, -1, 8)])
+def test_the_unet_refuses_fewer_than_two_positive_widths(widths):
+    with pytest.raises(ValueError, match="UNet widths must be at least two positive channel counts"):
+        UNet(1, 1, widths)
+
+
+# -- the input planes ----------------------------------------------------------------------------
+
+
+def test_network_inputs_scale_heights_and_blank_unobserved_cells():
+    heights = np.array([[0.0, 0.05, 0.5], [0.02, 0.1, 0.03]], np.float32)
+    observed = np.array([[True, True, True], [True, True, False]])
+    x = network_inputs(heights, None, observed, height_scale=0.1)
+    assert x.shape == (IN_CHANNELS, 2, 3) and x.dtype == np.float32
+    np.testing.assert_allclose(x[0], [[0.0, 0.5, 3.0], [0.2, 1.0, 0.0]], atol=1e-6)  # 0.5 m clips at 3; unobserved is 0
+    np.testing.assert_array_equal(x[1], observed.astype(np.float32))
+    assert not x[2:].any()  # no colour: the flag and the RGB planes are 0
+
+
+def test_network_inputs_centre_the_colour_and_flag_it():
+    heights = np.full((2, 2), 0.05, np.float32)
+    observed = np.array([[True, False], [True, True]])
+    color = np.array([[[255, 0, 51], [255, 255, 255]], [[0, 0, 0], [102, 153, 204]]], np.uint8)
+    x = network_inputs(heights, color, observed, height_scale=0.1)
+    np.testing.assert_array_equal(x[2], np.ones((2, 2), np.float32))  # colour given everywhere
+    np.testing.assert_allclose(x[3:, 0, 0], [0.5, -0.5, 0.2 - 0.5], atol=1e-6)
+    np.testing.assert_allclose(x[3:, 1, 1], [0.4 - 0.5, 0.6 - 0.5, 0.8 - 0.5], atol=1e-6)
+    assert not x[3:, 0, 1].any()  # an unobserved cell's colour is not shown
+
+
+# -- from probability maps to instances -------------------------------------------------------------
+
+
+def test_a_boundary_band_splits_two_touching_squares():
+    band = np.zeros((SIDE, SIDE), bool)
+    band[10:30, 19:21] = True  # the contact: one cell on each side
+    masks = instances(*maps(SQUARE_A | SQUARE_B, band))
+    assert_disjoint_masks(masks, (SIDE, SIDE))
+    assert len(masks) == 2
+    np.testing.assert_array_equal(masks.any(axis=0), SQUARE_A | SQUARE_B)  # the band's cells too
+    found = sorted(masks, key=lambda m: np.flatnonzero(m.any(0))[0])
+    for mask, square in zip(found, (SQUARE_A, SQUARE_B)):
+        assert (mask & square).sum() / (mask | square).sum() >= 0.9  # split at the contact, give or take a column
+
+
+def test_without_a_boundary_band_two_touching_squares_are_one_object():
+    masks = instances(*maps(SQUARE_A | SQUARE_B))
+    assert len(masks) == 1
+    np.testing.assert_array_equal(masks[0], SQUARE_A | SQUARE_B)
+
+
+def test_a_seed_smaller_than_min_seed_px_is_not_an_object():
+    # B is all boundary but for a 2-cell seed; A is one clean object.
+    fg, bd = maps(SQUARE_A | SQUARE_B, SQUARE_B)
+    bd[20, 27:29] = LOW
+    masks = instances(fg, bd, min_seed_px=3)
+    assert len(masks) == 1 and masks[0][SQUARE_A].all()  # B's cells may join A, but B is no object of its own
+    assert len(instances(fg, bd, min_seed_px=2)) == 2  # the same seed counts once it is large enough
+
+
+def test_an_object_under_min_area_px_is_dropped():
+    blob = np.zeros((SIDE, SIDE), bool)
+    blob[33:35, 33:36] = True  # 6 cells
+    fg, bd = maps(SQUARE_A | blob)
+    kept = instances(fg, bd, min_area_px=8)
+    assert len(kept) == 1
+    np.testing.assert_array_equal(kept[0], SQUARE_A)
+    both = instances(fg, bd, min_area_px=6)
+    assert sorted(int(m.sum()) for m in both) == [6, 300]
+
+
+def test_no_foreground_or_no_seed_gives_no_masks():
+    empty = instances(*maps(np.zeros((SIDE, SIDE), bool)))
+    all_boundary = instances(*maps(SQUARE_A, np.ones((SIDE, SIDE), bool)))
+    for masks in (empty, all_boundary):
+        assert masks.shape == (0, SIDE, SIDE) and masks.dtype == np.bool_
+
+
+def test_an_object_on_the_map_edge_keeps_its_edge_cells():
+    # OpenCV's watershed marks the image border as a watershed line: those cells must come back.
+    corner = np.zeros((SIDE, SIDE), bool)
+    corner[0:10, 0:12] = True
+    edge = np.zeros((SIDE, SIDE), bool)
+    edge[25:40, 30:40] = True
+    masks = instances(*maps(corner | edge))
+    assert len(masks) == 2
+    assert {frozenset(zip(*np.nonzero(m))) for m in masks} == {frozenset(zip(*np.nonzero(corner))), frozenset(zip(*np.nonzero(edge)))}
+
+
+def test_every_foreground_cell_of_a_seeded_region_is_in_a_mask():
+    band = np.zeros((SIDE, SIDE), bool)
+    band[10:30, 18:22] = True  # a 4-cell band of one probability, as a blurry network gives it
+    fg, bd = maps(SQUARE_A | SQUARE_B, band)
+    bd[band] = 0.9
+    masks = instances(fg, bd)
+    assert len(masks) == 2
+    np.testing.assert_array_equal(masks.any(axis=0), SQUARE_A | SQUARE_B)
+
+
+def test_a_symmetric_boundary_band_splits_at_its_ridge():
+    fg, bd = maps(SQUARE_A | SQUARE_B)
+    bd[10:30, 17:23] = np.array([0.55, 0.8, 0.95, 0.95, 0.8, 0.55], np.float32)  # ridge on the contact (columns 19 | 20)
+    masks = instances(fg, bd)
+    assert len(masks) == 2
+    left = min(masks, key=lambda m: np.flatnonzero(m.any(0))[0])
+    assert np.flatnonzero(left.any(0)).max() in (19, 20)
+
+
+# -- the segmenter -------------------------------------------------------------------------------------
+
+
+class HeightRule(torch.nn.Module):
+    """Stands in for the U-Net: foreground where the height plane is above 0.2, no boundary."""
+
+    def forward(self, x):
+        fg = torch.where(x[:, 0] > 0.2, 10.0, -10.0)
+        return torch.stack([fg, torch.full_like(fg, -10.0)], dim=1)
+
+
+def rule_segmenter(**options):
+    segmenter = LearnedSegmenter(allow_random=True, config=SMALL, **options)
+    segmenter.network = HeightRule()
+    return segmenter
+
+
+def two_boxes():
+    heights = np.zeros((100, 100), np.float32)
+    heights[20:40, 20:40] = 0.05
+    heights[60:75, 50:80] = 0.08
+    return heights
+
+
+@pytest.mark.skipif(SHIPPED.is_file(), reason="segmenter weights are shipped: the default loads them")
+def test_without_weights_the_segmenter_says_how_to_train_them():
+    with pytest.raises(CheckpointError, match="unveiler train-segmenter"):
+        LearnedSegmenter()
+    with pytest.raises(CheckpointError, match="unveiler train-segmenter"):
+        make_segmenter("learned")
+
+
+def test_a_missing_weights_file_says_how_to_train_them(tmp_path):
+    missing = tmp_path / "nowhere.safetensors"
+    with pytest.raises(CheckpointError, match=r"no segmenter weights at .*nowhere\.safetensors.*unveiler train-segmenter"):
+        LearnedSegmenter(weights=missing)
+    assert LearnedSegmenter(weights=missing, allow_random=True, config=SMALL).metadata == {"weights": "random initialisation"}
+
+
+def test_a_damaged_weights_file_is_a_checkpoint_error(tmp_path):
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="damaged"):
+        LearnedSegmenter(weights=bad)
+
+
+def test_another_components_checkpoint_is_refused():
+    with pytest.raises((CheckpointError, PerceptionError), match="fcn-compact.safetensors"):
+        LearnedSegmenter(weights="fcn-compact.safetensors")  # a shipped file of the action decoder
+
+
+@pytest.mark.parametrize(
+    "option, value, field",
+    [
+        ("fg_threshold", 0.0, "fg_threshold"),
+        ("fg_threshold", 1.0, "fg_threshold"),
+        ("boundary_threshold", 1.5, "boundary_threshold"),
+        ("min_seed_px", 0, "min_seed_px"),
+        ("min_area_px", 0, "min_area_px"),
+    ],
+)
+def test_bad_thresholds_are_named(option, value, field):
+    with pytest.raises(ValueError, match=f"LearnedSegmenter.{field}"):
+        LearnedSegmenter(allow_random=True, config=SMALL, **{option: value})
+
+
+def test_an_untrained_segmenter_is_the_same_every_time_and_leaves_torchs_random_state():
+    heights = two_boxes()
+    before = torch.random.get_rng_state()
+    first = LearnedSegmenter(allow_random=True, config=SMALL).probabilities(heights)
+    assert torch.equal(torch.random.get_rng_state(), before)
+    second = LearnedSegmenter(allow_random=True, config=SMALL).probabilities(heights)
+    np.testing.assert_array_equal(first, second)
+    assert first.shape == (2, 100, 100) and first.dtype == np.float32 and 0 <= first.min() and first.max() <= 1
+
+
+def test_probabilities_mark_unknown_cells_as_background_and_boundary():
+    heights = two_boxes()
+    unknown = np.zeros(heights.shape, bool)
+    unknown[25:30, 25:30] = True  # inside the first box
+    unknown[90:, :] = True
+    probs = LearnedSegmenter(allow_random=True, config=SMALL).probabilities(heights, unknown=unknown)
+    assert (probs[0][unknown] == 0).all() and (probs[1][unknown] == 1).all()
+
+
+def test_the_thread_option_leaves_torchs_setting_as_it_was():
+    threads = torch.get_num_threads()
+    LearnedSegmenter(allow_random=True, config=SMALL, threads=1).probabilities(two_boxes())
+    assert torch.get_num_threads() == threads
+
+
+def test_segment_finds_the_boxes_and_leaves_unknown_cells_out():
+    heights = two_boxes()
+    color = np.zeros((100, 100, 3), np.uint8)
+    unknown = np.zeros(heights.shape, bool)
+    unknown[28:32, 20:40] = True  # a strip across the first box: it falls into two pieces
+    unknown[70:72, 60:62] = True  # a hole in the second
+    masks = rule_segmenter().segment(heights, color, unknown)
+    assert_disjoint_masks(masks, heights.shape)
+    assert not (masks & unknown).any()
+    top, bottom, second = np.zeros((3, 100, 100), bool)
+    top[20:28, 20:40] = bottom[32:40, 20:40] = True
+    second[60:75, 50:80] = True
+    second &= ~unknown
+    expected = {frozenset(np.flatnonzero(m)) for m in (top, bottom, second)}
+    assert {frozenset(np.flatnonzero(m)) for m in masks} == expected
+    assert len(rule_segmenter().segment(heights)) == 2  # all seen: two boxes
+
+
+def test_an_untrained_segmenter_still_gives_disjoint_masks_off_unknown_cells():
+    rng = np.random.default_rng(3)
+    heights = (rng.random((100, 100)) * 0.1).astype(np.float32)
+    color = rng.integers(0, 256, (100, 100, 3), dtype=np.uint8)
+    unknown = rng.random((100, 100)) < 0.2
+    segmenter = LearnedSegmenter(allow_random=True, config=SMALL, fg_threshold=0.01, boundary_threshold=0.99, min_area_px=1, min_seed_px=1)
+    masks = segmenter.segment(heights, color, unknown)
+    assert len(masks) > 0  # thresholds that let the random network's output through
+    assert_disjoint_masks(masks, heights.shape)
+    assert not (masks & unknown).any()
+
+
+@pytest.mark.parametrize(
+    "heightmap, color, unknown, message",
+    [
+        (np.zeros((4, 100, 100), np.float32), None, None, r"heightmap must be \(H, W\)"),
+        (np.full((100, 100), np.nan, np.float32), None, None, "NaN or infinite"),
+        (np.full((100, 100), np.inf, np.float32), None, None, "NaN or infinite"),
+        (np.zeros((100, 100), np.float32), np.zeros((100, 100, 3), np.float32), None, "color must be"),
+        (np.zeros((100, 100), np.float32), np.zeros((100, 99, 3), np.uint8), None, "color must be"),
+        (np.zeros((100, 100), np.float32), np.zeros((100, 100), np.uint8), None, "color must be"),
+        (np.zeros((100, 100), np.float32), None, np.zeros((100, 100), np.uint8), "unknown must be"),
+        (np.zeros((100, 100), np.float32), None, np.zeros((50, 100), bool), "unknown must be"),
+    ],
+)
+def test_bad_inputs_are_perception_errors(heightmap, color, unknown, message):
+    segmenter = LearnedSegmenter(allow_random=True, config=SMALL)
+    with pytest.raises(PerceptionError, match=message):
+        segmenter.segment(heightmap, color, unknown)
+
+
+# -- the registry ---------------------------------------------------------------------------------------
+
+
+def test_segmenters_are_made_by_name():
+    assert SEGMENTERS == ("learned", "depth") and DEFAULT_SEGMENTER in SEGMENTERS
+    depth = make_segmenter("depth", min_area_px=5)
+    assert isinstance(depth, DepthSegmenter) and depth.min_area_px == 5
+    learned = make_segmenter("learned", allow_random=True, config=SMALL, min_area_px=4)
+    assert isinstance(learned, LearnedSegmenter) and learned.min_area_px == 4
+    assert isinstance(depth, Segmenter) and isinstance(learned, Segmenter)
+
+
+def test_an_unknown_segmenter_name_lists_the_known_ones():
+    with pytest.raises(ValueError, match="unknown segmenter 'mask-rcnn'; known: learned, depth"):
+        make_segmenter("mask-rcnn")
+
+
+def test_mask_sources_are_checked():
+    assert MASK_SOURCES == ("true", "segmenter", "learned", "depth")
+    assert [check_mask_source(name) for name in MASK_SOURCES] == list(MASK_SOURCES)
+    with pytest.raises(ValueError, match="mask source must be one of true, segmenter, learned, depth, got 'sam'"):
+        check_mask_source("sam")

@@ -1,0 +1,295 @@
+"""Training the learned segmenter on a small synthetic collection (issue 20, item 1): the
+targets, the configuration's checks, the run folder, resuming, and the loader of collections."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+import unveiler.training.segmenter as segmenter_training
+from unveiler.cli import main
+from unveiler.nn.checkpoints import read_metadata
+from unveiler.perception.learned_segmenter import LearnedSegmenter, SegmenterNetConfig
+from unveiler.sim.segmentation_data import load_segmentation_data
+from unveiler.training.segmenter import SegmenterTrainConfig, boundary_target, train_segmenter, true_masks
+
+SIZE = 32
+TINY = SegmenterTrainConfig(epochs=2, batch_size=4, crop=16, threads=1, network=SegmenterNetConfig(widths=(4, 8)))
+
+
+def box_scene(rng: np.random.Generator):
+    """One example of 1-3 random boxes on a table: heightmap (m), colour, observed cells and the
+    visible-instance labels 1..K (a later box hides what it covers)."""
+    owner = np.zeros((SIZE, SIZE), np.int16)
+    heights = np.zeros((SIZE, SIZE), np.float32)
+    color = np.empty((SIZE, SIZE, 3), np.uint8)
+    color[:] = rng.integers(0, 256, 3)
+    for k in range(1, int(rng.integers(1, 4)) + 1):
+        h, w = rng.integers(5, 12, 2)
+        r, c = rng.integers(0, SIZE - h), rng.integers(0, SIZE - w)
+        owner[r : r + h, c : c + w] = k
+        heights[r : r + h, c : c + w] = rng.uniform(0.02, 0.08)
+        color[r : r + h, c : c + w] = rng.integers(0, 256, 3)
+    labels = np.zeros_like(owner)
+    for i, k in enumerate(v for v in np.unique(owner) if v > 0):
+        labels[owner == k] = i + 1
+    observed = rng.random((SIZE, SIZE)) > 0.05
+    return heights, color, observed, labels
+
+
+def write_collection(folder, shards=3, per_shard=4, seed=0):
+    """A collection in the shard format of :mod:`unveiler.sim.segmentation_data`."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    for s in range(shards):
+        examples = [box_scene(rng) for _ in range(per_shard)]
+        np.savez_compressed(
+            folder / f"shard-{s:06d}.npz",
+            heightmap=np.stack([e[0] for e in examples]).astype(np.float16),
+            color=np.stack([e[1] for e in examples]),
+            observed=np.stack([e[2] for e in examples]),
+            labels=np.stack([e[3] for e in examples]),
+            views=np.zeros((per_shard, 4), np.float32),
+        )
+    return folder
+
+
+@pytest.fixture(scope="module", autouse=True)
+def torch_threads_kept():
+    """train_segmenter sets torch's thread count for the process; the other modules keep theirs
+    (autouse: set up before the module's training fixture)."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def collection(tmp_path_factory):
+    return write_collection(tmp_path_factory.mktemp("segmentation") / "data")
+
+
+@pytest.fixture(scope="module")
+def trained(collection, tmp_path_factory):
+    """A finished two-epoch run: (its folder, train_segmenter's result)."""
+    out = tmp_path_factory.mktemp("run")
+    return out, train_segmenter([collection], out, TINY, command="unveiler train-segmenter (test)", progress=False)
+
+
+# -- targets ---------------------------------------------------------------------------------------
+
+
+LABELS = np.array(
+    [
+        [1, 1, 2, 2],
+        [1, 1, 2, 2],
+        [0, 0, 0, 3],
+        [-1, -1, 0, 3],
+    ],
+    np.int16,
+)
+
+
+def test_the_boundary_is_where_another_instance_is_among_the_8_neighbours():
+    expected = np.array(
+        [
+            [0, 1, 1, 0],
+            [0, 1, 1, 1],
+            [0, 0, 0, 1],
+            [0, 0, 0, 0],
+        ],
+        bool,
+    )
+    np.testing.assert_array_equal(boundary_target(LABELS), expected)
+    diagonal = np.array([[1, 0], [0, 2]], np.int16)  # corners touching count
+    np.testing.assert_array_equal(boundary_target(diagonal), [[True, False], [False, True]])
+    assert not boundary_target(np.array([[1, -1], [0, 1]], np.int16)).any()  # too-small cells (-1) are no other instance
+
+
+def test_the_boundary_of_a_batch_is_that_of_each_map():
+    batch = np.stack([LABELS, LABELS.T, np.zeros_like(LABELS)])
+    np.testing.assert_array_equal(boundary_target(batch), np.stack([boundary_target(m) for m in batch]))
+
+
+def test_true_masks_are_the_instances_in_order():
+    masks = true_masks(LABELS)
+    assert masks.shape == (3, 4, 4) and masks.dtype == np.bool_
+    for k in range(3):
+        np.testing.assert_array_equal(masks[k], LABELS == k + 1)
+    assert true_masks(np.where(LABELS > 0, 0, LABELS)).shape == (0, 4, 4)
+
+
+# -- configuration ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("epochs", 0),
+        ("batch_size", 0),
+        ("crop", 0),
+        ("threads", 0),
+        ("val_fraction", 0.0),
+        ("val_fraction", 1.0),
+        ("color_dropout", 1.5),
+        ("lr", 0.0),
+        ("boundary_weight", -1.0),
+        ("boundary_pos_weight", 0.0),
+    ],
+)
+def test_bad_training_settings_are_named(field, value):
+    with pytest.raises(ValueError, match=field):
+        SegmenterTrainConfig(**{field: value})
+
+
+# -- training ----------------------------------------------------------------------------------------
+
+
+def test_a_run_writes_its_checkpoints_history_and_state(trained):
+    out, result = trained
+    assert {p.name for p in out.iterdir()} == {"best.safetensors", "last.safetensors", "history.json", "state.pt"}
+    assert [h["epoch"] for h in result["history"]] == [1, 2]
+    assert (result["train_examples"], result["val_examples"]) == (8, 4)  # the last of three shards is held out
+    assert all(np.isfinite(h["train_loss"]) and set(h["val"]) == {"precision", "recall", "f1"} for h in result["history"])
+    history = json.loads((out / "history.json").read_text())
+    assert history["command"] == "unveiler train-segmenter (test)" and history["history"] == result["history"]
+    last = read_metadata(out / "last.safetensors")
+    assert last["kind"] == "segmenter" and last["epoch"] == 2 and last["config"]["widths"] == [4, 8]
+    assert read_metadata(out / "best.safetensors")["epoch"] == result["best"]["epoch"]
+
+
+def test_the_trained_checkpoint_loads_into_the_segmenter_and_segments(trained):
+    out, _ = trained
+    segmenter = LearnedSegmenter(weights=out / "best.safetensors")
+    assert segmenter.config.widths == (4, 8)  # built the way the checkpoint was trained
+    heights = np.zeros((100, 100), np.float32)
+    heights[20:40, 30:50] = 0.05
+    unknown = np.zeros((100, 100), bool)
+    unknown[:, :5] = True
+    masks = segmenter.segment(heights, np.zeros((100, 100, 3), np.uint8), unknown)
+    assert masks.dtype == np.bool_ and masks.shape[1:] == (100, 100)
+    assert masks.sum(axis=0).max(initial=0) <= 1 and not (masks & unknown).any()
+    assert segmenter.probabilities(heights).shape == (2, 100, 100)
+
+
+def test_a_rerun_of_a_finished_run_trains_no_further(trained, collection):
+    out, result = trained
+    before = {name: (out / name).read_bytes() for name in ("last.safetensors", "best.safetensors", "history.json")}
+    again = train_segmenter([collection], out, TINY, command="unveiler train-segmenter (test)", progress=False)
+    assert again["history"] == result["history"]
+    assert {name: (out / name).read_bytes() for name in before} == before
+
+
+@pytest.mark.parametrize(
+    "change",
+    [{"lr": 1e-3}, {"seed": 1}, {"network": SegmenterNetConfig(widths=(4, 4))}],
+    ids=["lr", "seed", "network"],
+)
+def test_a_rerun_with_other_settings_is_refused(trained, collection, change):
+    out, _ = trained
+    with pytest.raises(ValueError, match="other settings"):
+        train_segmenter([collection], out, dataclasses.replace(TINY, **change), progress=False)
+
+
+def test_a_rerun_on_other_data_is_refused(trained, tmp_path):
+    out, _ = trained
+    with pytest.raises(ValueError, match="other settings"):
+        train_segmenter([write_collection(tmp_path / "other", seed=5)], out, TINY, progress=False)
+
+
+def test_an_interrupted_run_resumes_to_the_same_weights(collection, trained, tmp_path, monkeypatch):
+    out, result = trained
+    evaluate = segmenter_training.evaluate_instances
+    calls = []
+
+    def interrupted_in_epoch_2(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return evaluate(*args, **kwargs)
+
+    monkeypatch.setattr(segmenter_training, "evaluate_instances", interrupted_in_epoch_2)
+    with pytest.raises(KeyboardInterrupt):
+        train_segmenter([collection], tmp_path, TINY, progress=False)
+    assert [h["epoch"] for h in json.loads((tmp_path / "history.json").read_text())["history"]] == [1]
+    monkeypatch.setattr(segmenter_training, "evaluate_instances", evaluate)
+    resumed = train_segmenter([collection], tmp_path, TINY, progress=False)
+    assert [h["train_loss"] for h in resumed["history"]] == [h["train_loss"] for h in result["history"]]
+    weights, reference = load_file(str(tmp_path / "last.safetensors")), load_file(str(out / "last.safetensors"))
+    assert weights.keys() == reference.keys() and all((weights[k] == reference[k]).all() for k in weights)
+
+
+def test_a_rerun_with_more_epochs_is_refused_but_other_threads_resume(collection, tmp_path):
+    first = train_segmenter([collection], tmp_path, TINY, progress=False)
+    with pytest.raises(ValueError, match=r"other settings \(epochs\).*learning-rate schedule"):
+        train_segmenter([collection], tmp_path, dataclasses.replace(TINY, epochs=3), progress=False)
+    again = train_segmenter([collection], tmp_path, dataclasses.replace(TINY, threads=TINY.threads + 1), progress=False)
+    assert again["history"] == first["history"]
+
+
+def test_training_needs_shards_for_both_splits(tmp_path):
+    one = write_collection(tmp_path / "one", shards=1)
+    with pytest.raises(ValueError, match="needs examples in both splits"):
+        train_segmenter([one], tmp_path / "out", TINY, progress=False)
+
+
+def test_the_command_line_trains_and_reports(collection, tmp_path, capsys):
+    tiny = ["--epochs", "1", "--batch-size", "4", "--crop", "16", "--threads", "1", "--widths", "4", "8"]
+    assert main(["train-segmenter", "--data", str(collection), *tiny, "--out", str(tmp_path / "run")]) == 0
+    assert "best epoch 1" in capsys.readouterr().out and (tmp_path / "run" / "best.safetensors").is_file()
+    assert main(["train-segmenter", "--data", str(tmp_path / "empty"), *tiny, "--out", str(tmp_path / "run2")]) == 2
+    assert "no segmentation shards" in capsys.readouterr().err
+
+
+def test_the_train_segmenter_help_lists_its_settings(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train-segmenter", "--help"])
+    assert exit_info.value.code == 0
+    text = capsys.readouterr().out
+    assert all(flag in text for flag in ("--data", "--out", "--epochs", "--crop", "--widths", "--height-scale", "--color-dropout"))
+
+
+# -- loading collections ------------------------------------------------------------------------------------
+
+
+def test_a_collection_loads_with_each_examples_shard(collection):
+    data = load_segmentation_data(collection)
+    assert data["heightmap"].shape == (12, SIZE, SIZE) and data["heightmap"].dtype == np.float16
+    assert data["color"].shape == (12, SIZE, SIZE, 3) and data["labels"].dtype == np.int16 and data["views"].shape == (12, 4)
+    np.testing.assert_array_equal(data["shard_index"], np.repeat([0, 1, 2], 4))
+    assert data["skipped"] == []
+
+
+def test_a_damaged_shard_is_skipped_and_named(collection, tmp_path):
+    folder = tmp_path / "data"
+    folder.mkdir()
+    for path in collection.glob("shard-*.npz"):
+        (folder / path.name).write_bytes(path.read_bytes())
+    (folder / "shard-000001.npz").write_bytes(b"garbage bytes, not a shard" * 8)
+    np.savez_compressed(folder / "shard-000003.npz", **{k: np.zeros((0,)) for k in ("heightmap", "color", "observed", "labels", "views")})
+    data = load_segmentation_data(folder)
+    assert len(data["skipped"]) == 1 and data["skipped"][0].startswith("shard-000001.npz")
+    np.testing.assert_array_equal(data["shard_index"], np.repeat([0, 2], 4))  # and the empty shard adds nothing
+
+
+@pytest.mark.parametrize("damage", ["truncated", "bad CRC"])
+def test_a_cut_off_or_corrupted_shard_is_skipped(collection, tmp_path, damage):
+    folder = tmp_path / "data"
+    folder.mkdir()
+    for path in collection.glob("shard-*.npz"):
+        (folder / path.name).write_bytes(path.read_bytes())
+    data = bytearray((folder / "shard-000002.npz").read_bytes())
+    if damage == "truncated":
+        data = data[: len(data) // 2]
+    else:
+        data[200:260] = bytes(60)
+    (folder / "shard-000002.npz").write_bytes(bytes(data))
+    loaded = load_segmentation_data(folder)
+    assert [s.split(":")[0] for s in loaded["skipped"]] == ["shard-000002.npz"]
+
+
+def test_a_folder_without_shards_is_a_file_not_found_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no segmentation shards"):
+        load_segmentation_data(tmp_path)

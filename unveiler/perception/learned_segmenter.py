@@ -1,0 +1,221 @@
+"""A learned instance segmenter of heightmaps, trained only on simulated scenes.
+
+The network (:class:`~unveiler.nn.unet.UNet`, about 0.4 M parameters) reads six channels per
+heightmap cell and predicts two maps:
+
+- input: height / ``height_scale`` (clipped to [0, 3]), whether the cell was observed, whether
+  colour is given, and the colour's R, G, B in [-0.5, 0.5] (0 where unobserved or absent);
+- output: ``foreground`` (an object is seen in this cell) and ``boundary`` (the cell lies on
+  a contact between two objects: within one cell of a cell of another object).
+
+Instances come out of them as in boundary-aware nuclei segmentation (e.g. DCAN, Chen et al.
+2016): the foreground cells away from any boundary are seeds, each 4-connected group of seeds
+one object; a flood ordered by the boundary probability (:func:`grow_seeds`) grows the seeds
+over the rest of the foreground, so two objects meet where a boundary is most certain; objects
+under ``min_area_px`` cells are dropped. Colour matters where heights meet flush (two boxes of
+one height side by side), depth where colour misleads (a printed texture, a shadow): the
+training data randomises both (:mod:`unveiler.sim.segmentation_data`).
+
+Cells that no camera saw (``unknown``) are never part of a mask.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+
+from unveiler.nn.checkpoints import CheckpointError, checkpoint_path, load_for_inference, read_metadata, seeded_network
+from unveiler.nn.unet import UNet
+from unveiler.perception.camera import PerceptionError
+
+KIND = "segmenter"
+SHIPPED_WEIGHTS = "segmenter-unet.safetensors"
+IN_CHANNELS = 6
+OUTPUTS = ("foreground", "boundary")
+
+
+@dataclass(frozen=True)
+class SegmenterNetConfig:
+    """The network's shape and input scaling (stored in its checkpoints).
+
+    Attributes:
+        name: a label for the configuration.
+        widths: U-Net channels per level, full resolution first.
+        height_scale: metres that map to 1 in the height channel.
+    """
+
+    name: str = field(default="small", metadata={"help": "a label for the network configuration"})
+    widths: tuple[int, ...] = field(default=(16, 32, 64, 96), metadata={"help": "U-Net channels per level, full resolution first"})
+    height_scale: float = field(default=0.10, metadata={"help": "metres that map to 1 in the height channel"})
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["widths"] = list(self.widths)
+        return data
+
+
+def build_network(config: SegmenterNetConfig) -> UNet:
+    return UNet(IN_CHANNELS, len(OUTPUTS), tuple(config.widths))
+
+
+def network_inputs(heightmap: np.ndarray, color: np.ndarray | None, observed: np.ndarray, height_scale: float) -> np.ndarray:
+    """(IN_CHANNELS, H, W) float32 input of one heightmap (module docstring).
+
+    Args:
+        heightmap: (H, W) metres above the table.
+        color: (H, W, 3) uint8 RGB or None.
+        observed: (H, W) bool, cells some depth point fell into.
+        height_scale: metres per unit of the height channel.
+    """
+    heights = np.clip(np.asarray(heightmap, np.float32) / height_scale, 0.0, 3.0) * observed
+    planes = [heights, observed.astype(np.float32)]
+    if color is None:
+        planes += [np.zeros_like(heights)] * 4
+    else:
+        rgb = (np.asarray(color, np.float32) / 255.0 - 0.5) * observed[..., None]
+        planes += [np.ones_like(heights), rgb[..., 0], rgb[..., 1], rgb[..., 2]]
+    return np.stack(planes).astype(np.float32)
+
+
+GROWTH_LEVELS = (0.6, 0.7, 0.8, 0.9, 1.01)
+"""Boundary probabilities the seeds grow through, in this order (:func:`grow_seeds`)."""
+
+
+def grow_seeds(seeds: np.ndarray, foreground: np.ndarray, boundary: np.ndarray) -> np.ndarray:
+    """(H, W) int32 labels: the seed labels ((H, W), 0 = none) grown over the foreground,
+    through the cells of lowest boundary probability first. A flood ordered by value like a
+    watershed's, written here because OpenCV's watershed orders its flood by the difference
+    between neighbours and lets a background marker take foreground cells (a wide contact band
+    of one probability went to the background), and scikit-image is not a dependency: at each
+    level of :data:`GROWTH_LEVELS` every object grows one cell at a time (3 x 3 dilation) into
+    the unassigned foreground cells below that level until none is left it can reach. Where two
+    objects reach one cell in the same step, the higher label takes it."""
+    labels = seeds.astype(np.int32).copy()
+    kernel = np.ones((3, 3), np.uint8)
+    for level in GROWTH_LEVELS:
+        allowed = foreground & (boundary < level)
+        while True:
+            open_cells = allowed & (labels == 0)
+            if not open_cells.any():
+                break
+            grown = cv2.dilate(labels.astype(np.float32), kernel).astype(np.int32)
+            new = open_cells & (grown > 0)
+            if not new.any():
+                break
+            labels[new] = grown[new]
+    return labels
+
+
+def instances_from_maps(
+    foreground: np.ndarray, boundary: np.ndarray, fg_threshold: float, boundary_threshold: float, min_seed_px: int, min_area_px: int
+) -> np.ndarray:
+    """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
+    (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
+    dropped)."""
+    fg = foreground > fg_threshold
+    seeds = fg & (boundary < boundary_threshold)
+    count, seed_labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
+    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_seed_px)
+    seed_labels[np.isin(seed_labels, small[small > 0])] = 0
+    if not (seed_labels > 0).any():
+        return np.zeros((0, *fg.shape), dtype=bool)
+    labels = grow_seeds(seed_labels, fg, boundary)
+    values = [v for v in np.unique(labels) if v > 0]
+    masks = np.stack([labels == v for v in values])
+    kept: np.ndarray = masks[masks.sum(axis=(1, 2)) >= max(min_area_px, 1)]
+    return kept
+
+
+@dataclass
+class LearnedSegmenter:
+    """The :class:`~unveiler.perception.segmentation.Segmenter` of the module docstring.
+
+    Args:
+        weights: a checkpoint path or a shipped file name (default: the shipped
+            ``segmenter-unet.safetensors``).
+        fg_threshold, boundary_threshold: probabilities above which a cell is foreground, and
+            below which a foreground cell is a seed.
+        min_seed_px: seed groups smaller than this many cells are not objects of their own.
+        min_area_px: the smallest object kept, in cells.
+        threads: torch threads for the forward pass (None: leave torch's setting).
+        allow_random: without weights, keep the random initialisation (tests only).
+    """
+
+    weights: str | Path | None = None
+    fg_threshold: float = 0.5
+    boundary_threshold: float = 0.5
+    min_seed_px: int = 3
+    min_area_px: int = 8
+    threads: int | None = None
+    allow_random: bool = False
+    config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("fg_threshold", "boundary_threshold"):
+            if not 0 < getattr(self, name) < 1:
+                raise ValueError(f"LearnedSegmenter.{name} must be a probability in (0, 1), got {getattr(self, name)}")
+        for name in ("min_seed_px", "min_area_px"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
+        default = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))
+        path = checkpoint_path(self.weights, default)
+        if path.is_file():  # the network is built the way its checkpoint was trained
+            self.config = _stored_config(path)
+        self.network = seeded_network(lambda: build_network(self.config), 0)
+        self.metadata = load_for_inference(
+            self.network, self.weights, default, KIND, self.config.to_dict(), self.allow_random, "unveiler train-segmenter --data DIR --out DIR"
+        )
+
+    def probabilities(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:
+        """(2, H, W) float32 foreground and boundary probabilities of one heightmap."""
+        heights = np.asarray(heightmap, dtype=np.float32)
+        if heights.ndim != 2:
+            raise PerceptionError(f"heightmap must be (H, W), got {heights.shape}")
+        if not np.all(np.isfinite(heights)):
+            raise PerceptionError("heightmap has NaN or infinite cells")
+        if color is not None:
+            color = np.asarray(color)
+            if color.shape != (*heights.shape, 3) or color.dtype != np.uint8:
+                raise PerceptionError(f"color must be {(*heights.shape, 3)} uint8, got {color.shape} {color.dtype}")
+        observed = np.ones(heights.shape, bool)
+        if unknown is not None:
+            unknown = np.asarray(unknown)
+            if unknown.shape != heights.shape or unknown.dtype != np.bool_:
+                raise PerceptionError(f"unknown must be {heights.shape} bool, got {unknown.shape} {unknown.dtype}")
+            observed = ~unknown
+        x = torch.from_numpy(network_inputs(heights, color, observed, self.config.height_scale))[None]
+        previous = torch.get_num_threads()
+        if self.threads is not None:
+            torch.set_num_threads(self.threads)
+        try:
+            with torch.inference_mode():
+                probs = torch.sigmoid(self.network(x))[0].numpy()
+        finally:
+            if self.threads is not None:
+                torch.set_num_threads(previous)
+        probs[:, ~observed] = np.array([0.0, 1.0], np.float32)[:, None]  # nothing is known to be an object there
+        return probs
+
+    def segment(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:
+        """(N, H, W) bool disjoint masks of the objects in ``heightmap`` ((H, W) metres), with
+        optional ``color`` ((H, W, 3) uint8) and ``unknown`` ((H, W) bool, cells no camera saw)."""
+        foreground, boundary = self.probabilities(heightmap, color, unknown)
+        return instances_from_maps(foreground, boundary, self.fg_threshold, self.boundary_threshold, self.min_seed_px, self.min_area_px)
+
+
+def _stored_config(path: Path) -> SegmenterNetConfig:
+    """The network configuration the checkpoint at ``path`` was trained with."""
+    metadata = read_metadata(path)
+    if metadata.get("kind") != KIND:
+        raise CheckpointError(f"{path} holds a {metadata.get('kind')!r} checkpoint, not {KIND!r}")
+    stored = metadata.get("config", {})
+    try:
+        return SegmenterNetConfig(name=str(stored["name"]), widths=tuple(int(w) for w in stored["widths"]), height_scale=float(stored["height_scale"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise PerceptionError(f"{path}: its configuration is not a segmenter's ({exc})") from None

@@ -1,0 +1,294 @@
+"""Training of the learned segmenter (:mod:`unveiler.perception.learned_segmenter`) on the
+rendered collections of :mod:`unveiler.sim.segmentation_data`.
+
+Inputs are what a segmenter is given at run time
+(:func:`~unveiler.perception.segmentation.segmentation_input`: sampling gaps filled, cells no
+camera saw at the table's height and marked unknown); a gap takes the label of its nearest
+observed cell (:func:`fill_label_gaps`). Targets per heightmap cell: foreground (an instance label is there, however small) and
+boundary (an instance cell with a cell of another instance among its 8 neighbours: a band two
+cells wide along each contact). Loss: binary cross-entropy of the foreground over every cell
+plus ``boundary_weight`` times that of the boundary over the foreground cells (with
+``boundary_pos_weight`` on its positives, which are rare). Batches are random ``crop`` x
+``crop`` windows (the network is fully convolutional; a crop costs a third of the full map),
+turned by a random multiple of 90 degrees and mirrored; the colour is withheld from
+``color_dropout`` of the examples so that the network also works from depth alone.
+
+Validation: whole shards (whole scenes) are held out (``val_fraction``, the last shards), and
+after each epoch the instances of the full validation heightmaps are scored against the true
+masks (precision and recall at IoU 0.5, pooled); the epoch with the best F1 is kept as
+``best.safetensors``. Every epoch also writes ``last.safetensors`` and ``state.pt`` (network,
+optimiser, epoch, history), so a rerun resumes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from torch.nn import functional as F
+
+from unveiler.core.records import atomic_path, write_text_atomic
+from unveiler.core.seeding import torch_state_kept
+from unveiler.nn.checkpoints import save_checkpoint, seeded_network
+from unveiler.perception.learned_segmenter import KIND, SegmenterNetConfig, build_network, instances_from_maps, network_inputs
+from unveiler.perception.segmentation import mask_precision_recall, segmentation_input
+from unveiler.sim.segmentation_data import load_segmentation_data
+
+
+@dataclass(frozen=True)
+class SegmenterTrainConfig:
+    """Settings of :func:`train_segmenter` (module docstring)."""
+
+    epochs: int = field(default=20, metadata={"help": "passes over the training examples"})
+    batch_size: int = field(default=32, metadata={"help": "crops per gradient step"})
+    lr: float = field(default=2e-3, metadata={"help": "the one-cycle schedule's peak learning rate (AdamW)"})
+    weight_decay: float = field(default=1e-4, metadata={"help": "AdamW weight decay"})
+    crop: int = field(default=64, metadata={"help": "side of the random training crops, cells"})
+    val_fraction: float = field(default=0.1, metadata={"help": "share of each collection's shards (whole scenes) held out for validation"})
+    boundary_weight: float = field(default=1.0, metadata={"help": "weight of the boundary loss"})
+    boundary_pos_weight: float = field(default=3.0, metadata={"help": "weight of the boundary loss's positive cells"})
+    color_dropout: float = field(default=0.2, metadata={"help": "share of examples trained without colour"})
+    seed: int = field(default=0, metadata={"help": "seeds the initialisation, the batches and the crops"})
+    threads: int = field(default=2, metadata={"help": "torch threads"})
+    network: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "crop", "threads"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"SegmenterTrainConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 < self.val_fraction < 1 or not 0 <= self.color_dropout <= 1:
+            raise ValueError(f"SegmenterTrainConfig: val_fraction must be in (0, 1) and color_dropout in [0, 1], got {self.val_fraction}, {self.color_dropout}")
+        if self.lr <= 0 or self.boundary_weight < 0 or self.boundary_pos_weight <= 0:
+            raise ValueError("SegmenterTrainConfig: lr and boundary_pos_weight must be positive, boundary_weight non-negative")
+
+
+def boundary_target(labels: np.ndarray) -> np.ndarray:
+    """(..., H, W) bool: instance cells (label > 0) with a cell of another instance among
+    their 8 neighbours."""
+    instances = np.clip(labels, 0, None)
+    pad = [(0, 0)] * (labels.ndim - 2) + [(1, 1), (1, 1)]
+    padded = np.pad(instances, pad, mode="edge")
+    h, w = labels.shape[-2:]
+    out = np.zeros(labels.shape, bool)
+    for dr in (-1, 0, 1):
+        for dc in (-1, 0, 1):
+            if dr or dc:
+                neighbour = padded[..., 1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
+                out |= (instances > 0) & (neighbour > 0) & (neighbour != instances)
+    return out
+
+
+def true_masks(labels: np.ndarray) -> np.ndarray:
+    """(K, H, W) bool masks of the instances 1..K of an (H, W) label map."""
+    values = np.unique(labels[labels > 0])
+    return labels[None] == values[:, None, None]
+
+
+def fill_label_gaps(labels: np.ndarray, observed: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+    """(H, W) labels with each sampling gap (a cell without a point that is not unknown: the
+    segmenter reads it filled, :func:`~unveiler.perception.segmentation.segmentation_input`)
+    given the label of its nearest observed cell, so the targets agree with the filled input."""
+    gaps = ~observed & ~unknown
+    if not gaps.any() or not observed.any():
+        return labels
+    # distanceTransformWithLabels names, for every cell, the nearest zero cell of its input.
+    _, nearest = cv2.distanceTransformWithLabels((~observed).astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
+    rows, cols = np.nonzero(observed)
+    by_label = np.zeros(int(nearest.max()) + 1, dtype=labels.dtype)
+    by_label[nearest[rows, cols]] = labels[rows, cols]
+    out = labels.copy()
+    out[gaps] = by_label[nearest[gaps]]
+    return out
+
+
+def _inputs(data: dict[str, np.ndarray], index: np.ndarray, scale: float, no_color: np.ndarray) -> np.ndarray:
+    return np.stack([network_inputs(data["heights"][i], None if drop else data["color"][i], ~data["unknown"][i], scale) for i, drop in zip(index, no_color)])
+
+
+def _batch(
+    data: dict[str, np.ndarray], index: np.ndarray, config: SegmenterTrainConfig, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Inputs (B, 6, c, c), foreground and boundary targets (B, c, c) of random crops."""
+    x = _inputs(data, index, config.network.height_scale, rng.random(len(index)) < config.color_dropout)
+    fg = data["foreground"][index]
+    bd = data["boundary"][index]
+    h, w = fg.shape[-2:]
+    c = min(config.crop, h, w)
+    xs, fgs, bds = [], [], []
+    for k in range(len(index)):
+        r, q = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
+        turns, flip = int(rng.integers(4)), bool(rng.random() < 0.5)
+        parts = [x[k, :, r : r + c, q : q + c], fg[k, r : r + c, q : q + c], bd[k, r : r + c, q : q + c]]
+        parts = [np.rot90(p, turns, axes=(-2, -1)) for p in parts]
+        if flip:
+            parts = [p[..., ::-1] for p in parts]
+        xs.append(parts[0])
+        fgs.append(parts[1])
+        bds.append(parts[2])
+    return (
+        torch.from_numpy(np.ascontiguousarray(np.stack(xs))),
+        torch.from_numpy(np.stack(fgs).astype(np.float32)),
+        torch.from_numpy(np.stack(bds).astype(np.float32)),
+    )
+
+
+def _loss(logits: torch.Tensor, fg: torch.Tensor, bd: torch.Tensor, config: SegmenterTrainConfig) -> torch.Tensor:
+    fg_loss = F.binary_cross_entropy_with_logits(logits[:, 0], fg)
+    per_cell = F.binary_cross_entropy_with_logits(logits[:, 1], bd, pos_weight=torch.tensor(config.boundary_pos_weight), reduction="none")
+    bd_loss = (per_cell * fg).sum() / fg.sum().clamp(min=1.0)
+    return fg_loss + config.boundary_weight * bd_loss
+
+
+def evaluate_instances(network: torch.nn.Module, data: dict[str, np.ndarray], index: Sequence[int], scale: float, batch: int = 64) -> dict[str, float]:
+    """Pooled precision, recall and F1 at IoU 0.5 of the default post-processing on the full
+    heightmaps ``index`` (colour given), and the mean loss-free foreground IoU."""
+    network.eval()
+    tp = predicted = true = 0
+    index = list(index)
+    with torch.inference_mode():
+        for start in range(0, len(index), batch):
+            chunk = np.array(index[start : start + batch])
+            probs = torch.sigmoid(network(torch.from_numpy(_inputs(data, chunk, scale, np.zeros(len(chunk), bool))))).numpy()
+            for k, i in enumerate(chunk):
+                known = ~data["unknown"][i]
+                fg, bd = probs[k, 0] * known, np.where(known, probs[k, 1], 1.0)
+                masks = instances_from_maps(fg, bd, 0.5, 0.5, 3, 8)
+                score = mask_precision_recall(masks, true_masks(data["labels"][i]))
+                tp, predicted, true = tp + score["true_positives"], predicted + score["predicted"], true + score["true"]
+    precision, recall = tp / max(predicted, 1), tp / max(true, 1)
+    return {"precision": precision, "recall": recall, "f1": 2 * precision * recall / max(precision + recall, 1e-9)}
+
+
+def _split(data: dict[str, Any], folders: Sequence[Path], fraction: float) -> tuple[np.ndarray, np.ndarray]:
+    """Train and validation example indices, holding out the last shards of each folder."""
+    shard_of = data["shard"]
+    held = set()
+    for folder_index in np.unique(shard_of[:, 0]):
+        shards = np.unique(shard_of[shard_of[:, 0] == folder_index, 1])
+        count = max(1, int(round(len(shards) * fraction)))
+        held |= {(int(folder_index), int(s)) for s in shards[-count:]}
+    is_val = np.array([(int(a), int(b)) in held for a, b in shard_of])
+    return np.flatnonzero(~is_val), np.flatnonzero(is_val)
+
+
+def load_training_data(folders: Sequence[str | Path]) -> dict[str, Any]:
+    """The collections in ``folders`` concatenated, with the targets and each example's
+    (folder, shard) in ``"shard"``."""
+    parts: dict[str, list[np.ndarray]] = {}
+    for f, folder in enumerate(folders):
+        loaded = load_segmentation_data(folder)
+        for key in ("heightmap", "color", "observed", "labels", "views"):
+            parts.setdefault(key, []).append(loaded[key])
+        parts.setdefault("shard", []).append(np.stack([np.full(len(loaded["labels"]), f), loaded["shard_index"]], 1))
+    data: dict[str, Any] = {k: np.concatenate(v) for k, v in parts.items()}
+    # The network is trained on what a segmenter is given (segmentation_input): gaps filled,
+    # unseen cells at the table's height, and targets that agree with that.
+    heights, unknown = zip(*(segmentation_input(h.astype(np.float32), o) for h, o in zip(data["heightmap"], data["observed"])))
+    data["heights"], data["unknown"] = np.stack(heights), np.stack(unknown)
+    data["labels"] = np.stack([fill_label_gaps(lab, o, u) for lab, o, u in zip(data["labels"], data["observed"], data["unknown"])])
+    data["foreground"] = data["labels"] != 0
+    data["boundary"] = boundary_target(data["labels"])
+    return data
+
+
+def train_segmenter(folders: Sequence[str | Path], out: str | Path, config: SegmenterTrainConfig, command: str = "", progress: bool = True) -> dict[str, Any]:
+    """Train (or resume) a segmenter in ``out`` on the collections in ``folders``; returns the
+    history and the best epoch's validation scores."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    folders = [Path(f) for f in folders]
+    data = load_training_data(folders)
+    train_index, val_index = _split(data, folders, config.val_fraction)
+    if len(train_index) == 0 or len(val_index) == 0:
+        raise ValueError(f"segmenter training needs examples in both splits; got {len(train_index)} train, {len(val_index)} validation (more shards?)")
+    # The torch threads do not change what is learned; anything else (the epochs set the
+    # one-cycle schedule's length too) makes another run.
+    settings = {"config": {k: v for k, v in json.loads(json.dumps(asdict(config))).items() if k != "threads"}, "data": [str(f) for f in folders]}
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        return _train(data, train_index, val_index, folders, out, config, settings, command, progress)
+    finally:
+        torch.set_num_threads(previous_threads)
+
+
+def _train(
+    data: dict[str, Any],
+    train_index: np.ndarray,
+    val_index: np.ndarray,
+    folders: Sequence[Path],
+    out: Path,
+    config: SegmenterTrainConfig,
+    settings: dict[str, Any],
+    command: str,
+    progress: bool,
+) -> dict[str, Any]:
+    network = seeded_network(lambda: build_network(config.network), config.seed)
+    optimiser = torch.optim.AdamW(network.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    steps_per_epoch = math.ceil(len(train_index) / config.batch_size)
+    scheduler = torch.optim.lr_scheduler.OneCycleLR(optimiser, max_lr=config.lr, total_steps=config.epochs * steps_per_epoch)
+    history: list[dict[str, Any]] = []
+    start_epoch, best_f1 = 0, -1.0
+    state_path = out / "state.pt"
+    if state_path.exists():
+        state = torch.load(state_path, weights_only=True)
+        stored = json.loads(state["settings"])
+        if stored != settings:
+            changed = sorted(k for k in set(stored["config"]) | set(settings["config"]) if stored["config"].get(k) != settings["config"].get(k))
+            what = ", ".join(changed) or "the data folders"
+            raise ValueError(f"{state_path}: {out} holds a run with other settings ({what}); use another --out (the epochs set the learning-rate schedule)")
+        network.load_state_dict(state["network"])
+        optimiser.load_state_dict(state["optimiser"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch, history = int(state["epoch"]), json.loads(state["history"])
+        best_f1 = max((h["val"]["f1"] for h in history), default=-1.0)
+    provenance = {"seed": config.seed, "data": [str(f) for f in folders], "train_command": command, "train_examples": int(len(train_index))}
+    for epoch in range(start_epoch, config.epochs):
+        began = time.time()
+        rng = np.random.default_rng([config.seed, epoch])
+        network.train()
+        order = rng.permutation(train_index)
+        losses = []
+        with torch_state_kept():
+            torch.manual_seed(config.seed * 1000 + epoch)
+            for b in range(steps_per_epoch):
+                x, fg, bd = _batch(data, order[b * config.batch_size : (b + 1) * config.batch_size], config, rng)
+                loss = _loss(network(x), fg, bd, config)
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+                scheduler.step()
+                losses.append(loss.item())
+        val = evaluate_instances(network, data, val_index, config.network.height_scale)
+        record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val": val, "wall_s": round(time.time() - began, 1)}
+        history.append(record)
+        if progress:
+            print(
+                f"epoch {epoch + 1}/{config.epochs}: loss {record['train_loss']:.4f}, val precision {val['precision']:.3f} recall {val['recall']:.3f} f1 {val['f1']:.3f}, {record['wall_s']} s",
+                flush=True,
+            )
+        save_checkpoint(out / "last.safetensors", network, KIND, config.network.to_dict(), epoch=epoch + 1, val=val, **provenance)
+        if val["f1"] > best_f1:
+            best_f1 = val["f1"]
+            save_checkpoint(out / "best.safetensors", network, KIND, config.network.to_dict(), epoch=epoch + 1, val=val, **provenance)
+        state = {
+            "network": network.state_dict(),
+            "optimiser": optimiser.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "epoch": epoch + 1,
+            "history": json.dumps(history),
+            "settings": json.dumps(settings),
+        }
+        with atomic_path(state_path) as tmp:
+            torch.save(state, tmp)
+        write_text_atomic(out / "history.json", json.dumps({"command": command, **settings, "history": history}, indent=1))
+    best = max(history, key=lambda h: h["val"]["f1"]) if history else None
+    return {"history": history, "best": best, "train_examples": int(len(train_index)), "val_examples": int(len(val_index))}
