@@ -75,7 +75,7 @@ def scene():
     heights[40:48, 40:48], labels[40:48, 40:48] = 0.05, TARGET
     heights[40:48, 48:56], labels[40:48, 48:56] = 0.09, OTHER
     observed = np.ones((H, W), bool)
-    observed[44:46, 50:52] = False
+    observed[43:47, 49:53] = False  # 4 x 4: wider than a sampling gap (2 cells), so unknown
     observed[70:80, 70:80] = False
     heights[~observed], labels[~observed] = 0.0, -1
     color = np.zeros((H, W, 3), np.uint8)
@@ -120,8 +120,9 @@ def test_the_segmenters_masks_lose_unseen_cells_and_the_matcher_finds_the_target
     segmenter = FixedSegmenter(masks)
     obs, groups = observe(segmenter, fused)
     heightmap, color, unknown = segmenter.calls[0]
-    np.testing.assert_array_equal(unknown, ~fused.observed)  # told which cells no camera saw
-    assert heightmap is fused.heightmap and color is fused.color
+    np.testing.assert_array_equal(unknown, ~fused.observed)  # told which cells no camera saw (no gap here is narrow enough to fill)
+    np.testing.assert_array_equal(heightmap, fused.heightmap)  # unseen cells read as table: the heightmap as fused
+    assert color is fused.color
     assert obs.n_objects == 2  # the mask over unseen cells and the empty one are gone
     np.testing.assert_array_equal(obs.masks[0], masks[0])
     np.testing.assert_array_equal(obs.masks[1], masks[1] & fused.observed)
@@ -174,7 +175,7 @@ def test_degraded_masks_and_a_segmenter_are_refused_together(masks):
 
 
 @pytest.mark.skipif(SHIPPED_SEGMENTER.is_file(), reason="segmenter weights are shipped")
-@pytest.mark.parametrize("masks", ["learned", "segmenter"])
+@pytest.mark.parametrize("masks", ["learned"])
 def test_the_learned_mask_source_without_weights_says_how_to_train_them(masks):
     with pytest.raises(CheckpointError, match="unveiler train-segmenter"):
         ClutterEnv(masks=masks)

@@ -293,3 +293,34 @@ def test_a_cut_off_or_corrupted_shard_is_skipped(collection, tmp_path, damage):
 def test_a_folder_without_shards_is_a_file_not_found_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no segmentation shards"):
         load_segmentation_data(tmp_path)
+
+
+def test_a_gap_takes_the_label_its_filled_height_came_from():
+    from unveiler.perception.segmentation import segmentation_input
+    from unveiler.training.segmenter import fill_label_gaps
+
+    heights = np.zeros((12, 12), np.float32)
+    labels = np.zeros((12, 12), np.int16)
+    heights[2:10, 2:6], labels[2:10, 2:6] = 0.08, 1  # a tall object whose right edge has a one-cell gap
+    observed = np.ones((12, 12), bool)
+    observed[4:7, 5] = False  # the gap: its nearest cells are the object (left) and the table (right)
+    labels[~observed] = 0
+    filled, unknown = segmentation_input(np.where(observed, heights, 0), observed)
+    assert not unknown.any() and np.allclose(filled[4:7, 5], 0.08)  # the fill takes the tallest nearest cell
+    out = fill_label_gaps(labels, np.where(observed, heights, 0), observed, unknown)
+    assert (out[4:7, 5] == 1).all() and (out[observed] == labels[observed]).all()
+
+
+def test_a_gap_wider_than_the_closing_stays_unknown_and_unlabelled():
+    from unveiler.perception.segmentation import segmentation_input
+    from unveiler.training.segmenter import fill_label_gaps
+
+    observed = np.ones((12, 12), bool)
+    observed[3:9, 3:9] = False  # an occlusion shadow, not a sampling gap
+    labels = np.zeros((12, 12), np.int16)
+    labels[0:3, :] = 2
+    heights = np.where(labels > 0, 0.05, 0.0).astype(np.float32)
+    _, unknown = segmentation_input(heights, observed)
+    assert unknown[4:8, 4:8].all()
+    out = fill_label_gaps(labels, heights, observed, unknown)
+    assert (out[unknown] == 0).all()

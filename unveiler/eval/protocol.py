@@ -40,6 +40,14 @@ def _no_state() -> None:
     return None
 
 
+def _build_segmenter(_: None, masks: str) -> None:
+    """Worker task of :meth:`EvalPlan._check_builds`: build the segmenter ``masks`` names (as
+    ``ClutterEnv(masks=)`` does) and drop it."""
+    from unveiler.perception.segmentation import make_segmenter
+
+    make_segmenter() if masks == "segmenter" else make_segmenter(masks)
+
+
 def _build_component(state: None, component: tuple[Kind, str, dict[str, Any]]) -> bool:
     """Build one component (``(kind, spec, options)``) in the checking worker and drop it;
     raises what building it raises."""
@@ -205,6 +213,11 @@ class EvalPlan:
                     raise ValueError(f"policy {policy.label!r}: {missing}")
 
     def _check_builds(self) -> None:
+        if self.masks != "true":  # perception in the loop: its segmenter must load (weights) before any episode
+            with WorkerPool(_no_state, processes=1) as pool:
+                for result in pool.results(_build_segmenter, [self.masks]):
+                    if result.error is not None:
+                        raise ValueError(f"masks {self.masks!r}: the segmenter cannot be built: {result.error}")
         todo: dict[str, tuple[PolicySpec, Kind, str, dict[str, Any]]] = {}
         for policy in self.all_policies():
             components: tuple[tuple[Kind, str, dict[str, Any]], ...] = (

@@ -14,7 +14,7 @@ import numpy as np
 from unveiler.core.records import write_text_atomic
 from unveiler.eval.conditions import Condition
 from unveiler.eval.tables import fmt, markdown_table, pct
-from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall
+from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall, segment_fused, segmentation_input
 from unveiler.perception.target_matching import TargetMatcher, resolve_target
 
 
@@ -48,14 +48,16 @@ def segmentation_accuracy(
             for case in files:
                 _, info = env.reset(options={"case": case})
                 obs = info["observation"]
-                masks = segmenter.segment(obs.heightmap, obs.color)
+                # The segmenter reads what it reads on a robot (gaps filled, unseen cells marked).
+                masks = segment_fused(segmenter, env.fused)
+                heights, _ = segmentation_input(env.fused.heightmap, env.fused.observed)
                 rows.append(mask_precision_recall(masks, obs.masks, iou_threshold))
                 args = (obs.target_reference, obs.target_prior_px)
                 on_true.append(matcher.match(obs.heightmap, obs.masks, *args) == obs.target_index)
                 on_segmented.append(
-                    _target_correct(matcher.match(obs.heightmap, masks, *args) if len(masks) else None, masks, obs.masks, obs.target_index, iou_threshold)
+                    _target_correct(matcher.match(heights, masks, *args) if len(masks) else None, masks, obs.masks, obs.target_index, iou_threshold)
                 )
-                resolved, index = resolve_target(matcher, obs.heightmap, masks, *args)
+                resolved, index = resolve_target(matcher, heights, masks, *args)
                 on_tolerant.append(_target_correct(index, resolved, obs.masks, obs.target_index, iou_threshold))
             results[condition.name] = {
                 **_pooled(rows),
@@ -154,7 +156,6 @@ def scene_segmentation_accuracy(
 
     from unveiler.perception.rgbd import heightmap_from_rgbd
     from unveiler.perception.scenes import load_scene
-    from unveiler.perception.segmentation import segment_fused
 
     matcher = matcher or TargetMatcher()
     groups: dict[str, dict[str, list[Any]]] = {}
@@ -172,9 +173,10 @@ def scene_segmentation_accuracy(
         row["scores"].append(mask_precision_recall(masks, truth, iou_threshold))
         ws = scene.workspace
         prior = tuple(float(v) for v in ws.world_to_pixel(scene.prior_world[None])[0])
-        found = matcher.match(fused.heightmap, masks, scene.reference, prior) if len(masks) else None
+        heights = np.where(fused.unknown, np.float32(0.0), fused.filled)  # what the segmenter read
+        found = matcher.match(heights, masks, scene.reference, prior) if len(masks) else None
         row["target"].append(_target_correct(found, masks, truth, scene.truth.target_index, iou_threshold))
-        resolved, index = resolve_target(matcher, fused.heightmap, masks, scene.reference, prior)
+        resolved, index = resolve_target(matcher, heights, masks, scene.reference, prior)
         row["tolerant"].append(_target_correct(index, resolved, truth, scene.truth.target_index, iou_threshold))
         row["ms"].append(1000 * elapsed)
     results: dict[str, dict[str, Any]] = {}

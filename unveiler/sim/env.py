@@ -35,7 +35,7 @@ from gymnasium import spaces
 from unveiler.core.geometry import GripperSpec, Workspace
 from unveiler.core.runner import DEFAULT_MAX_STEPS
 from unveiler.core.types import ActionError, Observation, Outcome, PushGrasp
-from unveiler.perception import target_crop
+from unveiler.perception import FusedHeightmap, target_crop
 from unveiler.perception.segmentation import MASK_SOURCES, Segmenter, make_segmenter
 from unveiler.perception.target_matching import TargetMatcher
 from unveiler.sim.cameras import SimCamera, default_cameras
@@ -146,6 +146,8 @@ class ClutterEnv(gym.Env):
         )
         self.case: SceneCase | None = None
         self._obs: Observation | None = None
+        self.fused: FusedHeightmap | None = None
+        """The cameras' fused heightmap of the current state (what a segmenter reads)."""
         self._groups: list[tuple[int, ...]] = []
         self._labels: OracleLabels | None = None
         self._ended: str | None = "no episode has started: call reset() before step()"
@@ -329,6 +331,7 @@ class ClutterEnv(gym.Env):
         if self.case is None:
             raise RuntimeError("call reset() before observing")
         fused = render_heightmap(self.world, self.cameras, self.workspace)
+        self.fused = fused
         position = self.world.pose(self.target_body)[0][:2]
         h, w = self.workspace.shape
         r, c = np.clip(self.workspace.world_to_pixel(position), 0, [h - 1, w - 1])

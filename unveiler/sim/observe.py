@@ -18,7 +18,7 @@ import numpy as np
 from unveiler.core.geometry import Workspace
 from unveiler.core.types import Observation
 from unveiler.perception import FusedHeightmap, dilate_mask, fuse_views, masks_from_labels
-from unveiler.perception.segmentation import segment_fused
+from unveiler.perception.segmentation import segment_fused, segmentation_input
 from unveiler.perception.target_matching import resolve_target
 from unveiler.sim.cameras import SimCamera
 from unveiler.sim.world import World
@@ -180,7 +180,8 @@ def segmented_observation(
     masks = segment_fused(segmenter, fused)
     if len(masks) == 0:
         return None, []
-    masks, target_index = resolve_target(matcher, fused.heightmap, masks, target_reference, target_prior_px)
+    heights, _ = segmentation_input(fused.heightmap, fused.observed)  # what the segmenter read, as on the robot
+    masks, target_index = resolve_target(matcher, heights, masks, target_reference, target_prior_px)
     obs = Observation(
         heightmap=fused.heightmap,
         masks=masks,

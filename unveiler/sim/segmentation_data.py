@@ -52,7 +52,7 @@ from unveiler.sim.cameras import SimCamera, default_cameras
 from unveiler.sim.export import SensorModel
 from unveiler.sim.observe import instance_labels
 from unveiler.sim.scenes import OCCLUSION_LEVELS, SceneError, SceneSpec, generate_scene, instantiate
-from unveiler.sim.world import FLOOR_Z, TABLE_SIZE, World
+from unveiler.sim.world import FLOOR_Z, TABLE_SIZE, SimulationFault, World
 
 SCHEMA = "unveiler.segmentation-data/1"
 SCENES_PER_SHARD = 10
@@ -316,8 +316,8 @@ def render_shard(renderer: SceneRenderer, shard: int, out: Path) -> dict[str, An
         seed = split_seed(config.split, config.first_scene + scene)  # type: ignore[arg-type]
         try:
             examples = list(renderer.scene_examples(seed))
-        except SceneError as exc:
-            errors.append(f"seed {seed}: {exc}")
+        except (SceneError, SimulationFault) as exc:  # one scene that cannot be built or settled costs that scene only
+            errors.append(f"seed {seed}: {type(exc).__name__}: {exc}")
             continue
         for fused, view in examples:
             arrays["heightmap"].append(fused.heightmap.astype(np.float16))

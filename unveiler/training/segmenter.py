@@ -30,7 +30,6 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import torch
 from torch.nn import functional as F
@@ -92,21 +91,38 @@ def true_masks(labels: np.ndarray) -> np.ndarray:
     return labels[None] == values[:, None, None]
 
 
-def fill_label_gaps(labels: np.ndarray, observed: np.ndarray, unknown: np.ndarray) -> np.ndarray:
+def fill_label_gaps(labels: np.ndarray, heightmap: np.ndarray, observed: np.ndarray, unknown: np.ndarray) -> np.ndarray:
     """(H, W) labels with each sampling gap (a cell without a point that is not unknown: the
     segmenter reads it filled, :func:`~unveiler.perception.segmentation.segmentation_input`)
-    given the label of its nearest observed cell, so the targets agree with the filled input."""
+    labelled as the cell its filled height came from, so the targets agree with the input:
+    the gaps are grown one ring at a time from the observed cells, each reached gap taking the
+    label of its tallest already-known 3 x 3 neighbour, as
+    :func:`~unveiler.perception.heightmap.fill_unseen` takes its height (ties: the first of the
+    neighbours in row-major order)."""
     gaps = ~observed & ~unknown
     if not gaps.any() or not observed.any():
         return labels
-    # distanceTransformWithLabels names, for every cell, the nearest zero cell of its input.
-    _, nearest = cv2.distanceTransformWithLabels((~observed).astype(np.uint8), cv2.DIST_L2, 3, labelType=cv2.DIST_LABEL_PIXEL)
-    rows, cols = np.nonzero(observed)
-    by_label = np.zeros(int(nearest.max()) + 1, dtype=labels.dtype)
-    by_label[nearest[rows, cols]] = labels[rows, cols]
-    out = labels.copy()
-    out[gaps] = by_label[nearest[gaps]]
-    return out
+    h, w = labels.shape
+    work = np.pad(np.where(observed, heightmap, -np.inf).astype(np.float32), 1, constant_values=-np.inf)
+    out = np.pad(labels, 1)
+    todo = np.pad(gaps, 1)
+    offsets = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+    while todo.any():
+        best_h = np.full((h, w), -np.inf, np.float32)
+        best_l = np.zeros((h, w), labels.dtype)
+        for dr, dc in offsets:
+            heights = work[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
+            better = heights > best_h
+            best_h[better] = heights[better]
+            best_l[better] = out[1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w][better]
+        reached = todo[1:-1, 1:-1] & np.isfinite(best_h)
+        if not reached.any():
+            break
+        work[1:-1, 1:-1][reached] = best_h[reached]
+        out[1:-1, 1:-1][reached] = best_l[reached]
+        todo[1:-1, 1:-1] &= ~reached
+    result: np.ndarray = out[1:-1, 1:-1]
+    return result
 
 
 def _inputs(data: dict[str, np.ndarray], index: np.ndarray, scale: float, no_color: np.ndarray) -> np.ndarray:
@@ -193,7 +209,9 @@ def load_training_data(folders: Sequence[str | Path]) -> dict[str, Any]:
     # unseen cells at the table's height, and targets that agree with that.
     heights, unknown = zip(*(segmentation_input(h.astype(np.float32), o) for h, o in zip(data["heightmap"], data["observed"])))
     data["heights"], data["unknown"] = np.stack(heights), np.stack(unknown)
-    data["labels"] = np.stack([fill_label_gaps(lab, o, u) for lab, o, u in zip(data["labels"], data["observed"], data["unknown"])])
+    data["labels"] = np.stack(
+        [fill_label_gaps(lab, h.astype(np.float32), o, u) for lab, h, o, u in zip(data["labels"], data["heightmap"], data["observed"], data["unknown"])]
+    )
     data["foreground"] = data["labels"] != 0
     data["boundary"] = boundary_target(data["labels"])
     return data
