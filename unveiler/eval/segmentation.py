@@ -164,6 +164,9 @@ def scene_segmentation_accuracy(
         if scene.truth is None:
             raise ValueError(f"{folder}: the scene has no truth labels to score against (export it with unveiler export-scenes)")
         view = str(scene.meta.get("view", {}).get("name") or Path(folder).parent.name)
+        occlusion = str(scene.meta.get("condition", "")).rpartition("-")[2]
+        if occlusion in ("none", "partial", "full"):  # rows per view and target occlusion when the export says
+            view = f"{view}, {occlusion}"
         fused = heightmap_from_rgbd(scene.depth, scene.intrinsics, scene.camera_pose, scene.workspace, scene.color, scene.depth_units)
         began = time.perf_counter()
         masks = segment_fused(segmenter, fused, with_color=scene.color is not None)

@@ -145,12 +145,19 @@ class LearnedSegmenter:
         min_area_px: the smallest object kept, in cells.
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
+
+    The post-processing defaults were chosen with the shipped weights on the validation shards
+    of their training collections (held-out training-split scenes, 222 views; never the
+    evaluation cases): boundary threshold 0.3 / 0.5 / 0.7 with seeds of at least 15 cells gave
+    precision / recall 0.955 / 0.962, 0.963 / 0.953 and 0.962 / 0.927 on the oblique views and
+    0.983 / 0.989, 0.980 / 0.987 and 0.982 / 0.980 top-down; seeds of 3 cells at 0.3 gave 0.900
+    / 0.963 oblique (more splits); the smallest object 8 or 16 cells changed nothing.
     """
 
     weights: str | Path | None = None
     fg_threshold: float = 0.5
-    boundary_threshold: float = 0.5
-    min_seed_px: int = 3
+    boundary_threshold: float = 0.3
+    min_seed_px: int = 15
     min_area_px: int = 8
     threads: int | None = None
     allow_random: bool = False

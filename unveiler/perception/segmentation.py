@@ -166,7 +166,7 @@ SEGMENTERS = ("learned", "depth")
 """Names :func:`make_segmenter` builds: the learned segmenter
 (:class:`~unveiler.perception.learned_segmenter.LearnedSegmenter`, shipped weights) and the
 classical :class:`DepthSegmenter`."""
-DEFAULT_SEGMENTER = "depth"
+DEFAULT_SEGMENTER = "learned"
 """What a real-camera pipeline segments with unless told otherwise (``RGBDPlanner``, the
 simulator's ``masks="segmenter"``)."""
 

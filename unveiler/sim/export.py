@@ -234,6 +234,7 @@ def _write_scene(env: Any, info: dict[str, Any], case: Path, folder: Path, view:
         "target": {"reference": "reference.npy", "prior_world": prior},
         "correct_next_world": correct,
         "note": f"exported from {Path(case).name}{f' as view {view}' if view else ''}: the oracle's acceptable next removals; sensor {asdict(sensor)}",
+        "condition": Path(case).parent.name,  # the grid cell of a shipped case (its folder), for reports by occlusion
         "visible_objects_simulator": int(obs.n_objects),
         "target_visible_simulator": obs.target_index is not None,
         "view": {"name": view, "elevation_deg": sensor.elevation, "azimuth_deg": sensor.azimuth, "distance_m": sensor.distance},
