@@ -348,3 +348,15 @@ def test_mask_sources_are_checked():
     assert [check_mask_source(name) for name in MASK_SOURCES] == list(MASK_SOURCES)
     with pytest.raises(ValueError, match="mask source must be one of true, segmenter, learned, depth, got 'sam'"):
         check_mask_source("sam")
+
+
+@pytest.mark.skipif(not SHIPPED.is_file(), reason="no shipped segmenter weights")
+@pytest.mark.parametrize(("scene", "visible", "target_seen"), [("case-2000000000", 5, True), ("case-2000050000", 10, False)])
+def test_the_shipped_segmenter_finds_the_objects_of_the_example_scenes(scene, visible, target_seen):
+    """The default segmenter on the committed exported scenes (one noisy top-down camera): about
+    as many masks as the simulator saw objects, and the target seen exactly when it was."""
+    from unveiler.perception.scenes import load_scene, observation_from_scene
+
+    assert isinstance(make_segmenter(), LearnedSegmenter)
+    obs, correct = observation_from_scene(load_scene(Path(__file__).resolve().parents[2] / "examples" / "scenes" / scene))
+    assert abs(obs.n_objects - visible) <= 1 and (obs.target_index is not None) == target_seen and correct

@@ -51,7 +51,8 @@ def compare_runs(
     alpha: float = ALPHA,
 ) -> tuple[str, list[dict[str, object]]]:
     """The markdown table of every (policy, condition) both folders hold, and its rows as data:
-    completion in each, the paired difference and McNemar's p, mean steps in each."""
+    the discordant cases, completion in each, the paired difference and McNemar's p, mean
+    steps in each."""
     left, right = folder_records(a, cap, masks[0], gripper), folder_records(b, cap, masks[1], gripper)
     shared = sorted(set(left) & set(right))
     if not shared:
@@ -67,6 +68,7 @@ def compare_runs(
                 label,
                 condition,
                 result.n,
+                f"{result.discordant_a} / {result.discordant_b}",
                 f"{pct(result.completion_a)} %",
                 f"{pct(result.completion_b)} %",
                 f"{100 * result.completion_diff:+.1f}",
@@ -80,6 +82,8 @@ def compare_runs(
                 "policy": label,
                 "condition": condition,
                 "pairs": result.n,
+                "only_a": result.discordant_a,
+                "only_b": result.discordant_b,
                 "completion_a": result.completion_a,
                 "completion_b": result.completion_b,
                 "completion_diff": result.completion_diff,
@@ -88,5 +92,16 @@ def compare_runs(
                 "steps_b": result.steps_b,
             }
         )
-    header = ["policy", "condition", "paired cases", f"completion {names[0]}", f"completion {names[1]}", "difference (points)", "McNemar p", "verdict", "steps"]
+    header = [
+        "policy",
+        "condition",
+        "paired cases",
+        f"completed only by {names[0]} / only by {names[1]}",
+        f"completion {names[0]}",
+        f"completion {names[1]}",
+        "difference (points)",
+        "McNemar p",
+        "verdict",
+        "steps",
+    ]
     return markdown_table(header, rows), data
