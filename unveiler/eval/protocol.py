@@ -215,9 +215,9 @@ class EvalPlan:
     def _check_builds(self) -> None:
         if self.masks != "true":  # perception in the loop: its segmenter must load (weights) before any episode
             with WorkerPool(_no_state, processes=1) as pool:
-                for result in pool.results(_build_segmenter, [self.masks]):
-                    if result.error is not None:
-                        raise ValueError(f"masks {self.masks!r}: the segmenter cannot be built: {result.error}")
+                for built_segmenter in pool.results(_build_segmenter, [self.masks]):
+                    if built_segmenter.error is not None:
+                        raise ValueError(f"masks {self.masks!r}: the segmenter cannot be built: {built_segmenter.error}")
         todo: dict[str, tuple[PolicySpec, Kind, str, dict[str, Any]]] = {}
         for policy in self.all_policies():
             components: tuple[tuple[Kind, str, dict[str, Any]], ...] = (

@@ -49,8 +49,10 @@ def segmentation_accuracy(
                 _, info = env.reset(options={"case": case})
                 obs = info["observation"]
                 # The segmenter reads what it reads on a robot (gaps filled, unseen cells marked).
-                masks = segment_fused(segmenter, env.fused)
-                heights, _ = segmentation_input(env.fused.heightmap, env.fused.observed)
+                fused = env.fused
+                assert fused is not None  # reset observed the scene
+                masks = segment_fused(segmenter, fused)
+                heights, _ = segmentation_input(fused.heightmap, fused.observed)
                 rows.append(mask_precision_recall(masks, obs.masks, iou_threshold))
                 args = (obs.target_reference, obs.target_prior_px)
                 on_true.append(matcher.match(obs.heightmap, obs.masks, *args) == obs.target_index)
@@ -175,7 +177,8 @@ def scene_segmentation_accuracy(
         row = groups.setdefault(view, {"scores": [], "target": [], "tolerant": [], "ms": []})
         row["scores"].append(mask_precision_recall(masks, truth, iou_threshold))
         ws = scene.workspace
-        prior = tuple(float(v) for v in ws.world_to_pixel(scene.prior_world[None])[0])
+        row_px, col_px = ws.world_to_pixel(scene.prior_world[None])[0]
+        prior = (float(row_px), float(col_px))
         heights = np.where(fused.unknown, np.float32(0.0), fused.filled)  # what the segmenter read
         found = matcher.match(heights, masks, scene.reference, prior) if len(masks) else None
         row["target"].append(_target_correct(found, masks, truth, scene.truth.target_index, iou_threshold))

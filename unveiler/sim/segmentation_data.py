@@ -327,7 +327,8 @@ def render_shard(renderer: SceneRenderer, shard: int, out: Path) -> dict[str, An
             arrays["views"].append(view)
     path = _shard_path(out, shard)
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
-        np.savez_compressed(handle, **{k: np.stack(v) if v else np.zeros((0,)) for k, v in arrays.items()})
+        stacked: dict[str, Any] = {k: np.stack(v) if v else np.zeros((0,)) for k, v in arrays.items()}
+        np.savez_compressed(handle, **stacked)
     return {"shard": shard, "examples": len(arrays["heightmap"]), "scene_errors": errors}
 
 

@@ -164,10 +164,12 @@ def _loss(logits: torch.Tensor, fg: torch.Tensor, bd: torch.Tensor, config: Segm
 
 
 def evaluate_instances(network: torch.nn.Module, data: dict[str, np.ndarray], index: Sequence[int], scale: float, batch: int = 64) -> dict[str, float]:
-    """Pooled precision, recall and F1 at IoU 0.5 of the default post-processing on the full
-    heightmaps ``index`` (colour given), and the mean loss-free foreground IoU."""
+    """Pooled precision, recall and F1 at IoU 0.5 on the full heightmaps ``index`` (colour
+    given), with fixed post-processing (foreground 0.5, boundary 0.5, seeds of 3 cells, objects
+    of 8): the epochs are compared on the network alone; the shipped post-processing settings
+    are chosen afterwards on the same held-out views."""
     network.eval()
-    tp = predicted = true = 0
+    tp, predicted, true = 0, 0, 0
     index = list(index)
     with torch.inference_mode():
         for start in range(0, len(index), batch):
@@ -178,7 +180,7 @@ def evaluate_instances(network: torch.nn.Module, data: dict[str, np.ndarray], in
                 fg, bd = probs[k, 0] * known, np.where(known, probs[k, 1], 1.0)
                 masks = instances_from_maps(fg, bd, 0.5, 0.5, 3, 8)
                 score = mask_precision_recall(masks, true_masks(data["labels"][i]))
-                tp, predicted, true = tp + score["true_positives"], predicted + score["predicted"], true + score["true"]
+                tp, predicted, true = tp + int(score["true_positives"]), predicted + int(score["predicted"]), true + int(score["true"])
     precision, recall = tp / max(predicted, 1), tp / max(true, 1)
     return {"precision": precision, "recall": recall, "f1": 2 * precision * recall / max(precision + recall, 1e-9)}
 
@@ -222,18 +224,18 @@ def train_segmenter(folders: Sequence[str | Path], out: str | Path, config: Segm
     history and the best epoch's validation scores."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    folders = [Path(f) for f in folders]
-    data = load_training_data(folders)
-    train_index, val_index = _split(data, folders, config.val_fraction)
+    paths = [Path(f) for f in folders]
+    data = load_training_data(paths)
+    train_index, val_index = _split(data, paths, config.val_fraction)
     if len(train_index) == 0 or len(val_index) == 0:
         raise ValueError(f"segmenter training needs examples in both splits; got {len(train_index)} train, {len(val_index)} validation (more shards?)")
     # The torch threads do not change what is learned; anything else (the epochs set the
     # one-cycle schedule's length too) makes another run.
-    settings = {"config": {k: v for k, v in json.loads(json.dumps(asdict(config))).items() if k != "threads"}, "data": [str(f) for f in folders]}
+    settings = {"config": {k: v for k, v in json.loads(json.dumps(asdict(config))).items() if k != "threads"}, "data": [str(f) for f in paths]}
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(config.threads)
     try:
-        return _train(data, train_index, val_index, folders, out, config, settings, command, progress)
+        return _train(data, train_index, val_index, paths, out, config, settings, command, progress)
     finally:
         torch.set_num_threads(previous_threads)
 
@@ -285,7 +287,7 @@ def _train(
                 optimiser.step()
                 scheduler.step()
                 losses.append(loss.item())
-        val = evaluate_instances(network, data, val_index, config.network.height_scale)
+        val = evaluate_instances(network, data, val_index.tolist(), config.network.height_scale)
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val": val, "wall_s": round(time.time() - began, 1)}
         history.append(record)
         if progress:
