@@ -360,3 +360,18 @@ def test_the_shipped_segmenter_finds_the_objects_of_the_example_scenes(scene, vi
     assert isinstance(make_segmenter(), LearnedSegmenter)
     obs, correct = observation_from_scene(load_scene(Path(__file__).resolve().parents[2] / "examples" / "scenes" / scene))
     assert abs(obs.n_objects - visible) <= 1 and (obs.target_index is not None) == target_seen and correct
+
+
+def test_pieces_with_a_weak_border_merge_and_a_contact_keeps_two_objects():
+    from unveiler.perception.learned_segmenter import merge_weak_borders
+
+    labels = np.zeros((10, 12), np.int32)
+    labels[2:8, 1:6], labels[2:8, 6:11] = 1, 2
+    boundary = np.zeros((10, 12), np.float32)
+    boundary[2:8, 5:7] = 0.35  # a doubtful border between the two pieces
+    assert set(np.unique(merge_weak_borders(labels, boundary, 0.5))) == {0, 1}
+    boundary[2:8, 5:7] = 0.9  # a contact the network is sure of
+    assert set(np.unique(merge_weak_borders(labels, boundary, 0.5))) == {0, 1, 2}
+    assert merge_weak_borders(np.zeros((4, 4), np.int32), np.zeros((4, 4), np.float32), 0.5).max() == 0
+    with pytest.raises(ValueError, match="merge_threshold"):
+        LearnedSegmenter(allow_random=True, merge_threshold=1.5)

@@ -112,8 +112,50 @@ def grow_seeds(seeds: np.ndarray, foreground: np.ndarray, boundary: np.ndarray) 
     return labels
 
 
+def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: float) -> np.ndarray:
+    """(H, W) labels with every two touching objects merged whose shared border (the cells of
+    either that 4-touch the other) has a mean boundary probability below ``threshold``: where
+    the network does not see a contact between two pieces, they are one object (a seed split
+    by a short stretch of doubtful boundary). Merges chain (union-find over the pairs)."""
+    pairs, values = [], []
+    for a, b, pa, pb in ((labels[:, :-1], labels[:, 1:], boundary[:, :-1], boundary[:, 1:]), (labels[:-1], labels[1:], boundary[:-1], boundary[1:])):
+        touching = (a > 0) & (b > 0) & (a != b)
+        lo, hi = np.minimum(a, b)[touching], np.maximum(a, b)[touching]
+        pairs += [np.stack([lo, hi], 1)] * 2
+        values += [pa[touching], pb[touching]]
+    weights = np.concatenate(values)
+    if not len(weights):
+        return labels
+    keys, inverse = np.unique(np.concatenate(pairs), axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    means = np.bincount(inverse, weights=weights) / np.bincount(inverse)
+    parent = {int(v): int(v) for v in np.unique(labels[labels > 0])}
+
+    def root(v: int) -> int:
+        while parent[v] != v:
+            parent[v] = parent[parent[v]]
+            v = parent[v]
+        return v
+
+    for (a, b), mean in zip(keys.tolist(), means.tolist()):
+        if mean < threshold:
+            ra, rb = root(a), root(b)
+            parent[max(ra, rb)] = min(ra, rb)
+    lookup = np.arange(int(labels.max()) + 1)
+    for v in parent:
+        lookup[v] = root(v)
+    merged: np.ndarray = lookup[labels]
+    return merged
+
+
 def instances_from_maps(
-    foreground: np.ndarray, boundary: np.ndarray, fg_threshold: float, boundary_threshold: float, min_seed_px: int, min_area_px: int
+    foreground: np.ndarray,
+    boundary: np.ndarray,
+    fg_threshold: float,
+    boundary_threshold: float,
+    min_seed_px: int,
+    min_area_px: int,
+    merge_threshold: float | None = None,
 ) -> np.ndarray:
     """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
     (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
@@ -126,6 +168,8 @@ def instances_from_maps(
     if not (seed_labels > 0).any():
         return np.zeros((0, *fg.shape), dtype=bool)
     labels = grow_seeds(seed_labels, fg, boundary)
+    if merge_threshold is not None:
+        labels = merge_weak_borders(labels, boundary, merge_threshold)
     values = [v for v in np.unique(labels) if v > 0]
     masks = np.stack([labels == v for v in values])
     kept: np.ndarray = masks[masks.sum(axis=(1, 2)) >= max(min_area_px, 1)]
@@ -143,6 +187,11 @@ class LearnedSegmenter:
             below which a foreground cell is a seed.
         min_seed_px: seed groups smaller than this many cells are not objects of their own.
         min_area_px: the smallest object kept, in cells.
+        merge_threshold: when set, touching objects whose shared border has a mean boundary
+            probability below it are merged (:func:`merge_weak_borders`), against objects split
+            into pieces; off by default: on the held-out training-split views of the four
+            collections (compact and household) 0.3 / 0.4 / 0.5 / 0.6 changed precision and
+            recall by at most 0.01-0.03 either way (those views split few objects).
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -159,11 +208,14 @@ class LearnedSegmenter:
     boundary_threshold: float = 0.3
     min_seed_px: int = 15
     min_area_px: int = 8
+    merge_threshold: float | None = None
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
 
     def __post_init__(self) -> None:
+        if self.merge_threshold is not None and not 0 < self.merge_threshold < 1:
+            raise ValueError(f"LearnedSegmenter.merge_threshold must be a probability in (0, 1) or None, got {self.merge_threshold}")
         for name in ("fg_threshold", "boundary_threshold"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError(f"LearnedSegmenter.{name} must be a probability in (0, 1), got {getattr(self, name)}")
@@ -213,7 +265,7 @@ class LearnedSegmenter:
         """(N, H, W) bool disjoint masks of the objects in ``heightmap`` ((H, W) metres), with
         optional ``color`` ((H, W, 3) uint8) and ``unknown`` ((H, W) bool, cells no camera saw)."""
         foreground, boundary = self.probabilities(heightmap, color, unknown)
-        return instances_from_maps(foreground, boundary, self.fg_threshold, self.boundary_threshold, self.min_seed_px, self.min_area_px)
+        return instances_from_maps(foreground, boundary, self.fg_threshold, self.boundary_threshold, self.min_seed_px, self.min_area_px, self.merge_threshold)
 
 
 def _stored_config(path: Path) -> SegmenterNetConfig:
