@@ -236,3 +236,17 @@ def test_a_segmenter_object_is_a_mask_source_named_by_its_class():
         check_groups(env, info["observation"])
     finally:
         env.close()
+
+
+@pytest.mark.sim
+def test_an_ideal_step_on_a_false_detection_removes_nothing():
+    """A mask over no body (a segmenter's false detection) is no valid action, not a multi-object grasp."""
+    env = ClutterEnv(masks="depth")
+    try:
+        env.reset(options={"case": CASE})
+        env._groups[0] = ()  # the first mask now covers no simulator body
+        before = set(env.world.objects)
+        _, _, terminated, _, info = env.step_ideal(0)
+        assert info["outcome"] is Outcome.NO_VALID_ACTION and set(env.world.objects) == before and not terminated
+    finally:
+        env.close()

@@ -63,7 +63,7 @@ def experiment_records(experiment: Experiment, cap: int | None = None) -> dict[s
         for record in store.read() if store.exists() else []:
             # A store may hold records of another gripper for the same cases (records before
             # there were several were played with the compact one).
-            if record.max_steps >= cap and record.info.get("gripper", "compact") == gripper:
+            if record.max_steps >= cap and record.info.get("gripper", "compact") == gripper and record.info.get("masks", "true") == "true":
                 last[case_identity(record)] = record
         by_condition: dict[str, list[EpisodeRecord]] = {}
         for key in sorted(last, key=lambda k: (str(k[0]), str(k[1]))):

@@ -245,7 +245,8 @@ class ClutterEnv(gym.Env):
         Outcomes: ``TARGET_RETRIEVED``,
         ``OBSTACLE_REMOVED`` / ``WRONG_OBJECT_REMOVED`` (as in :meth:`step`), and a failed
         attempt that changes nothing: ``NO_VALID_ACTION`` (the check failed) or
-        ``MULTI_OBJECT_GRASP`` (the mask covers several bodies). Returns the five gymnasium
+        ``MULTI_OBJECT_GRASP`` (the mask covers several bodies; a mask over no body, a segmenter's
+        false detection, is ``NO_VALID_ACTION``). Returns the five gymnasium
         values; ``info["transition"]`` is ``"ideal"``.
         """
         self._check_running("step_ideal")
@@ -258,7 +259,9 @@ class ClutterEnv(gym.Env):
         extra: dict[str, Any] = {"transition": "ideal"}
         bodies = self._groups[int(mask_index)]
         try:
-            if len(bodies) != 1:
+            if not bodies:  # a segmenter's false detection: there is nothing there to remove
+                outcome = Outcome.NO_VALID_ACTION
+            elif len(bodies) != 1:
                 outcome = Outcome.MULTI_OBJECT_GRASP
             elif not self.oracle.graspable(self.world, bodies[0], require_fit=obstacle_fit or bodies[0] == self.target_body):
                 outcome = Outcome.NO_VALID_ACTION
