@@ -103,6 +103,22 @@ def render_heightmap(world: World, cameras: Sequence[SimCamera], workspace: Work
     return fuse_views([camera.view(world, bodies) for camera in cameras], workspace)
 
 
+def _observation(
+    fused: FusedHeightmap, masks: np.ndarray, target_index: int | None, target_reference: np.ndarray, target_prior_px: tuple[float, float], workspace: Workspace
+) -> Observation:
+    """The Observation of a fused heightmap with these masks and target (both mask sources)."""
+    return Observation(
+        heightmap=fused.heightmap,
+        masks=masks,
+        target_reference=target_reference,
+        target_prior_px=target_prior_px,
+        target_index=target_index,
+        color=fused.color,
+        pixel_size=workspace.pixel_size,
+        bounds=workspace.bounds,
+    )
+
+
 def observation_from_world(
     fused: FusedHeightmap,
     target_body: int,
@@ -127,17 +143,7 @@ def observation_from_world(
         return None, []
     candidates = [i for i, g in enumerate(groups) if target_body in g]
     target_index = max(candidates, key=lambda i: int(masks[i].sum())) if candidates else None
-    obs = Observation(
-        heightmap=fused.heightmap,
-        masks=masks,
-        target_reference=target_reference,
-        target_prior_px=target_prior_px,
-        target_index=target_index,
-        color=fused.color,
-        pixel_size=workspace.pixel_size,
-        bounds=workspace.bounds,
-    )
-    return obs, groups
+    return _observation(fused, masks, target_index, target_reference, target_prior_px, workspace), groups
 
 
 GROUP_SHARE = 0.5
@@ -182,17 +188,7 @@ def segmented_observation(
         return None, []
     heights, _ = segmentation_input(fused.heightmap, fused.observed)  # what the segmenter read, as on the robot
     masks, target_index = resolve_target(matcher, heights, masks, target_reference, target_prior_px)
-    obs = Observation(
-        heightmap=fused.heightmap,
-        masks=masks,
-        target_reference=target_reference,
-        target_prior_px=target_prior_px,
-        target_index=target_index,
-        color=fused.color,
-        pixel_size=workspace.pixel_size,
-        bounds=workspace.bounds,
-    )
-    return obs, mask_groups(masks, fused.labels)
+    return _observation(fused, masks, target_index, target_reference, target_prior_px, workspace), mask_groups(masks, fused.labels)
 
 
 def instance_labels(fused: FusedHeightmap) -> np.ndarray:
