@@ -7,21 +7,6 @@ import pytest
 
 from unveiler.cli import build_parser, main
 from unveiler.eval.cases import shipped_cases
-from unveiler.eval.protocol import EvalPlan
-
-
-@pytest.fixture
-def planned(monkeypatch):
-    """The EvalPlan an eval or experiment builds, stopped at its configuration check."""
-    plans: list[EvalPlan] = []
-
-    def stop(self, build=False):
-        plans.append(self)
-        raise ValueError("stopped by the test")
-
-    monkeypatch.setattr(EvalPlan, "check", stop)
-    return plans
-
 
 EVAL = ["eval", "--policies", "heuristic+analytic", "proximity+analytic", "--conditions", "9-12-partial", "--episodes", "1", "--no-decomposition"]
 

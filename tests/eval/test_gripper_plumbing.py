@@ -97,19 +97,6 @@ def test_an_experiment_spec_may_name_a_gripper(tmp_path):
         load_experiment(_spec(tmp_path, "household", "giant"))
 
 
-@pytest.fixture
-def planned(monkeypatch):
-    """The EvalPlan an eval or experiment builds, stopped at its configuration check."""
-    plans: list[EvalPlan] = []
-
-    def stop(self, build=False):
-        plans.append(self)
-        raise ValueError("stopped by the test")
-
-    monkeypatch.setattr(EvalPlan, "check", stop)
-    return plans
-
-
 def test_the_command_line_plays_the_tiers_gripper_unless_told(planned, tmp_path):
     evaluate = ["eval", "--policies", "heuristic+analytic", "--conditions", "9-12-partial", "--episodes", "1", "--no-decomposition", "--out", str(tmp_path)]
     assert main(evaluate) == 2

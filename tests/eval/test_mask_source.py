@@ -96,19 +96,6 @@ def test_the_pool_builds_its_simulators_with_the_mask_source():
     assert simulator_pool(1).setup.keywords["masks"] == "true"
 
 
-@pytest.fixture
-def planned(monkeypatch):
-    """The EvalPlan an eval builds, stopped at its configuration check."""
-    plans: list[EvalPlan] = []
-
-    def stop(self, build=False):
-        plans.append(self)
-        raise ValueError("stopped by the test")
-
-    monkeypatch.setattr(EvalPlan, "check", stop)
-    return plans
-
-
 EVAL = ["eval", "--policies", "heuristic+analytic", "--conditions", CONDITION.name, "--episodes", "1", "--no-decomposition"]
 
 
