@@ -39,6 +39,7 @@ from unveiler.sim.cameras import SimCamera, default_cameras
 from unveiler.sim.household import household_model_by_name, household_set
 from unveiler.sim.objects import ObjectModel, ObjectSet, ObjectSetError, footprint_radius, library_model
 from unveiler.sim.observe import render_heightmap
+from unveiler.sim.shapes import shapes_model_by_name, shapes_set
 from unveiler.sim.world import World
 
 OCCLUSION_LEVELS = ("none", "partial", "full")
@@ -76,7 +77,9 @@ class SceneSpec:
         occlusion: ``"none"``, ``"partial"`` or ``"full"`` target occlusion (measured, not assumed).
         object_set: ``"seen"``, ``"unseen"``, ``"all"``, ``"procedural-seen"``,
             ``"procedural-unseen"``, ``"household-seen"``, ``"household-unseen"`` or
-            ``"household-all"`` (names of the embedded libraries), or an :class:`ObjectSet`.
+            ``"household-all"``, ``"shapes-seen"``, ``"shapes-unseen"`` or ``"shapes-all"``
+            (names of the embedded libraries; ``shapes`` is for training perception), or an
+            :class:`ObjectSet`.
         spread: standard deviation in metres of obstacle positions around the target
             (``"pack"`` placement).
         max_attempts: attempts before :class:`SceneError`.
@@ -117,7 +120,7 @@ class SceneSpec:
         """``"pack"`` or ``"settle"``: what ``"auto"`` means for this spec's object set."""
         if self.placement != "auto":
             return self.placement
-        compact = isinstance(self.object_set, str) and not self.object_set.startswith("household-")
+        compact = isinstance(self.object_set, str) and not self.object_set.startswith(("household-", "shapes-"))
         return "pack" if compact else "settle"
 
     def resolve_set(self) -> ObjectSet:
@@ -128,6 +131,8 @@ class SceneSpec:
             return ObjectSet.procedural(name.removeprefix("procedural-"))
         if name.startswith("household-"):
             return household_set(name.removeprefix("household-"))
+        if name.startswith("shapes-"):
+            return shapes_set(name.removeprefix("shapes-"))
         return ObjectSet.default(name)
 
     def to_dict(self) -> dict[str, Any]:
@@ -303,6 +308,8 @@ def model_by_name(name: str, object_set: ObjectSet | None = None) -> ObjectModel
         return object_set.model(object_set.names.index(name))
     if name.startswith("household/"):
         return household_model_by_name(name)
+    if name.startswith("shapes/"):
+        return shapes_model_by_name(name)
     try:
         return library_model(name)
     except ObjectSetError:

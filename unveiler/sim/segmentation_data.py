@@ -13,10 +13,13 @@ seeded generator, so a shard is the same on every run):
   z^2 noise, dropout, edge dropout, whole millimetres) at a random strength, and a pose error of
   up to ``pose_error_deg`` / ``pose_error_m`` (what a table calibration leaves);
 - appearance: every object's colour (or the simulator's own palette, so that the shipped cases'
-  look is in the data), a procedural texture on some of them, the table's and the floor's
+  look is in the data), a procedural texture on some of them (stripes, checkers, blotches,
+  printed labels, gradients; the world is built ``textured`` so that they show as patterns on
+  the objects, as a real carton's print does), the table's and the floor's
   colours, a few distractor boxes on the floor beyond the table, the light's direction, colour
   and coefficients, shadows on or off;
-- the scene: N objects of a seen object set (compact and household scale), any occlusion
+- the scene: N objects of a seen object set (compact and household scale, or the random
+  compound shapes of :mod:`unveiler.sim.shapes`, no family a model could learn), any occlusion
   level, and a second pair of views after one to three random objects were removed and the
   rest settled (the states an episode passes through).
 
@@ -142,25 +145,45 @@ class SegmentationDataConfig:
             raise ValueError(f"SegmentationDataConfig: distance and focal must be positive (lo, hi) ranges, got {self.distance}, {self.focal}")
 
 
-def _random_textures(folder: Path, rng: np.random.Generator, count: int = 8) -> list[Path]:
-    """``count`` 64 x 64 PNG textures (stripes, checkers, blotches) for pybullet's loadTexture,
-    which reads only files."""
+TEXTURE_KINDS = ("stripes", "checkers", "blotches", "label", "gradient")
+
+
+def _random_textures(folder: Path, rng: np.random.Generator, count: int = 30) -> list[Path]:
+    """``count`` 128 x 128 PNG textures for pybullet's loadTexture, which reads only files:
+    stripes, checkers, blotches, printed labels (coloured panels and letters on a ground, as
+    on a carton or a can) and noisy gradients, cycling through :data:`TEXTURE_KINDS`."""
     paths = []
+    size = 128
+    yy, xx = np.mgrid[0:size, 0:size]
     for k in range(count):
-        base = rng.integers(0, 256, 3)
-        other = rng.integers(0, 256, 3)
-        yy, xx = np.mgrid[0:64, 0:64]
-        kind = k % 3
-        if kind == 0:
-            period = int(rng.integers(4, 16))
-            pattern = ((xx * math.cos(k) + yy * math.sin(k)) // period) % 2 == 0
-        elif kind == 1:
-            period = int(rng.integers(4, 16))
-            pattern = ((xx // period) + (yy // period)) % 2 == 0
+        base, other = rng.integers(0, 256, 3), rng.integers(0, 256, 3)
+        kind = TEXTURE_KINDS[k % len(TEXTURE_KINDS)]
+        if kind in ("stripes", "checkers", "blotches"):
+            period = int(rng.integers(8, 32))
+            if kind == "stripes":
+                angle = rng.uniform(0, math.pi)
+                pattern = ((xx * math.cos(angle) + yy * math.sin(angle)) // period) % 2 == 0
+            elif kind == "checkers":
+                pattern = ((xx // period) + (yy // period)) % 2 == 0
+            else:
+                noise = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), float(rng.uniform(3, 10)))
+                pattern = noise > np.median(noise)
+            image = np.where(pattern[..., None], base, other).astype(np.uint8)
+        elif kind == "label":
+            image = np.empty((size, size, 3), np.uint8)
+            image[:] = base
+            for _ in range(int(rng.integers(1, 4))):
+                x0, y0 = (int(v) for v in rng.integers(0, size - 16, 2))
+                x1, y1 = x0 + int(rng.integers(16, size - x0 + 1)), y0 + int(rng.integers(8, (size - y0) // 2 + 9))
+                cv2.rectangle(image, (x0, y0), (x1, y1), [int(v) for v in rng.integers(0, 256, 3)], thickness=-1)
+            for _ in range(int(rng.integers(1, 4))):
+                text = "".join(chr(int(c)) for c in rng.integers(65, 91, int(rng.integers(3, 9))))
+                origin = (int(rng.integers(0, size // 2)), int(rng.integers(16, size)))
+                cv2.putText(image, text, origin, cv2.FONT_HERSHEY_SIMPLEX, float(rng.uniform(0.4, 1.2)), [int(v) for v in other], int(rng.integers(1, 3)))
         else:
-            noise = cv2.GaussianBlur(rng.random((64, 64)).astype(np.float32), (0, 0), 4)
-            pattern = noise > np.median(noise)
-        image = np.where(pattern[..., None], base, other).astype(np.uint8)
+            ramp = (xx * rng.uniform(-1, 1) + yy * rng.uniform(-1, 1)) / size
+            ramp = (ramp - ramp.min()) / max(float(np.ptp(ramp)), 1e-6)
+            image = (base * ramp[..., None] + other * (1 - ramp[..., None]) + rng.normal(0, 12, (size, size, 3))).clip(0, 255).astype(np.uint8)
         path = folder / f"texture-{k}.png"
         cv2.imwrite(str(path), image)
         paths.append(path)
@@ -185,7 +208,7 @@ class SceneRenderer:
     def __init__(self, config: SegmentationDataConfig, workspace: Workspace | None = None) -> None:
         self.config = config
         self.workspace = workspace or Workspace()
-        self.world = World()
+        self.world = World(textured=True)  # object textures render as patterns, not one colour
         self._scratch = tempfile.TemporaryDirectory(prefix="unveiler-textures-")
         self._texture_files = _random_textures(Path(self._scratch.name), np.random.default_rng(0))
 

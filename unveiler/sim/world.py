@@ -18,10 +18,13 @@ import trimesh
 from pybullet_utils.bullet_client import BulletClient
 from scipy.spatial.transform import Rotation
 
+from unveiler.core.records import atomic_path
 from unveiler.sim.native_output import silenced_native_output
 from unveiler.sim.objects import MAX_PARTS, ObjectModel
 
 TIME_STEP = 1.0 / 240.0
+TEXTURE_TILE = 0.05
+"""Metres of an object's surface that one repeat of a texture covers in a ``textured`` world."""
 TABLE_SIZE = 0.5
 FLOOR_Z = -0.30
 """A floor below the table catches objects pushed off it (they are then 'lost')."""
@@ -39,20 +42,65 @@ class BodyInfo:
     model: ObjectModel
 
 
+def box_mapped_mesh(vertices: np.ndarray, faces: np.ndarray, tile: float = TEXTURE_TILE) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A mesh with texture coordinates, so that a texture renders on it as a pattern.
+
+    Every face gets its own three vertices and is projected onto the plane of the two axes
+    its normal is least aligned with (box mapping): a cube's six sides each show the texture
+    undistorted, and no face is a degenerate sliver of it.
+
+    Args:
+        vertices: (V, 3) float metres; faces: (F, 3) int triangles (outward normals).
+        tile: metres of surface per texture repeat.
+
+    Returns:
+        (3F, 3) float64 vertices, (3F,) int32 triangle indices, (3F, 2) float64 texture
+        coordinates and (3F, 3) float64 unit face normals, one per vertex.
+    """
+    corners = np.asarray(vertices, dtype=np.float64)[np.asarray(faces, dtype=np.int64)]  # (F, 3, 3)
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    dominant = np.abs(normals).argmax(axis=1)  # (F,) the axis each face looks along
+    plane_axes = np.array([[1, 2], [0, 2], [0, 1]])[dominant]  # (F, 2) the axes it is projected on
+    uv = np.take_along_axis(corners, plane_axes[:, None, :], axis=2) / tile  # (F, 3, 2)
+    count = len(corners) * 3
+    return corners.reshape(count, 3), np.arange(count, dtype=np.int32), uv.reshape(count, 2), np.repeat(normals, 3, axis=0)
+
+
+def _write_textured_obj(path: Path, hull: trimesh.Trimesh) -> None:
+    """``hull`` as a Wavefront .obj with :func:`box_mapped_mesh` texture coordinates.
+
+    Written by hand because trimesh's writer adds a ``mtllib`` line naming a material file that
+    pybullet's loader would then look for; the format here is three line kinds."""
+    vertices, _, uvs, normals = box_mapped_mesh(hull.vertices, hull.faces)
+    lines = [f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in vertices]
+    lines += [f"vt {u:.6f} {v:.6f}" for u, v in uvs]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals]
+    lines += [f"f {k}/{k}/{k} {k + 1}/{k + 1}/{k + 1} {k + 2}/{k + 2}/{k + 2}" for k in range(1, len(vertices) + 1, 3)]
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text("\n".join(lines) + "\n")
+
+
 class World:
     """A table-top world in DIRECT mode (or GUI on request) at 240 Hz.
 
     Args:
         gui: open the PyBullet GUI (needs a display).
         solver_iterations: constraint solver iterations per step.
+        textured: build objects' visual shapes with texture coordinates
+            (:func:`box_mapped_mesh`), so that ``changeVisualShape(textureUniqueId=...)`` shows
+            a pattern on them (rendering for training data). Off by default: the simulator's
+            own observations keep the shapes their shipped cases and weights were made with.
     """
 
-    def __init__(self, gui: bool = False, solver_iterations: int = 50) -> None:
+    def __init__(self, gui: bool = False, solver_iterations: int = 50, textured: bool = False) -> None:
         with silenced_native_output():  # connecting prints 'argv[0]=' from C
             self.client = BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self.solver_iterations = solver_iterations
+        self.textured = textured
         self._scratch: tempfile.TemporaryDirectory[str] | None = None
         self._part_files: dict[str, list[str]] = {}  # model name -> its parts' .obj files
+        self._visual_files: dict[str, list[str]] = {}  # the same with texture coordinates when textured
         self._build()
 
     def _build(self) -> None:
@@ -100,9 +148,20 @@ class World:
                 self._shapes[model.name] = self._compound_shape(model)
             else:
                 collision = self.client.createCollisionShape(pybullet.GEOM_MESH, vertices=model.vertices.tolist())
-                visual = self.client.createVisualShape(
-                    pybullet.GEOM_MESH, vertices=model.vertices.tolist(), indices=model.faces.ravel().tolist(), rgbaColor=list(colour)
-                )
+                if self.textured:
+                    vertices, indices, uvs, normals = box_mapped_mesh(model.vertices, model.faces)
+                    visual = self.client.createVisualShape(
+                        pybullet.GEOM_MESH,
+                        vertices=vertices.tolist(),
+                        indices=indices.tolist(),
+                        uvs=uvs.tolist(),
+                        normals=normals.tolist(),
+                        rgbaColor=list(colour),
+                    )
+                else:
+                    visual = self.client.createVisualShape(
+                        pybullet.GEOM_MESH, vertices=model.vertices.tolist(), indices=model.faces.ravel().tolist(), rgbaColor=list(colour)
+                    )
                 self._shapes[model.name] = (collision, visual)
         return self._shapes[model.name]
 
@@ -119,18 +178,26 @@ class World:
         if self._scratch is None:
             self._scratch = tempfile.TemporaryDirectory(prefix="unveiler-shapes-")
         if model.name not in self._part_files:
-            files = []
+            files, visual_files = [], []
             for part in model.parts:
                 vertices = np.ascontiguousarray(part, dtype=np.float64)
-                path = Path(self._scratch.name) / f"{hashlib.sha256(vertices.tobytes()).hexdigest()}.obj"
+                digest = hashlib.sha256(vertices.tobytes()).hexdigest()
+                path = Path(self._scratch.name) / f"{digest}.obj"
+                hull = trimesh.Trimesh(vertices=vertices).convex_hull
                 if not path.exists():
-                    trimesh.Trimesh(vertices=vertices).convex_hull.export(str(path), file_type="obj")
+                    hull.export(str(path), file_type="obj")
                 files.append(str(path))
+                if self.textured:
+                    visual_path = Path(self._scratch.name) / f"{digest}-uv.obj"
+                    if not visual_path.exists():
+                        _write_textured_obj(visual_path, hull)
+                    visual_files.append(str(visual_path))
             self._part_files[model.name] = files
+            self._visual_files[model.name] = visual_files or files
         files = self._part_files[model.name]
         kinds = [pybullet.GEOM_MESH] * len(files)
         collision = self.client.createCollisionShapeArray(shapeTypes=kinds, fileNames=files)
-        visual = self.client.createVisualShapeArray(shapeTypes=kinds, fileNames=files)
+        visual = self.client.createVisualShapeArray(shapeTypes=kinds, fileNames=self._visual_files[model.name])
         if collision < 0 or visual < 0 or len(model.parts) > MAX_PARTS:
             raise SimulationFault(f"pybullet could not build the compound shape of {model.name} ({len(model.parts)} parts, at most {MAX_PARTS})")
         return collision, visual
