@@ -2,7 +2,10 @@
 what its record must match, the simulator it is played on must take its masks from there, and
 ``unveiler eval --masks`` passes the source on."""
 
+import hashlib
 import pickle
+from importlib import resources
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -15,6 +18,8 @@ from unveiler.eval.cases import shipped_cases
 from unveiler.eval.conditions import Condition
 from unveiler.eval.protocol import EvalPlan
 from unveiler.eval.rollouts import Job, _failed, load_finished, play_job, record_key, record_problem, run_jobs, store_path
+from unveiler.perception.learned_segmenter import SHIPPED_WEIGHTS
+from unveiler.perception.segmentation import mask_source_weights
 from unveiler.sim.pool import simulator_pool
 
 POLICY = PolicySpec.parse("heuristic+analytic")
@@ -28,12 +33,32 @@ def jobs_by_source(tmp_path, sources=("true", "depth")):
 
 def test_the_mask_source_is_part_of_a_jobs_key_and_record(tmp_path):
     jobs = jobs_by_source(tmp_path, ("true", "segmenter", "learned", "depth"))
-    assert len({job.key for job in jobs.values()}) == 4 and [job.key[-1] for job in jobs.values()] == list(jobs)
+    assert len({job.key for job in jobs.values()}) == 4 and [job.key[-2] for job in jobs.values()] == list(jobs)
     assert Job(POLICY, tmp_path / "case-7.json", tmp_path / "s.jsonl.gz").masks == "true"  # the default: the simulator's masks
     for source, job in jobs.items():
         record = EpisodeRecord(job.episode_id, None, 6, (), info=job.meta)
         assert job.meta["masks"] == source and record_key(record) == job.key
         assert record_problem(job, record, None) is None
+
+
+def test_a_learned_segmenters_weights_are_part_of_the_key_and_record(tmp_path):
+    """A record played with other segmenter weights (or before the weights were kept) is not
+    taken for a job after the segmenter was retrained; masks from code alone carry no hash."""
+    shipped = hashlib.sha256(Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS)).read_bytes()).hexdigest()
+    jobs = jobs_by_source(tmp_path, ("true", "depth", "learned", "segmenter"))
+    assert mask_source_weights("learned") == shipped and mask_source_weights("true") is None and mask_source_weights("depth") is None
+    assert "segmenter_sha256" not in jobs["true"].meta and "segmenter_sha256" not in jobs["depth"].meta
+    job = jobs["learned"]
+    assert job.meta["segmenter_sha256"] == shipped and job.key[-1] == shipped
+    for weights in ("0" * 64, None):
+        info = {k: v for k, v in job.meta.items() if k != "segmenter_sha256"}
+        if weights is not None:
+            info["segmenter_sha256"] = weights
+        record = EpisodeRecord(job.episode_id, None, 6, (), info=info)
+        assert record_key(record) != job.key
+        assert record_problem(job, record, None) == f"segmenter_sha256 {weights!r} is not the job's {shipped!r}"
+    with pytest.raises(ValueError, match="mask source must be one of"):
+        mask_source_weights("mask-rcnn")
 
 
 def test_a_record_of_another_mask_source_is_named_as_such(tmp_path):

@@ -13,7 +13,7 @@ jobs need (a record superseded by a rerun of its job is dropped then).
 A stored record counts only when it is valid (its schema and types,
 :meth:`~unveiler.core.records.EpisodeRecord.from_dict`) and agrees with its job
 (:func:`record_problem`: episode id, policy label, case file name and sha256, condition, seed,
-step cap, fallback); an invalid line or a mismatching record is moved to
+step cap, fallback, gripper, mask source and segmenter weights); an invalid line or a mismatching record is moved to
 ``<store>.rejected.jsonl.gz`` beside the store and its episode runs again. An error record (a
 fault during the episode) is run again too unless ``keep_errors``. :class:`RunSummary` counts
 what ran again and why; :func:`run_jobs` prints it and returns it with the records.
@@ -43,7 +43,7 @@ from unveiler.core.geometry import gripper_for
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord, RecordError
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
-from unveiler.perception.segmentation import check_mask_source
+from unveiler.perception.segmentation import check_mask_source, mask_source_weights
 
 if TYPE_CHECKING:
     from unveiler.sim.env import ClutterEnv
@@ -80,13 +80,23 @@ class Job:
     @property
     def key(self) -> tuple[Hashable, ...]:
         """What a stored record must match to count as this job's (:func:`record_key`)."""
-        return (self.episode_id, self.case.name, self.info.get("condition"), self.max_steps, self.policy.fallback, self.gripper, self.masks)
+        return (
+            self.episode_id,
+            self.case.name,
+            self.info.get("condition"),
+            self.max_steps,
+            self.policy.fallback,
+            self.gripper,
+            self.masks,
+            mask_source_weights(self.masks),
+        )
 
     @property
     def meta(self) -> dict[str, Any]:
         """The ``info`` of this job's record: the policy label, its executor fallback, the case
-        file name, the job's own ``info`` (e.g. the condition), the gripper's name and the mask source."""
-        return {
+        file name, the job's own ``info`` (e.g. the condition), the gripper's name, the mask
+        source and, for a learned segmenter's masks, the sha256 of its weights."""
+        meta = {
             "policy": self.policy.label,
             "fallback": self.policy.fallback,
             "case": self.case.name,
@@ -94,13 +104,17 @@ class Job:
             "gripper": self.gripper,
             "masks": self.masks,
         }
+        weights = mask_source_weights(self.masks)
+        if weights is not None:
+            meta["segmenter_sha256"] = weights
+        return meta
 
 
 def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
     """The :attr:`Job.key` of the job that produced ``record``: its episode id, case file name,
     condition, step cap, executor fallback and gripper (so neither another case's record nor one
     run under another cap, with the fallback on where the job has it off, or with another
-    gripper or mask source, is taken for a job). A record without a gripper (written before there
+    gripper, mask source or segmenter weights, is taken for a job). A record without a gripper (written before there
     were several) was played with the compact one, one without a mask source with the
     simulator's masks."""
     return (
@@ -111,6 +125,7 @@ def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
         record.info.get("fallback"),
         record.info.get("gripper", "compact"),
         record.info.get("masks", "true"),
+        record.info.get("segmenter_sha256"),
     )
 
 
@@ -137,6 +152,7 @@ def record_problem(job: Job, record: EpisodeRecord, case_hash: str | None) -> st
         ("fallback", job.policy.fallback, record.info.get("fallback")),
         ("gripper", job.gripper, record.info.get("gripper", "compact")),
         ("masks", job.masks, record.info.get("masks", "true")),
+        ("segmenter_sha256", mask_source_weights(job.masks), record.info.get("segmenter_sha256")),
         ("seed", None, record.seed),
     )
     for name, want, got in expected:

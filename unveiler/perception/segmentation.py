@@ -21,8 +21,11 @@ one mask: that is the merge error the simulator's ``MaskDegradation`` models.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import inspect
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import cv2
@@ -187,6 +190,38 @@ MASK_SOURCES = ("true", "segmenter", *SEGMENTERS)
 """Where a simulated observation's masks can come from (``ClutterEnv(masks=)``, ``unveiler eval
 --masks``): ``"true"`` the simulator's, ``"segmenter"`` :data:`DEFAULT_SEGMENTER`, or a named
 segmenter."""
+
+
+def mask_source_weights(name: str) -> str | None:
+    """The sha256 (hex) of the weights a mask source's masks come from: the shipped learned
+    segmenter's for ``"learned"`` (and ``"segmenter"`` while that is :data:`DEFAULT_SEGMENTER`),
+    None for ``"true"`` and ``"depth"``, whose masks come from code alone. Evaluation records
+    keep it (``info["segmenter_sha256"]``), so that a record played with other weights is not
+    taken for a job after the segmenter is retrained."""
+    check_mask_source(name)
+    if (DEFAULT_SEGMENTER if name == "segmenter" else name) != "learned":
+        return None
+    from importlib import resources
+
+    from unveiler.perception.learned_segmenter import SHIPPED_WEIGHTS  # torch: only for the learned one
+
+    path = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))
+    try:
+        status = path.stat()
+    except OSError:
+        return None  # no weights: building the segmenter fails and names the file
+    return _file_sha256(str(path), status.st_mtime_ns, status.st_size)
+
+
+# Keyed by modification time and size as well as the path, so a file rewritten in place
+# (a retrained segmenter copied over the shipped one) is hashed again.
+@functools.cache
+def _file_sha256(path: str, mtime_ns: int, size: int) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def check_mask_source(name: str) -> str:
