@@ -12,6 +12,7 @@ from safetensors.torch import load_file
 import unveiler.training.segmenter as segmenter_training
 from unveiler.cli import main
 from unveiler.nn.checkpoints import read_metadata
+from unveiler.perception import segmentation
 from unveiler.perception.learned_segmenter import LearnedSegmenter, SegmenterNetConfig
 from unveiler.sim.segmentation_data import load_segmentation_data
 from unveiler.training.segmenter import SegmenterTrainConfig, boundary_target, train_segmenter, true_masks
@@ -324,3 +325,31 @@ def test_a_gap_wider_than_the_closing_stays_unknown_and_unlabelled():
     assert unknown[4:8, 4:8].all()
     out = fill_label_gaps(labels, heights, observed, unknown)
     assert (out[unknown] == 0).all()
+
+
+def test_held_out_scores_are_those_of_the_held_out_views_with_the_shipped_post_processing(collection, trained, tmp_path):
+    weights = str(trained[0] / "best.safetensors")
+    result = segmenter_training.held_out_scores([weights], [collection], 0.1, whole=[collection])
+    held, whole = [r for r in result["rows"] if r["camera"] == "all"]
+    assert held["views"] == 4 and whole["views"] == 12, "the last of 3 shards is held out; a --whole collection counts every view"
+    data = segmenter_training.load_training_data([collection])
+    segmenter = LearnedSegmenter(weights=weights)
+    matched = predicted = true = 0
+    for i in np.flatnonzero(data["shard"][:, 1] == 2):
+        score = segmentation.mask_precision_recall(segmenter.segment(data["heights"][i], data["color"][i], data["unknown"][i]), true_masks(data["labels"][i]))
+        matched, predicted, true = matched + score["true_positives"], predicted + score["predicted"], true + score["true"]
+    assert held["true"] == true and held[weights]["matched"] == matched and held[weights]["predicted"] == predicted
+    assert held[weights]["recall"] == pytest.approx(matched / true)
+    assert [r["camera"] for r in result["rows"]] == ["rig", "all", "rig", "all"]
+
+
+def test_the_segmenter_validation_command_writes_its_table(collection, trained, tmp_path, capsys):
+    weights = str(trained[0] / "best.safetensors")
+    out = tmp_path / "validation.md"
+    assert main(["segmenter-validation", "--weights", weights, "--data", str(collection), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "segmenter-validation --weights" in text and f"{weights} P / R" in text and "| data | all | 4 |" in text
+    assert json.loads(out.with_suffix(".json").read_text())["weights"] == [weights]
+    assert main(["segmenter-validation", "--weights", weights]) == 2
+    assert "--data" in capsys.readouterr().err
+    assert main(["segmenter-validation", "--weights", weights, "--data", str(collection), "--val-fraction", "1.5"]) == 2

@@ -5,6 +5,7 @@ with MDPConfig and RewardConfig), so names, defaults and help have one source.""
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 from unveiler.cli.common import Command, ConfigurationError, config_or_exit
@@ -119,9 +120,45 @@ def train_segmenter(args: argparse.Namespace) -> int:
     return 0
 
 
+def _segmenter_validation_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--weights", nargs="+", required=True, help="segmenter checkpoints to compare (run folders' best.safetensors, or the shipped file name)")
+    p.add_argument("--data", nargs="*", default=[], help="training collections: their held-out shards are scored (as train-segmenter holds them out)")
+    p.add_argument("--whole", nargs="*", default=[], help="collections rendered for checking only: every view is scored")
+    p.add_argument("--val-fraction", type=float, default=0.1, help="train-segmenter's --val-fraction (share of each collection's last shards held out)")
+    p.add_argument("--out", help="write the table (Markdown) and the scores (JSON beside it) here")
+
+
+def segmenter_validation(args: argparse.Namespace) -> int:
+    """Compare segmenter weights on the same held-out views with the shipped post-processing."""
+    from unveiler.core.records import write_text_atomic
+    from unveiler.training.segmenter import held_out_scores, held_out_table
+
+    if not 0 < args.val_fraction < 1:
+        raise ConfigurationError(f"--val-fraction must be in (0, 1), got {args.val_fraction}")
+    if not args.data and not args.whole:
+        raise ConfigurationError("give collections with --data (their held-out shards) or --whole (every view)")
+    try:
+        result = held_out_scores(args.weights, args.data, args.val_fraction, args.whole)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ConfigurationError(str(exc)) from None
+    table = f"Produced by `{args.command_line}`.\n\n" + held_out_table(result)
+    print(table, end="")
+    if args.out:
+        out = Path(args.out)
+        write_text_atomic(out, table)
+        write_text_atomic(out.with_suffix(".json"), json.dumps(result, indent=1))
+    return 0
+
+
 COMMANDS = (
     Command("train", "imitation learning of the SRE or the action decoder (resumable)", _train_arguments, train_component),
     Command("train-segmenter", "train the learned instance segmenter on rendered scenes (resumable)", _train_segmenter_arguments, train_segmenter),
+    Command(
+        "segmenter-validation",
+        "compare segmenter weights on the same held-out rendered views (precision and recall per collection and camera)",
+        _segmenter_validation_arguments,
+        segmenter_validation,
+    ),
     Command("ppo", "PPO fine-tuning of the SRE from its imitation weights (resumable)", _ppo_arguments, finetune),
     Command("mdp-eval", "greedy SRE episodes in the selection MDP, to compare weights under one transition model", _mdp_eval_arguments, mdp_eval),
     Command("ship-weights", "copy trained weights into the package with a SHA-256 manifest", _ship_weights_arguments, ship_weights),

@@ -312,3 +312,65 @@ def _train(
         write_text_atomic(out / "history.json", json.dumps({"command": command, **settings, "history": history}, indent=1))
     best = max(history, key=lambda h: h["val"]["f1"]) if history else None
     return {"history": history, "best": best, "train_examples": int(len(train_index)), "val_examples": int(len(val_index))}
+
+
+VIEW_KINDS = {0: "rig", 1: "top", 2: "oblique"}
+"""The camera kinds of :data:`unveiler.sim.segmentation_data.CAMERA_KINDS`, by code."""
+
+
+def held_out_scores(
+    weights: Sequence[str | Path], folders: Sequence[str | Path], val_fraction: float = 0.1, whole: Sequence[str | Path] = (), **options: Any
+) -> dict[str, Any]:
+    """Precision and recall at IoU 0.5 of several segmenters' weights on the same held-out
+    views, with the shipped post-processing (:class:`LearnedSegmenter` defaults, or
+    ``options``), per collection and camera kind (rig, top, oblique) and pooled.
+
+    The held-out views of a training collection in ``folders`` are those :func:`train_segmenter`
+    holds out with ``val_fraction`` (the last shards of each folder, the same whatever other
+    folders are given), so weights trained on different sets of collections are compared on
+    views none of them trained on; every view of a collection in ``whole`` counts (one rendered
+    for checking only, e.g. of a held-out object set or the validation split).
+
+    Returns ``{"weights": [...], "rows": [{"collection", "camera", "views", "true", <name>:
+    {"precision", "recall", "predicted", "matched"}, ...}]}``; the last row per collection is
+    its pool (``camera`` ``"all"``)."""
+    from unveiler.perception.learned_segmenter import LearnedSegmenter  # the inference wrapper: its post-processing
+
+    paths = [Path(f) for f in folders] + [Path(f) for f in whole]
+    if not paths or not weights:
+        raise ValueError("held_out_scores needs at least one collection and one set of weights")
+    names = [str(w) for w in weights]
+    segmenters = [LearnedSegmenter(weights=w, **options) for w in weights]
+    rows: list[dict[str, Any]] = []
+    for f, folder in enumerate(paths):
+        data = load_training_data([folder])
+        index = np.arange(len(data["labels"])) if f >= len(folders) else _split(data, [folder], val_fraction)[1]
+        groups: dict[str, list[int]] = {}
+        for i in index:
+            groups.setdefault(VIEW_KINDS.get(int(data["views"][i, 0]), "other"), []).append(int(i))
+        groups["all"] = [int(i) for i in index]
+        for camera, members in groups.items():
+            row: dict[str, Any] = {"collection": folder.name, "camera": camera, "views": len(members), "true": 0}
+            for name, segmenter in zip(names, segmenters):
+                matched = predicted = true = 0
+                for i in members:
+                    masks = segmenter.segment(data["heights"][i], data["color"][i], data["unknown"][i])
+                    score = mask_precision_recall(masks, true_masks(data["labels"][i]))
+                    matched, predicted, true = matched + int(score["true_positives"]), predicted + int(score["predicted"]), true + int(score["true"])
+                row["true"] = true
+                row[name] = {"precision": matched / max(predicted, 1), "recall": matched / max(true, 1), "predicted": predicted, "matched": matched}
+            rows.append(row)
+    return {"weights": names, "rows": rows}
+
+
+def held_out_table(result: dict[str, Any]) -> str:
+    """:func:`held_out_scores`' result as a Markdown table (precision / recall per weights)."""
+    names = result["weights"]
+    lines = [
+        "| collection | camera | views | true masks | " + " | ".join(f"{n} P / R" for n in names) + " |",
+        "|---|---|---|---|" + "---|" * len(names),
+    ]
+    for row in result["rows"]:
+        cells = " | ".join(f"{row[n]['precision']:.3f} / {row[n]['recall']:.3f}" for n in names)
+        lines.append(f"| {row['collection']} | {row['camera']} | {row['views']} | {row['true']} | {cells} |")
+    return "\n".join(lines) + "\n"
