@@ -54,3 +54,34 @@ def test_dagger_keeps_teacher_labels_on_the_learners_states(tmp_path):
     assert shard_meta(next(tmp_path.glob("episode-*.npz")))["learner"] == "random+analytic"
     with pytest.raises(ValueError, match="selector\\+executor"):
         DemoConfig(learner="sre")
+
+
+@pytest.mark.parametrize("learner", [None, "random+analytic"], ids=["teacher", "dagger"])
+def test_every_executed_push_grasp_of_a_collection_is_also_an_outcome(tmp_path, learner):
+    """Issue 19, item 1: a demonstration or DAgger collection labels every attempt it executes,
+    not only the kept successes."""
+    from unveiler.training.outcomes import RESULTS
+
+    outcomes = tmp_path / "outcomes"
+    config = DemoConfig(
+        teacher="oracle",
+        episodes=2,
+        n_objects=(3, 5),
+        occlusions=("partial",),
+        max_steps=4,
+        executor={"variant": "clearance"},
+        learner=learner,
+        outcomes=str(outcomes),
+    )
+    manifest = collect(config, tmp_path / "demos", workers=1, progress=False)
+    assert manifest["errors"] == 0
+    shards = sorted(outcomes.glob("episode-*.npz"))
+    assert sorted(int(p.stem.split("-")[1]) for p in shards) == sorted(config.seeds())
+    attempts = load_demonstrations(outcomes)
+    assert len(attempts) == sum(shard_meta(p)["kept"] for p in shards) > 0
+    assert all(a.result in RESULTS and a.explore == ("analytic" if learner is None else "policy") for a in attempts)
+    steps = sum(shard_meta(p)["steps"] for p in sorted((tmp_path / "demos").glob("episode-*.npz")))
+    assert len(attempts) <= steps
+    if learner is None:  # every kept demonstration is one of the attempts that lifted its object
+        lifted = sum(a.result == "lifted_named" for a in attempts)
+        assert lifted >= manifest["kept"]

@@ -17,6 +17,13 @@ visits. Before each step the teacher's decision on the same observation is recor
 learner's push-grasp is what the simulator executes. The teacher's push-grasp is never tried,
 so these labels cannot pass the success filter: every step where the teacher plans a valid
 push-grasp is kept, with outcome ``"dagger"``.
+
+Outcomes (``outcomes``, a folder): every push-grasp the simulator executes in a collection,
+the teacher's (``explore`` ``"analytic"``) or the DAgger learner's (``"policy"``), successful
+or not, is also written as a labelled attempt in the shard format of
+:mod:`unveiler.training.outcomes` (``<outcomes>/episode-<seed>.npz``), for the decoder's
+success head. The shard is written with the episode's demonstration shard, so a resumed
+collection writes the outcome shards of the episodes it runs, not of those already done.
 """
 
 from __future__ import annotations
@@ -72,6 +79,13 @@ class DemoConfig:
         },
     )
     learner: str | None = field(default=None, metadata={"help": "DAgger: this selector+executor acts (e.g. sre+fcn) while the teacher labels"})
+    outcomes: str | None = field(
+        default=None,
+        metadata={
+            "help": "also write every executed push-grasp (kept or not) as an outcome shard (collect-outcomes' format) in this folder",
+            "metavar": "DIR",
+        },
+    )
     gripper: str = field(
         default="compact",
         metadata={
@@ -173,11 +187,12 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
     executor = make_executor("analytic", seed=seed, **{"gripper": gripper_for(config.gripper), **config.executor})
     teacher = FactorisedPolicy(make_selector(config.teacher, env=env), executor, fallback=True)
     kept: list[dict[str, np.ndarray]] = []
+    attempts: list[dict[str, np.ndarray]] = []
     policy: Policy
     if config.learner is None:
         policy = teacher
 
-        def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
+        def keep_demonstration(obs: Observation, decision: Decision, step: StepRecord) -> None:
             grasped = step.info.get("grasped_mask")
             if step.outcome in SUCCESSFUL and grasped == decision.selection.index:
                 kept.append(pack_step(obs, decision, step.acceptable, step.outcome, step.step))
@@ -185,10 +200,19 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
     else:
         learner = policy = _LabelledLearner(PolicySpec.parse(config.learner).build(env), teacher)
 
-        def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
+        def keep_demonstration(obs: Observation, decision: Decision, step: StepRecord) -> None:
             label = learner.labels.pop(id(obs), None)
             if label is not None and label.plan.is_valid:
                 kept.append(pack_step(obs, label, step.acceptable, "dagger", step.step))
+
+    def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
+        keep_demonstration(obs, decision, step)
+        if config.outcomes is not None:
+            from unveiler.training.outcomes import pack_attempt  # outcomes builds on this module
+
+            attempt = pack_attempt(obs, decision, step, explore="analytic" if config.learner is None else "policy")
+            if attempt is not None:
+                attempts.append(attempt)
 
     start = time.perf_counter()
     record = run_episode(policy, env, config.max_steps, seed=seed, options={"scene": spec, "max_steps": config.max_steps}, on_step=keep)
@@ -204,6 +228,15 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
         "error": record.error,
         "seconds": time.perf_counter() - start,
     }
+    if config.outcomes is not None:
+        outcome_meta = {
+            "seed": seed,
+            "policy": config.learner or f"{config.teacher}+analytic",
+            "gripper": config.gripper,
+            "kept": len(attempts),
+            "steps": record.n_steps,
+        }
+        save_shard(Path(config.outcomes) / f"episode-{seed}.npz", attempts, outcome_meta)
     save_shard(folder / f"episode-{seed}.npz", kept, meta)
     return meta
 
