@@ -353,3 +353,16 @@ def test_the_segmenter_validation_command_writes_its_table(collection, trained, 
     assert main(["segmenter-validation", "--weights", weights]) == 2
     assert "--data" in capsys.readouterr().err
     assert main(["segmenter-validation", "--weights", weights, "--data", str(collection), "--val-fraction", "1.5"]) == 2
+
+
+def test_held_out_scores_compare_post_processing_options_on_the_same_views(collection, trained):
+    weights = str(trained[0] / "best.safetensors")
+    loose = f"{weights}[fg_threshold=0.01,boundary_threshold=0.99,min_seed_px=1,min_area_px=1]"  # nearly every cell an object's
+    strict = f"{weights}[min_seed_px=100000]"  # no seed group is that large: no objects at all
+    result = segmenter_training.held_out_scores([loose, strict], [collection])
+    pooled = result["rows"][-1]
+    assert result["weights"] == [loose, strict]
+    assert pooled[strict]["predicted"] == 0 and pooled[strict]["recall"] == 0.0
+    assert pooled[loose]["predicted"] > 0
+    with pytest.raises(ValueError, match="no_such_option"):
+        segmenter_training.held_out_scores([f"{weights}[no_such_option=1]"], [collection])

@@ -121,7 +121,12 @@ def train_segmenter(args: argparse.Namespace) -> int:
 
 
 def _segmenter_validation_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--weights", nargs="+", required=True, help="segmenter checkpoints to compare (run folders' best.safetensors, or the shipped file name)")
+    p.add_argument(
+        "--weights",
+        nargs="+",
+        required=True,
+        help="segmenter checkpoints to compare (a run's best.safetensors or the shipped file name), each optionally with post-processing options: 'PATH[min_seed_px=8]'",
+    )
     p.add_argument("--data", nargs="*", default=[], help="training collections: their held-out shards are scored (as train-segmenter holds them out)")
     p.add_argument("--whole", nargs="*", default=[], help="collections rendered for checking only: every view is scored")
     p.add_argument("--val-fraction", type=float, default=0.1, help="train-segmenter's --val-fraction (share of each collection's last shards held out)")

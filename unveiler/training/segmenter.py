@@ -318,29 +318,38 @@ VIEW_KINDS = {0: "rig", 1: "top", 2: "oblique"}
 """The camera kinds of :data:`unveiler.sim.segmentation_data.CAMERA_KINDS`, by code."""
 
 
-def held_out_scores(
-    weights: Sequence[str | Path], folders: Sequence[str | Path], val_fraction: float = 0.1, whole: Sequence[str | Path] = (), **options: Any
-) -> dict[str, Any]:
-    """Precision and recall at IoU 0.5 of several segmenters' weights on the same held-out
-    views, with the shipped post-processing (:class:`LearnedSegmenter` defaults, or
-    ``options``), per collection and camera kind (rig, top, oblique) and pooled.
+def held_out_scores(weights: Sequence[str], folders: Sequence[str | Path], val_fraction: float = 0.1, whole: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """Precision and recall at IoU 0.5 of several segmenters on the same held-out views, per
+    collection and camera kind (rig, top, oblique) and pooled.
 
-    The held-out views of a training collection in ``folders`` are those :func:`train_segmenter`
-    holds out with ``val_fraction`` (the last shards of each folder, the same whatever other
-    folders are given), so weights trained on different sets of collections are compared on
-    views none of them trained on; every view of a collection in ``whole`` counts (one rendered
-    for checking only, e.g. of a held-out object set or the validation split).
+    Each of ``weights`` is a checkpoint (a path or the shipped file name), optionally with
+    post-processing options in brackets, ``runs/s/best.safetensors[min_seed_px=8]``
+    (:class:`~unveiler.perception.learned_segmenter.LearnedSegmenter`'s fields; without them
+    its shipped defaults): so both weights and post-processing are compared on one set of
+    views. The held-out views of a training collection in ``folders`` are those
+    :func:`train_segmenter` holds out with ``val_fraction`` (the last shards of each folder, the
+    same whatever other folders are given), so weights trained on different sets of
+    collections are compared on views none of them trained on; every view of a collection in
+    ``whole`` counts (one rendered for checking only, e.g. of a held-out object set or the
+    validation split).
 
-    Returns ``{"weights": [...], "rows": [{"collection", "camera", "views", "true", <name>:
+    Returns ``{"weights": [...], "rows": [{"collection", "camera", "views", "true", <weights>:
     {"precision", "recall", "predicted", "matched"}, ...}]}``; the last row per collection is
     its pool (``camera`` ``"all"``)."""
+    from unveiler.core.options import parse_component
     from unveiler.perception.learned_segmenter import LearnedSegmenter  # the inference wrapper: its post-processing
 
+    names = [str(w) for w in weights]
+    segmenters = []
+    for name in names:
+        path, options = parse_component(name, f"segmenter {name!r}")
+        try:
+            segmenters.append(LearnedSegmenter(weights=path, **options))
+        except TypeError as exc:  # an option LearnedSegmenter does not have
+            raise ValueError(f"segmenter {name!r}: {exc}") from None
     paths = [Path(f) for f in folders] + [Path(f) for f in whole]
     if not paths or not weights:
         raise ValueError("held_out_scores needs at least one collection and one set of weights")
-    names = [str(w) for w in weights]
-    segmenters = [LearnedSegmenter(weights=w, **options) for w in weights]
     rows: list[dict[str, Any]] = []
     for f, folder in enumerate(paths):
         data = load_training_data([folder])
