@@ -73,8 +73,19 @@ def test_eval_selection_reports_accuracy_by_density(exported, tmp_path, capsys):
     summary = json.loads((tmp_path / "selection.json").read_text())
     assert summary["scenes"] == 2 and set(summary["results"]) == {"heuristic", "proximity"}
     assert sum(r["scenes"] for r in summary["results"]["heuristic"].values()) == summary["usable"]
+    assert summary["segmenter"]["type"] == "LearnedSegmenter", "the shipped default segmenter unless one is named"
+    assert "`LearnedSegmenter`" in (tmp_path / "selection.md").read_text()
     with pytest.raises(SystemExit, match="no scene folders"):
         main(["eval-selection", "--scenes", str(tmp_path / "nothing"), "--out", str(tmp_path)])
+    depth = tmp_path / "depth"
+    assert (
+        main(["eval-selection", "--scenes", str(exported[0].parent), "--selector", "heuristic", "--segmenter", "depth[edge_step=0.02]", "--out", str(depth)])
+        == 0
+    )
+    settings = json.loads((depth / "selection.json").read_text())["segmenter"]
+    assert settings["type"] == "DepthSegmenter" and settings["edge_step"] == 0.02
+    with pytest.raises(SystemExit, match="--segmenter mask-rcnn: unknown segmenter"):
+        main(["eval-selection", "--scenes", str(exported[0].parent), "--segmenter", "mask-rcnn", "--out", str(depth)])
 
 
 def _scene_folder(folder):

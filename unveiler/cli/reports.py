@@ -88,6 +88,11 @@ def segmentation_report(args: argparse.Namespace) -> int:
 def _eval_selection_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenes", required=True, help="a folder of scene folders (each with a scene.json)")
     p.add_argument("--selector", nargs="+", default=["sre", "heuristic"], help="selectors, options in brackets, e.g. 'clip[model_dir=DIR]'")
+    p.add_argument(
+        "--segmenter",
+        default=None,
+        help="the segmenter of the perception path, options in brackets, e.g. 'learned[weights=FILE]' or depth (default: the shipped default)",
+    )
     p.add_argument("--out", default="reports/real-path")
 
 
@@ -100,7 +105,18 @@ def eval_selection(args: argparse.Namespace) -> int:
     except FileNotFoundError as exc:
         raise SystemExit(f"eval-selection: {exc}") from None
     selectors = _selectors(args.selector, "eval-selection")
-    summary = selection_on_scenes(selectors, folders)
+    segmenter = None
+    if args.segmenter is not None:
+        from unveiler.core.options import parse_component
+        from unveiler.nn.checkpoints import CheckpointError
+        from unveiler.perception.segmentation import make_segmenter
+
+        try:
+            name, options = parse_component(args.segmenter, f"--segmenter {args.segmenter}")
+            segmenter = make_segmenter(name, **options)
+        except (TypeError, ValueError, CheckpointError) as exc:
+            raise SystemExit(f"eval-selection: --segmenter {args.segmenter}: {exc}") from None
+    summary = selection_on_scenes(selectors, folders, segmenter)
     print(markdown(summary))
     print(f"Report: {write_scene_selection_report(args.out, summary, args.scenes, args.command_line)}")
     return 0

@@ -15,6 +15,7 @@ from unveiler.eval.metrics import wilson_interval
 from unveiler.eval.tables import markdown_table, pct, pct_interval
 from unveiler.perception.camera import PerceptionError
 from unveiler.perception.scenes import load_scene, observation_from_scene
+from unveiler.perception.segmentation import Segmenter, make_segmenter, segmenter_settings
 
 DENSITY_BINS = ((2, 4), (5, 8), (9, 99))
 """Visible (segmented) object counts of the rows: the paper's 2-4 and 5-8, and 9 or more."""
@@ -28,14 +29,17 @@ def scene_folders(root: str | Path) -> list[Path]:
     return folders
 
 
-def selection_on_scenes(selectors: dict[str, Selector], folders: Sequence[Path]) -> dict[str, Any]:
+def selection_on_scenes(selectors: dict[str, Selector], folders: Sequence[Path], segmenter: Segmenter | None = None) -> dict[str, Any]:
     """Per selector and density bin: scenes, correct picks, accuracy and its 95% Wilson
-    interval. Scenes the perception path cannot use (nothing segmented, no label on a mask)
-    are counted, with their reasons, and left out of every selector's accuracy alike."""
+    interval, on the masks of ``segmenter`` (default: :func:`make_segmenter`'s, the shipped
+    default; its settings are in the summary's ``segmenter``). Scenes the perception path
+    cannot use (nothing segmented, no label on a mask) are counted, with their reasons, and
+    left out of every selector's accuracy alike."""
+    segmenter = segmenter or make_segmenter()
     usable, skipped = [], []
     for folder in folders:
         try:
-            usable.append(observation_from_scene(load_scene(folder)))
+            usable.append(observation_from_scene(load_scene(folder), segmenter))
         except PerceptionError as exc:
             skipped.append({"scene": str(folder), "reason": str(exc)})
     rows: dict[str, dict[str, Any]] = {}
@@ -56,7 +60,7 @@ def selection_on_scenes(selectors: dict[str, Selector], folders: Sequence[Path])
                     "ci": wilson_interval(hits, len(picks)),
                 }
         rows[name] = per_bin
-    return {"scenes": len(folders), "usable": len(usable), "skipped": skipped, "results": rows}
+    return {"scenes": len(folders), "usable": len(usable), "skipped": skipped, "segmenter": segmenter_settings(segmenter), "results": rows}
 
 
 def markdown(summary: dict[str, Any]) -> str:
@@ -81,7 +85,9 @@ def write_scene_selection_report(out: str | Path, summary: dict[str, Any], scene
     note = (
         f"# Selection accuracy on labelled RGB-D scenes (layout of the paper's Table IV)\n\nProduced by `{command}`: "
         f"{summary['scenes']} scenes under `{scenes}`, {summary['usable']} usable (the rest: no object segmented or no label on a mask; "
-        "reasons in selection.json). Each scene goes through the real-camera path: depth to heightmap, `DepthSegmenter`, `TargetMatcher`; "
+        f"reasons in selection.json). Each scene goes through the real-camera path: depth to heightmap, the segmenter "
+        f"(`{summary.get('segmenter', {}).get('type', 'DepthSegmenter')}`, settings in selection.json), `TargetMatcher` with the tolerant "
+        "matching of a split or merged target; "
         "a pick is correct when its mask holds a labelled next removal. Rows by the number of segmented objects.\n\n"
     )
     write_text_atomic(out / "selection.md", note + markdown(summary))

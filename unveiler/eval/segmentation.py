@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import fields, is_dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,7 @@ import numpy as np
 from unveiler.core.records import write_text_atomic
 from unveiler.eval.conditions import Condition
 from unveiler.eval.tables import fmt, markdown_table, pct
-from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall, segment_fused, segmentation_input
+from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall, segment_fused, segmentation_input, segmenter_settings
 from unveiler.perception.target_matching import TargetMatcher, resolve_target
 
 
@@ -97,20 +96,6 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
     return markdown_table(header, rows)
 
 
-def _settings(segmenter: Segmenter) -> dict[str, Any]:
-    """A segmenter's settings for the report: a dataclass's fields (a learned one's weights by
-    their metadata's training command rather than its network)."""
-    if not is_dataclass(segmenter):
-        return {"type": type(segmenter).__name__}
-    settings = {f.name: getattr(segmenter, f.name) for f in fields(segmenter) if f.name not in ("config", "threads", "allow_random")}
-    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in settings.items()}
-    metadata = getattr(segmenter, "metadata", None)
-    if isinstance(metadata, dict):
-        settings["trained_by"] = metadata.get("train_command")
-        settings["validation"] = metadata.get("val")
-    return {"type": type(segmenter).__name__, **settings}
-
-
 def write_segmentation_report(
     out: str | Path, segmenters: dict[str, Segmenter], results: dict[str, dict[str, dict[str, Any]]], iou_threshold: float, command: str, scenes: bool = False
 ) -> Path:
@@ -119,7 +104,7 @@ def write_segmentation_report(
     ``results``) under ``out``; returns the markdown file's path. ``scenes``: the results are
     :func:`scene_segmentation_accuracy`'s (exported scene folders), else the rendered cases'."""
     out = Path(out)
-    settings = {name: _settings(s) for name, s in segmenters.items()}
+    settings = {name: segmenter_settings(s) for name, s in segmenters.items()}
     if scenes:
         source = (
             "exported scene folders (`unveiler export-scenes`: one RGB-D camera with the sensor model's depth errors, through the real-camera path "

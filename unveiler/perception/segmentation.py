@@ -24,9 +24,9 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, is_dataclass
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -190,6 +190,20 @@ MASK_SOURCES = ("true", "segmenter", *SEGMENTERS)
 """Where a simulated observation's masks can come from (``ClutterEnv(masks=)``, ``unveiler eval
 --masks``): ``"true"`` the simulator's, ``"segmenter"`` :data:`DEFAULT_SEGMENTER`, or a named
 segmenter."""
+
+
+def segmenter_settings(segmenter: Segmenter) -> dict[str, Any]:
+    """A segmenter's settings for a report: a dataclass's fields (a learned one's weights by
+    their metadata's training command and validation scores rather than its network)."""
+    if not is_dataclass(segmenter):
+        return {"type": type(segmenter).__name__}
+    settings = {f.name: getattr(segmenter, f.name) for f in fields(segmenter) if f.name not in ("config", "threads", "allow_random")}
+    settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in settings.items()}
+    metadata = getattr(segmenter, "metadata", None)
+    if isinstance(metadata, dict):
+        settings["trained_by"] = metadata.get("train_command")
+        settings["validation"] = metadata.get("val")
+    return {"type": type(segmenter).__name__, **settings}
 
 
 def mask_source_weights(name: str) -> str | None:
