@@ -197,9 +197,11 @@ def _split(data: dict[str, Any], folders: Sequence[Path], fraction: float) -> tu
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
-def load_training_data(folders: Sequence[str | Path]) -> dict[str, Any]:
+def load_training_data(folders: Sequence[str | Path], held_out_only: float | None = None) -> dict[str, Any]:
     """The collections in ``folders`` concatenated, with the targets and each example's
-    (folder, shard) in ``"shard"``."""
+    (folder, shard) in ``"shard"``; with ``held_out_only`` (a validation fraction), only the
+    views :func:`train_segmenter` holds out with it (the inputs and targets of the rest are
+    not computed)."""
     parts: dict[str, list[np.ndarray]] = {}
     for f, folder in enumerate(folders):
         loaded = load_segmentation_data(folder)
@@ -207,6 +209,9 @@ def load_training_data(folders: Sequence[str | Path]) -> dict[str, Any]:
             parts.setdefault(key, []).append(loaded[key])
         parts.setdefault("shard", []).append(np.stack([np.full(len(loaded["labels"]), f), loaded["shard_index"]], 1))
     data: dict[str, Any] = {k: np.concatenate(v) for k, v in parts.items()}
+    if held_out_only is not None:
+        held = _split(data, [Path(f) for f in folders], held_out_only)[1]
+        data = {k: v[held] for k, v in data.items()}
     # The network is trained on what a segmenter is given (segmentation_input): gaps filled,
     # unseen cells at the table's height, and targets that agree with that.
     heights, unknown = zip(*(segmentation_input(h.astype(np.float32), o) for h, o in zip(data["heightmap"], data["observed"])))
@@ -352,8 +357,8 @@ def held_out_scores(weights: Sequence[str], folders: Sequence[str | Path], val_f
         raise ValueError("held_out_scores needs at least one collection and one set of weights")
     rows: list[dict[str, Any]] = []
     for f, folder in enumerate(paths):
-        data = load_training_data([folder])
-        index = np.arange(len(data["labels"])) if f >= len(folders) else _split(data, [folder], val_fraction)[1]
+        data = load_training_data([folder], None if f >= len(folders) else val_fraction)
+        index = np.arange(len(data["labels"]))
         groups: dict[str, list[int]] = {}
         for i in index:
             groups.setdefault(VIEW_KINDS.get(int(data["views"][i, 0]), "other"), []).append(int(i))
