@@ -195,9 +195,13 @@ class LearnedSegmenter:
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
-    The post-processing defaults were chosen with the shipped weights on the validation shards
-    of their training collections (held-out training-split scenes, 222 views; never the
-    evaluation cases): boundary threshold 0.3 / 0.5 / 0.7 with seeds of at least 15 cells gave
+    The post-processing defaults were chosen with a first model's weights on the validation
+    shards of its training collections (held-out training-split scenes, 222 views; never the
+    evaluation cases), and kept for the shipped weights after ``unveiler segmenter-validation``
+    found no better setting on held-out training- and validation-split views (seeds of 8 cells,
+    or of 5 with ``merge_threshold=0.5``, moved F1 on the partial-occlusion validation views by
+    at most 0.003, and traded precision for recall elsewhere; ``reports/perception/held-out``).
+    The first sweep: boundary threshold 0.3 / 0.5 / 0.7 with seeds of at least 15 cells gave
     precision / recall 0.955 / 0.962, 0.963 / 0.953 and 0.962 / 0.927 on the oblique views and
     0.983 / 0.989, 0.980 / 0.987 and 0.982 / 0.980 top-down; seeds of 3 cells at 0.3 gave 0.900
     / 0.963 oblique (more splits); the smallest object 8 or 16 cells changed nothing.
