@@ -360,9 +360,9 @@ def held_out_scores(weights: Sequence[str], folders: Sequence[str | Path], val_f
         data = load_training_data([folder], None if f >= len(folders) else val_fraction)
         index = np.arange(len(data["labels"]))
         groups: dict[str, list[int]] = {}
-        for i in index:
-            groups.setdefault(VIEW_KINDS.get(int(data["views"][i, 0]), "other"), []).append(int(i))
-        groups["all"] = [int(i) for i in index]
+        for k in index.tolist():
+            groups.setdefault(VIEW_KINDS.get(int(data["views"][k, 0]), "other"), []).append(k)
+        groups["all"] = index.tolist()
         for camera, members in groups.items():
             row: dict[str, Any] = {"collection": folder.name, "camera": camera, "views": len(members), "true": 0}
             for name, segmenter in zip(names, segmenters):
