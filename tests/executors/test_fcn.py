@@ -72,7 +72,10 @@ def test_testing_only_the_starts_in_view_changes_nothing(tmp_path, monkeypatch):
     obs = observe(*random_scene(np.random.default_rng(5), 10))
     in_view = [executor.plan(obs, i) for i in range(3)]
     assert all(len(used) < 0.75 * 144 * 144 for used in fcn._starts_in_view(obs.shape))  # a real saving
-    monkeypatch.setattr(fcn, "_starts_in_view", lambda shape: tuple(np.arange(144 * 144, dtype=np.int32) for _ in range(16)))
+    # Every check reads its starts from _in_view (the in-view starts of every bin at once), the
+    # collision check those of them whose fingers can stay on the workspace (_collision_view).
+    monkeypatch.setattr(fcn, "_in_view", lambda shape, size, margin: fcn._in_view_of(np.arange(16 * size * size), shape, size, margin))
+    monkeypatch.setattr(fcn, "_collision_view", lambda view, *args: view)
     everywhere = [executor.plan(obs, i) for i in range(3)]
     for a, b in zip(in_view, everywhere):
         assert a.grasp == b.grasp and np.array_equal(a.score_maps, b.score_maps)

@@ -74,7 +74,7 @@ def test_no_reaching_start_left_is_no_valid_action_with_a_reason(tmp_path, monke
     "no valid action", so the policy's fallback can act."""
     obs = observe(*random_scene(np.random.default_rng(5), 6))
     decoder = _decoder(tmp_path)
-    monkeypatch.setattr(decoder, "_reaches", lambda cells, widths, pixel_size: np.zeros(widths.shape, dtype=bool))
+    monkeypatch.setattr(decoder, "_reach_hits", lambda cells, fingers: np.zeros(fingers.at.shape, dtype=bool))
     plan = decoder.plan(obs, 1)
     assert not plan.is_valid and plan.info["reason"].startswith("no collision-free start of the decoder's map reaches object 1")
 

@@ -22,7 +22,10 @@ something, or whose fingers would leave the workspace, are vetoed, with the same
 test the analytic planner uses (:mod:`unveiler.executors.footprints`). It is geometry, not a
 planner: it says nothing about whether the grasp captures the object (that stays the
 network's call), only that the gripper can get there, as a motion planner's collision check
-would on a real arm. Measured without it (reports/learned-vs-heuristic), the shipped network's
+would on a real arm. It tests every start of every bin that turning the maps back can read,
+each at its own aperture, for all 16 bins at once (the footprints' stacked sums), and skips the
+starts whose fingers leave the workspace even at the narrowest aperture the map predicts.
+Measured without it (reports/learned-vs-heuristic), the shipped network's
 argmax often lands a pixel or two off a free start, the fingers hit a neighbour, the scene
 does not change and the same collision repeats until the step cap.
 
@@ -78,18 +81,30 @@ from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
 from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, optional_path
 from unveiler.executors.footprints import (
     FingerGeometry,
-    capture_hits,
+    StackedFingers,
+    StackedStarts,
+    _workspace_limits,
     collision_check,
-    finger_descent_hits,
-    finger_sweep_hits,
     graspable_cells,
+    layout_margin,
+    stacked_capture_hits,
+    stacked_collision_check,
+    stacked_finger_descent_hits,
+    stacked_finger_sweep_hits,
     too_low_reason,
     unknown_in_bins,
 )
 from unveiler.executors.memory import TriedStarts
 from unveiler.nn.checkpoints import checkpoint_field, load_for_inference, resolve_config, seeded_network
 from unveiler.perception import normalise_heightmap, paste_reference
-from unveiler.perception.rotation import RotatedScene, pad_for_rotation, rotate_from_bin, rotate_to_bin, rotated_scene, to_bin_frame, unrotate_score_maps
+from unveiler.perception.rotation import (
+    RotatedScene,
+    pad_for_rotation,
+    rotate_to_bin,
+    rotated_scene,
+    to_bin_frames,
+    unrotate_score_maps,
+)
 
 KIND = "fcn"
 UPSAMPLE_MODES = ("bicubic", "bilinear")
@@ -373,15 +388,27 @@ def conditioning_inputs(obs: Observation, index: int, config: FCNConfig, bins: r
 @dataclass(frozen=True)
 class _Scored:
     """One object's checked ranking maps: ``maps`` (16, H, W) float32 in the heightmap frame,
-    -inf where a check vetoes the start; ``widths`` (16, P, P) apertures in metres and
-    ``success`` (16, P, P) success logits (or None) in the rotated frames."""
+    -inf where a check vetoes the start; ``aperture`` (16, P, P) the network's aperture
+    fractions (:meth:`widths` in metres) and ``success`` (16, P, P) success logits (or None) in
+    the rotated frames."""
 
     obs: Observation
     maps: np.ndarray
-    widths: np.ndarray
+    aperture: np.ndarray
     success: np.ndarray | None
     padding: Any
     info: dict[str, Any]
+
+    def widths(self, rotation_bin: int, gripper: GripperSpec) -> np.ndarray:
+        """(P, P) float32 apertures in metres in bin ``rotation_bin``'s frame."""
+        return _widths(self.aperture[rotation_bin], gripper)
+
+
+def _widths(aperture: np.ndarray, gripper: GripperSpec) -> np.ndarray:
+    """Apertures in metres from the network's fractions of the gripper's range (any shape;
+    float32, elementwise, so a part of the map gives the same values as the whole)."""
+    widths: np.ndarray = (gripper.aperture_min + aperture * (gripper.aperture_max - gripper.aperture_min)).astype(np.float32)
+    return widths
 
 
 SHIPPED_WEIGHTS = {
@@ -579,13 +606,17 @@ class FCNExecutor:
         if to_run:
             scene = rotated_scene(obs)
             scenes, padding = rotated_scene_inputs(obs, self.config)
-            objects = torch.cat([conditioning_inputs(obs, indices[position], self.config) for position in to_run])
+            conditioned = [conditioning_inputs(obs, indices[position], self.config) for position in to_run]
+            objects = conditioned[0] if len(conditioned) == 1 else torch.cat(conditioned)
             with torch.inference_mode():
                 out = self.network.maps(scenes, objects, self.network.encode_scene(scenes))
             for j, position in enumerate(to_run):
                 rows = slice(j * N_ROTATIONS, (j + 1) * N_ROTATIONS)
-                success = None if out.success is None else out.success[rows].numpy()
-                results[position] = self._checked(obs, indices[position], scene, padding, out.logits[rows].numpy(), out.aperture[rows].numpy(), success)
+                # Contiguous maps: the checks gather the starts in view from them (a view into
+                # the network's stacked output channels would be copied whole at every gather).
+                success = None if out.success is None else out.success[rows].contiguous().numpy()
+                logits, aperture = out.logits[rows].contiguous().numpy(), out.aperture[rows].contiguous().numpy()
+                results[position] = self._checked(obs, indices[position], scene, padding, logits, aperture, success)
         return [r for r in results if r is not None]
 
     def _checked(
@@ -599,9 +630,12 @@ class FCNExecutor:
         success: np.ndarray | None,
     ) -> _Scored | ExecutionPlan:
         """Object ``index``'s network maps ((16, P, P) each, rotated frames) through the checks
-        (module docstring): the ranking maps in the heightmap frame, or "no valid action"."""
+        (module docstring): the ranking maps in the heightmap frame, or "no valid action".
+
+        Only the starts in view (:func:`_starts_in_view`) can become actions: the checks test
+        those alone, each start at the aperture predicted there, and :class:`_Ranking` keeps
+        the ranking there (and what the counts in ``info`` need of the rest of the map)."""
         g = self.gripper
-        widths = (g.aperture_min + aperture * (g.aperture_max - g.aperture_min)).astype(np.float32)
         rank_by = self.rank_by if success is not None else "imitation"
         if rank_by == "success" and success is not None:
             ranking = success
@@ -621,52 +655,64 @@ class FCNExecutor:
         unknown = unknown_in_bins(obs)
         if obs.unknown is not None:
             info["unknown_cells"] = int(np.count_nonzero(obs.unknown))
+        geometry = FingerGeometry.of(g, obs.pixel_size, self.descent_margin)
+        view = _in_view(tuple(obs.shape), padding.size, layout_margin(geometry))
         if self.collision_check:
-            free = self._collision_free(scene, widths, obs.pixel_size, unknown)
-            info["vetoed_fraction"] = float(1.0 - free.mean())
-            ranking = np.where(free, ranking, -np.inf)
-            if not np.isfinite(ranking).any():
+            view = _collision_view(view, obs.shape, geometry, aperture, g)
+        # Without a first veto on every start, the counts below read the rest of the map too.
+        ranked = _Ranking(ranking, view.starts, whole_map=not self.collision_check and unknown is None)
+        # Every check reads each start's finger rows at the aperture predicted there: once.
+        fingers = functools.cache(lambda: _fingers_at(geometry, view.starts, aperture, g))
+        if self.collision_check:
+            free = stacked_collision_check(scene, geometry, g, self.descent_margin, unknown).free(fingers())
+            # The fraction of the whole (16, P, P) map, as free.mean() of the map reads it.
+            info["vetoed_fraction"] = float(1.0 - np.count_nonzero(free) / ranking.size)
+            ranked.keep(free)
+            if not ranked.any_finite():
                 return ExecutionPlan.no_valid_action("no start in view of the decoder's map is collision-free", **info)
         elif unknown is not None:
-            seen = self._off_unknown(unknown, obs.shape, widths, obs.pixel_size)
-            info["unknown_vetoed_fraction"] = float(1.0 - seen.mean())
-            ranking = np.where(seen, ranking, -np.inf)
-            if not np.isfinite(ranking).any():
+            seen = stacked_finger_descent_hits(unknown, fingers()) == 0
+            info["unknown_vetoed_fraction"] = float(1.0 - np.count_nonzero(seen) / ranking.size)
+            ranked.keep(seen)
+            if not ranked.any_finite():
                 return ExecutionPlan.no_valid_action("every start in view of the decoder's map puts a finger down on a cell no camera saw", **info)
         if self.reach_check:
-            reaches = self._reaches(graspable_cells(obs.heightmap, obs.masks[index], g), widths, obs.pixel_size)
-            reaching = np.where(reaches, ranking, -np.inf)
-            info["reach_vetoed"] = int(np.isfinite(ranking).sum() - np.isfinite(reaching).sum())
-            if not np.isfinite(reaching).any():
+            before = ranked.count_finite()
+            # A start already vetoed stays vetoed whatever it reaches: test the others alone.
+            open_starts = ranked.open()
+            ranked.keep(self._reach_hits(graspable_cells(obs.heightmap, obs.masks[index], g), fingers().subset(open_starts, outer=False)), open_starts)
+            info["reach_vetoed"] = int(before - ranked.count_finite())
+            if not ranked.any_finite():
                 return ExecutionPlan.no_valid_action(
                     f"no {'collision-free ' if self.collision_check else ''}start of the decoder's map reaches object {index}: "
                     "at the end of every push its fingers would close on none of it",
                     **info,
                 )
-            ranking = reaching
         if self.edge_margin > 0:
             toward_edge = bins_toward_near_edges(obs.masks[index], obs.pixel_size, self.edge_margin)
             if toward_edge.all():  # an object near every edge keeps every bin
                 toward_edge[:] = False
-            ranking = np.where(toward_edge[:, None, None], -np.inf, ranking)
+            ranked.veto_bins(toward_edge)
             info["edge_vetoed_bins"] = [int(k) for k in np.flatnonzero(toward_edge)]
         if self.target_guard_margin > 0 and obs.target_index is not None:
             target = obs.masks[obs.target_index] & (obs.heightmap > g.grasp_height)
             if target.any() and min(edge_gaps(target, obs.pixel_size)) < self.target_guard_margin:
-                sweeps = self._sweeps_over(target, widths, obs.pixel_size)
-                guarded = np.where(sweeps, -np.inf, ranking)
+                open_starts = ranked.open()
+                sweeps = stacked_finger_sweep_hits(to_bin_frames(target), fingers().subset(open_starts)) > 0
+                guarded = ranked.copy()
+                guarded.veto(sweeps, open_starts)
                 # Where every start left sweeps the target, the guard stands down.
-                info["target_guard"] = bool(np.isfinite(guarded).any())
-                ranking = guarded if info["target_guard"] else ranking
-        # Starts outside the workspace are not actions: mark them before turning the maps back.
-        maps = padding.crop(unrotate_score_maps(ranking, fill=-np.inf)).astype(np.float32)
+                info["target_guard"] = guarded.any_finite()
+                ranked = guarded if info["target_guard"] else ranked
+        # Starts outside the workspace are not actions: they read as -inf in the heightmap frame.
+        maps = ranked.maps(view.read)
         if self.tried is not None:
             maps, info["tried_starts"] = self.tried.veto(obs, maps)
         if not np.isfinite(maps).any():
             return ExecutionPlan.no_valid_action(
                 "every start of the decoder's map that passes its checks points toward a near table edge or was tried on this scene", score_maps=maps, **info
             )
-        return _Scored(obs, maps, widths, success, padding, info)
+        return _Scored(obs, maps, aperture, success, padding, info)
 
     def _plan_of(self, scored: _Scored | ExecutionPlan) -> ExecutionPlan:
         """The argmax of the checked ranking maps."""
@@ -679,71 +725,136 @@ class FCNExecutor:
         """The push-grasp from start (r, c) at rotation bin k, with the aperture (and, with a
         success head, the success probability) the network predicts there."""
         g = self.gripper
-        # Only the chosen bin's aperture (and success) map is needed: turn that one back.
-        aperture_map = scored.padding.crop(rotate_from_bin(scored.widths[k], k, "nearest", g.aperture_min))
+        # Only the chosen start's aperture (and success) is needed: read the pixel of bin k's map
+        # that turning it back puts at (r, c) (nearest neighbour; the fill outside the map).
+        source = int(_read_in_view(scored.obs.shape)[k, r, c])
+        aperture = float(scored.widths(k, g).reshape(-1)[source]) if source >= 0 else float(np.float32(g.aperture_min))
         info = {**scored.info, **extra}
         if scored.success is not None:
-            success_logit = float(scored.padding.crop(rotate_from_bin(scored.success[k], k, "nearest", -np.inf))[r, c])
+            success_logit = float(scored.success[k].reshape(-1)[source]) if source >= 0 else -math.inf
             info["success_probability"] = float(1.0 / (1.0 + math.exp(-success_logit))) if np.isfinite(success_logit) else 0.0
         x, y = scored.obs.workspace.pixel_to_world((r, c))
-        grasp = PushGrasp((x, y), bin_angle(k), float(aperture_map[r, c]), pixel=(r, c), rotation_bin=k)
+        grasp = PushGrasp((x, y), bin_angle(k), aperture, pixel=(r, c), rotation_bin=k)
         return ExecutionPlan(grasp, score_maps=scored.maps, info=info)
 
-    def _reaches(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
-        """(16, P, P) bool in each bin's frame: at the end of the push from that start, at the
-        aperture ``widths`` predicts there, some of ``cells`` ((H, W) bool, the selected object's
-        graspable cells) lies between the finger pads (:func:`capture_hits`)."""
+    def _reach_hits(self, cells: np.ndarray, fingers: StackedFingers) -> np.ndarray:
+        """(n,) bool per start of ``fingers``: at the end of the push, at the start's aperture,
+        some of ``cells`` ((H, W) bool, the selected object's graspable cells) lies between the
+        finger pads (:func:`~unveiler.executors.footprints.capture_hits`)."""
+        hits: np.ndarray = stacked_capture_hits(to_bin_frames(cells), fingers) > 0
+        return hits
+
+    def _all_fingers(self, shape: tuple[int, int], widths: np.ndarray, pixel_size: float) -> StackedFingers:
+        """Every start in view of (16, P, P) maps for an (H, W) = ``shape`` heightmap, at the
+        apertures ``widths`` (metres) predicts there."""
         geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
+        starts = _in_view(tuple(shape), widths.shape[-1], layout_margin(geometry)).starts
+        inner, outer = geometry.finger_rows(widths.reshape(-1).take(starts.at))
+        return StackedFingers(geometry, starts, inner, outer)
 
-        def reaches(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
-            rot_cells = to_bin_frame(cells, k)
-            rows = np.flatnonzero(rot_cells.any(axis=1))
-            result = np.zeros(at.shape, dtype=bool)
-            if rows.size == 0:  # the object vanished under nearest-neighbour rotation
-                return result
-            inner, _ = geometry.finger_rows(apertures)
-            # Only starts on rows within ``inner`` of an object row can close on it: the sums
-            # cover that band of rows alone.
-            size = rot_cells.shape[0]
-            band = (max(0, int(rows[0]) - int(inner.max())), min(size, int(rows[-1]) + int(inner.max()) + 1))
-            near = (at >= band[0] * size) & (at < band[1] * size)
-            result[near] = capture_hits(rot_cells, geometry, inner[near], at[near], anchor_rows=band) > 0
-            return result
-
-        return _test_starts_in_view(cells.shape, widths, reaches)
+    def _reaches(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
+        """(16, P, P) bool in each bin's frame: :meth:`_reach_hits` at every start in view, at
+        the aperture ``widths`` ((16, P, P) metres) predicts there; False elsewhere."""
+        fingers = self._all_fingers(cells.shape, widths, pixel_size)
+        return _on_starts(fingers, self._reach_hits(cells, fingers))
 
     def _sweeps_over(self, cells: np.ndarray, widths: np.ndarray, pixel_size: float) -> np.ndarray:
         """(16, P, P) bool in each bin's frame: a finger would pass over ``cells`` ((H, W)
         bool) during the push from that start, at the aperture ``widths`` predicts there."""
-        geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
+        fingers = self._all_fingers(cells.shape, widths, pixel_size)
+        return _on_starts(fingers, stacked_finger_sweep_hits(to_bin_frames(cells), fingers) > 0)
 
-        def sweeps(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
-            return finger_sweep_hits(to_bin_frame(cells, k), geometry, *geometry.finger_rows(apertures), at) > 0
 
-        return _test_starts_in_view(cells.shape, widths, sweeps)
+def _fingers_at(geometry: FingerGeometry, starts: StackedStarts, aperture: np.ndarray, gripper: GripperSpec) -> StackedFingers:
+    """``starts`` with their finger rows at the aperture the network predicts at each
+    (``aperture``, (16, P, P) fractions of the gripper's range)."""
+    inner, outer = geometry.finger_rows(_widths(aperture.reshape(-1).take(starts.at), gripper))
+    return StackedFingers(geometry, starts, inner, outer)
 
-    def _collision_free(self, scene: RotatedScene, widths: np.ndarray, pixel_size: float, unknown: np.ndarray | None = None) -> np.ndarray:
-        """(16, P, P) bool in each bin's frame: the start is free for the aperture ``widths``
-        (metres, same shape) the network predicts there; ``unknown`` is the observation's
-        :func:`~unveiler.executors.footprints.unknown_in_bins` (blocked for the fingers)."""
 
-        def free(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
-            return collision_free(scene, k, apertures, self.gripper, pixel_size, self.descent_margin, at, unknown)
+def _on_starts(fingers: StackedFingers, values: np.ndarray) -> np.ndarray:
+    """(16, P, P) bool in each bin's frame: ``values`` ((n,) bool) at the starts of ``fingers``,
+    False at every other start."""
+    result = np.zeros(N_ROTATIONS * fingers.size * fingers.size, dtype=bool)
+    result[fingers.at] = values
+    return result.reshape(N_ROTATIONS, fingers.size, fingers.size)
 
-        return _test_starts_in_view(scene.shape, widths, free)
 
-    def _off_unknown(self, unknown: np.ndarray, shape: tuple[int, int], widths: np.ndarray, pixel_size: float) -> np.ndarray:
-        """(16, P, P) bool in each bin's frame: neither finger (grown by the descent margin, as
-        in the collision check) descends onto an unknown cell (``unknown``, (16, P, P) from
-        :func:`~unveiler.executors.footprints.unknown_in_bins` of an (H, W) = ``shape``
-        heightmap) at the aperture ``widths`` predicts there. The veto that stays when
-        ``collision_check`` is off."""
-        geometry = FingerGeometry.of(self.gripper, pixel_size, self.descent_margin)
+class _Ranking:
+    """One object's ranking map at the starts the checks test (:class:`_InView`), through the
+    checks' vetoes.
 
-        def off(k: int, apertures: np.ndarray, at: np.ndarray) -> np.ndarray:
-            return finger_descent_hits(unknown[k], geometry, *geometry.finger_rows(apertures), at) == 0
+    ``values`` (S,) are the map at ``starts.at``. The checks only veto those starts and the maps
+    turned back read nothing else, but the map's counts of finite starts (``reach_vetoed``, the
+    target guard's test) also count the other starts while nothing has vetoed them: with
+    ``whole_map`` the finite values the rest of the map holds are counted per bin.
 
-        return _test_starts_in_view(shape, widths, off)
+    Args:
+        full: (16, P, P) the ranking map.
+        starts: the starts tested.
+        whole_map: count the rest (no check will first veto every start).
+    """
+
+    def __init__(self, full: np.ndarray, starts: StackedStarts, whole_map: bool) -> None:
+        self.starts = starts
+        self.values: np.ndarray = full.reshape(-1).take(starts.at)
+        self.outside = np.zeros(N_ROTATIONS, dtype=np.int64)
+        if whole_map:
+            bounds = starts.bounds
+            in_view = np.concatenate([[0], np.cumsum(np.isfinite(self.values))])
+            self.outside = np.isfinite(full).reshape(N_ROTATIONS, -1).sum(axis=1) - (in_view[bounds[1:]] - in_view[bounds[:-1]])
+
+    def copy(self) -> _Ranking:
+        other = object.__new__(_Ranking)
+        other.starts, other.values, other.outside = self.starts, self.values.copy(), self.outside.copy()
+        return other
+
+    def open(self) -> np.ndarray:
+        """(S,) bool: the starts no check has vetoed yet (not -inf)."""
+        opened: np.ndarray = self.values != -np.inf
+        return opened
+
+    def keep(self, passes: np.ndarray, tested: np.ndarray | None = None) -> None:
+        """A check that only the starts passing it survive (the rest of the map, out of view,
+        fails it too): ``passes`` (S,) bool, or one per start of ``tested`` ((S,) bool, every
+        start not yet vetoed: the others are -inf already)."""
+        if tested is None:
+            self.values = np.where(passes, self.values, -np.inf).astype(self.values.dtype, copy=False)
+        else:
+            self.veto(~passes, tested)
+        self.outside[:] = 0
+
+    def veto(self, fails: np.ndarray, tested: np.ndarray) -> None:
+        """A check that vetoes the starts of ``tested`` ((S,) bool) where ``fails`` (one per
+        tested start) holds, and nothing else."""
+        values = self.values.copy()
+        values[np.flatnonzero(tested)[fails]] = -np.inf
+        self.values = values
+
+    def veto_bins(self, bins: np.ndarray) -> None:
+        """Veto every start of the bins where ``bins`` ((16,) bool) holds."""
+        if not bins.any():
+            return
+        values, bounds = self.values.copy(), self.starts.bounds
+        for k in np.flatnonzero(bins):
+            values[bounds[k] : bounds[k + 1]] = -np.inf
+        self.values = values
+        self.outside[bins] = 0
+
+    def count_finite(self) -> int:
+        return int(np.count_nonzero(np.isfinite(self.values)) + self.outside.sum())
+
+    def any_finite(self) -> bool:
+        return bool(self.outside.any() or np.isfinite(self.values).any())
+
+    def maps(self, read: np.ndarray) -> np.ndarray:
+        """(16, H, W) float32 in the heightmap frame: the values turned back (``read`` from
+        :class:`_InView`), -inf where a map turned back reads from outside every start."""
+        padded = np.empty(self.values.size + 1, dtype=np.float32)
+        padded[:-1] = self.values
+        padded[-1] = -np.inf
+        maps: np.ndarray = padded.take(read)
+        return maps
 
 
 def collision_free(
@@ -766,19 +877,6 @@ def collision_free(
     geometry = FingerGeometry.of(gripper, pixel_size, descent_margin)
     inner, outer = geometry.finger_rows(aperture)
     return collision_check(scene, rotation_bin, geometry, gripper, descent_margin, unknown).free(inner, outer, at)
-
-
-def _test_starts_in_view(shape: tuple[int, int], widths: np.ndarray, test: Any) -> np.ndarray:
-    """(16, P, P) bool in each bin's frame: ``test(k, apertures, at)`` at the starts of bin k
-    that turn back into a heightmap of ``shape`` (flat indices ``at``; every other start can
-    never become an action, so it is not tested and stays False), with each start's aperture
-    (metres) from ``widths`` ((16, P, P))."""
-    used = _starts_in_view(shape)
-    result = np.zeros(widths.shape, dtype=bool)
-    flat_result, flat_widths = result.reshape(N_ROTATIONS, -1), widths.reshape(N_ROTATIONS, -1)
-    for k in range(N_ROTATIONS):
-        flat_result[k, used[k]] = test(k, flat_widths[k].take(used[k]), used[k])
-    return result
 
 
 def bins_toward_near_edges(mask: np.ndarray, pixel_size: float, margin: float) -> np.ndarray:
@@ -809,14 +907,79 @@ _PUSH_DIRECTIONS = np.array([(np.cos(bin_angle(k)), np.sin(bin_angle(k))) for k 
 
 
 @functools.lru_cache(maxsize=8)
+def _read_in_view(shape: tuple[int, int]) -> np.ndarray:
+    """(16, H, W) int64, read-only: for each pixel of the (H, W) = ``shape`` heightmap and each
+    bin, the flat index of the (P, P) rotated-frame pixel that turning the maps back
+    (:func:`unrotate_score_maps`, nearest neighbour) and cropping read there, -1 where it reads
+    from outside the map."""
+    _, padding = pad_for_rotation(np.zeros(shape, dtype=np.float32))
+    index = np.arange(padding.size * padding.size, dtype=np.float32).reshape(padding.size, padding.size)
+    read = padding.crop(unrotate_score_maps(np.stack([index] * N_ROTATIONS), fill=-1.0)).astype(np.int64)
+    read.flags.writeable = False
+    return read
+
+
+@functools.lru_cache(maxsize=8)
 def _starts_in_view(shape: tuple[int, int]) -> tuple[np.ndarray, ...]:
     """Per rotation bin, the flat indices of the (P, P) rotated-frame pixels that turning the
     maps back (:func:`unrotate_score_maps`, nearest neighbour) and cropping read: every other
     pixel of a bin's map is thrown away."""
-    _, padding = pad_for_rotation(np.zeros(shape, dtype=np.float32))
-    index = np.arange(padding.size * padding.size, dtype=np.float32).reshape(padding.size, padding.size)
-    read = padding.crop(unrotate_score_maps(np.stack([index] * N_ROTATIONS), fill=-1.0))
+    read = _read_in_view(shape)
     starts = tuple(np.unique(bin_read[bin_read >= 0]).astype(np.int32) for bin_read in read)
     for bin_starts in starts:  # shared by every caller through the cache
         bin_starts.flags.writeable = False
     return starts
+
+
+class _InView(NamedTuple):
+    """The starts the checks test (:class:`~unveiler.executors.footprints.StackedStarts`), and
+    ``read`` (16, H, W) int64: where in them each pixel of the maps turned back and cropped
+    reads (``len(starts.at)`` where it reads from outside every start)."""
+
+    starts: StackedStarts
+    read: np.ndarray
+
+
+def _in_view_of(at: np.ndarray, shape: tuple[int, int], size: int, margin: int) -> _InView:
+    """:class:`_InView` of the starts ``at`` (ascending flat indices into (16, P, P) maps, P =
+    ``size``) of an (H, W) = ``shape`` heightmap; the maps turned back read -inf where they read
+    a start that is not among them."""
+    starts = StackedStarts.of(at, size, margin)
+    read = _read_in_view(shape)
+    wanted = np.where(read >= 0, read + (np.arange(N_ROTATIONS, dtype=np.int64) * size * size)[:, None, None], -1)
+    position = np.minimum(np.searchsorted(starts.at, wanted), max(starts.at.size - 1, 0))
+    found = (read >= 0) & (starts.at[position] == wanted) if starts.at.size else np.zeros(read.shape, dtype=bool)
+    position = np.where(found, position, starts.at.size)
+    position.flags.writeable = False
+    return _InView(starts, position)
+
+
+def _collision_view(view: _InView, shape: tuple[int, int], geometry: FingerGeometry, aperture: np.ndarray, gripper: GripperSpec) -> _InView:
+    """The starts of ``view`` the collision check can pass at all for these aperture maps
+    ((16, P, P) fractions): a start whose fingers leave the workspace at the narrowest aperture
+    of the maps leaves it at every aperture of them (the finger rows grow with the aperture),
+    so it is vetoed whatever else holds and is not tested; the maps read -inf there, as the
+    check would have left them."""
+    narrowest = aperture.min()
+    if not 0.0 <= narrowest <= 1.0:  # NaN, or maps that are not fractions: test every start
+        return view
+    _, outer = geometry.finger_rows(_widths(np.asarray(narrowest), gripper))
+    return _reachable_starts(shape, view.starts.size, view.starts.margin, geometry, int(outer))
+
+
+@functools.lru_cache(maxsize=16)
+def _reachable_starts(shape: tuple[int, int], size: int, margin: int, geometry: FingerGeometry, outer: int) -> _InView:
+    """The starts of :func:`_in_view` whose fingers stay on the workspace for finger rows
+    ``outer`` (:func:`~unveiler.executors.footprints._workspace_limits`)."""
+    view = _in_view(shape, size, margin)
+    limits = _workspace_limits(shape, geometry).reshape(-1).take(view.starts.at)
+    return _in_view_of(view.starts.at[limits >= outer], shape, size, margin)
+
+
+@functools.lru_cache(maxsize=8)
+def _in_view(shape: tuple[int, int], size: int, margin: int) -> _InView:
+    """:func:`_starts_in_view` of every bin of (``size``, ``size``) maps as one
+    :class:`_InView` (bin k's start ``at`` becomes ``k * size * size + at``), laid out for row
+    sums with ``margin``: the starts every check tests."""
+    used = _starts_in_view(shape)
+    return _in_view_of(np.concatenate([k * size * size + np.asarray(bin_starts, dtype=np.int64) for k, bin_starts in enumerate(used)]), shape, size, margin)

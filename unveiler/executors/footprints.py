@@ -17,6 +17,11 @@ heights the observation's maker filled them with. Without unknown cells nothing 
 Box sums over every start use one integral image per map (OpenCV's ``cv2.integral``), which
 makes each box O(1) per pixel; no library offers "sum over a box at a fixed offset from every
 pixel" directly.
+
+The learned decoder tests every start of every bin, each at its own aperture: the stacked
+forms (:class:`StackedStarts`, :class:`StackedRowSums`, :class:`StackedCollisionCheck`,
+:func:`stacked_capture_hits`) hold the same sums for the 16 bins in one array and read each
+term with one gather for all the bins' starts, instead of one per bin.
 """
 
 from __future__ import annotations
@@ -24,14 +29,14 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import cv2
 import numpy as np
 
 from unveiler.core.geometry import N_ROTATIONS, GripperSpec
 from unveiler.core.types import Observation
-from unveiler.perception.rotation import RotatedScene, to_bin_frame
+from unveiler.perception.rotation import RotatedScene, to_bin_frame, to_bin_frames
 
 
 def _padded_rows(binary: np.ndarray, margin: int, anchor_rows: tuple[int, int] | None) -> tuple[np.ndarray, int, int]:
@@ -122,12 +127,22 @@ class FingerGeometry:
         """(inner, outer): rows |d| <= inner lie strictly between the fingers, the fingers
         occupy inner < |d| <= outer, for an aperture in metres (ints for a number, int arrays
         of the same shape for an array)."""
-        a = np.asarray(aperture, dtype=np.float64)  # float32 rounds differently at whole pixels
-        inner = np.ceil(a / (2 * self.pixel_size)).astype(np.int32) - 1
-        outer = np.maximum(inner + 1, np.floor((a / 2 + self.finger_thickness) / self.pixel_size).astype(np.int32))
+        a = np.asarray(aperture)
         if a.ndim == 0:
+            a = a.astype(np.float64)  # float32 rounds differently at whole pixels
+            inner = np.ceil(a / (2 * self.pixel_size)).astype(np.int32) - 1
+            outer = np.maximum(inner + 1, np.floor((a / 2 + self.finger_thickness) / self.pixel_size).astype(np.int32))
             return int(inner), int(outer)
-        return inner, outer
+        # The same float64 arithmetic, in one scratch array (the decoder asks for ~150 k starts).
+        scratch = np.divide(a, 2 * self.pixel_size, dtype=np.float64)
+        inner_rows = np.ceil(scratch, out=scratch).astype(np.int32)
+        inner_rows -= 1
+        np.divide(a, 2, out=scratch, dtype=np.float64)
+        scratch += self.finger_thickness
+        scratch /= self.pixel_size
+        outer_rows = np.floor(scratch, out=scratch).astype(np.int32)
+        np.maximum(outer_rows, inner_rows + 1, out=outer_rows)
+        return inner_rows, outer_rows
 
 
 @functools.lru_cache(maxsize=32)
@@ -322,7 +337,7 @@ def unknown_in_bins(obs: Observation) -> np.ndarray | None:
         return None
 
     def build() -> np.ndarray:
-        stack = np.stack([to_bin_frame(unknown, k) for k in range(N_ROTATIONS)])
+        stack = to_bin_frames(unknown)
         stack.flags.writeable = False
         return stack
 
@@ -352,6 +367,328 @@ def collision_check(
             unknown=None if unknown is None else unknown[rotation_bin],
         ),
     )
+
+
+# -- every rotation bin at once ------------------------------------------------------------------
+
+
+def layout_margin(geometry: FingerGeometry) -> int:
+    """Rows above and below a start that the stacked checks read: the finger rows at the
+    widest aperture grown by the descent margin, and the palm (``geometry.margin`` less the
+    push and the finger's length along it, which only columns need)."""
+    return geometry.margin - geometry.push_px - geometry.finger_px
+
+
+class StackedStarts(NamedTuple):
+    """Starts of every rotation bin at once, for the stacked checks. Build with :meth:`of`.
+
+    Attributes:
+        at: (S,) int64, ascending: flat indices into a (16, P, P) stack of maps (bin k's start
+            (r, c) is ``(k * P + r) * P + c``).
+        anchors: (S,) int64: the same starts in the (16, P + 2 * margin + 1, P) layout of
+            :class:`StackedRowSums` (bin k's block starts ``margin`` rows in).
+        bounds: (17,) int64: bin k's starts are ``at[bounds[k]:bounds[k + 1]]``.
+        size, margin: P and the layout's margin (:func:`layout_margin`).
+    """
+
+    at: np.ndarray
+    anchors: np.ndarray
+    bounds: np.ndarray
+    size: int
+    margin: int
+
+    @classmethod
+    def of(cls, at: np.ndarray, size: int, margin: int) -> StackedStarts:
+        at = np.asarray(at, dtype=np.int64)
+        if at.ndim != 1:
+            raise ValueError(f"starts must be 1-D flat indices into a (16, P, P) stack, got shape {at.shape}")
+        if at.size and not (0 <= int(at[0]) and int(at[-1]) < N_ROTATIONS * size * size and np.all(np.diff(at) > 0)):
+            raise ValueError(f"starts must be ascending flat indices into a ({N_ROTATIONS}, {size}, {size}) stack")
+        bounds = np.searchsorted(at, np.arange(N_ROTATIONS + 1, dtype=np.int64) * size * size).astype(np.int64)
+        anchors = at + (at // (size * size)) * ((2 * margin + 1) * size) + margin * size
+        for array in (at, anchors, bounds):
+            array.flags.writeable = False
+        return cls(at, anchors, bounds, int(size), int(margin))
+
+
+class StackedFingers:
+    """Starts of :class:`StackedStarts` (or a subset) with each one's finger rows, and the rows
+    the stacked checks read, as flat indices into the :class:`StackedRowSums` layout (offsets
+    relative to each start, in its own bin), each computed on first use.
+
+    Args:
+        geometry: the footprint.
+        starts: the layout (P, margin) and, by default, the starts.
+        inner, outer: (n,) int32 finger rows (:meth:`FingerGeometry.finger_rows`), one per
+            start; ``outer`` may be None for a subset that only reads between the pads.
+        index: (n,) the starts' positions in ``starts`` (default: all of them in order).
+    """
+
+    def __init__(self, geometry: FingerGeometry, starts: StackedStarts, inner: np.ndarray, outer: np.ndarray | None, index: np.ndarray | None = None) -> None:
+        self.inner = np.asarray(inner)
+        self._outer = None if outer is None else np.asarray(outer)
+        self._index = index
+        n = starts.at.size if index is None else index.size
+        if self.inner.shape != (n,) or (self._outer is not None and self._outer.shape != (n,)):
+            raise ValueError(f"finger rows {self.inner.shape} do not match the {n} starts")
+        self.geometry, self.starts, self.size, self.margin = geometry, starts, starts.size, starts.margin
+
+    def _of_starts(self, values: np.ndarray) -> np.ndarray:
+        return values if self._index is None else values.take(self._index)
+
+    @functools.cached_property
+    def at(self) -> np.ndarray:
+        """(n,) flat indices into the (16, P, P) maps."""
+        return self._of_starts(self.starts.at)
+
+    @functools.cached_property
+    def anchors(self) -> np.ndarray:
+        """(n,) the starts in the row sums' layout."""
+        return self._of_starts(self.starts.anchors)
+
+    @property
+    def outer(self) -> np.ndarray:
+        if self._outer is None:
+            raise ValueError("these starts were taken without their outer finger rows")
+        return self._outer
+
+    @functools.cached_property
+    def _inner_rows(self) -> np.ndarray:
+        return self.inner * self.size
+
+    @functools.cached_property
+    def _outer_rows(self) -> np.ndarray:
+        return (self.outer + self.geometry.grow) * self.size
+
+    @functools.cached_property
+    def _next_rows(self) -> np.ndarray:
+        return self.anchors + self.size
+
+    @functools.cached_property
+    def gap_below(self) -> np.ndarray:
+        """Layout indices of rows ``inner + 1``: with :attr:`gap_above` (rows ``-inner``) they
+        bound the rows between the finger pads."""
+        return self._next_rows + self._inner_rows
+
+    @functools.cached_property
+    def gap_above(self) -> np.ndarray:
+        return self.anchors - self._inner_rows
+
+    @functools.cached_property
+    def finger_below(self) -> np.ndarray:
+        """Layout indices of rows ``outer + grow + 1`` and (:attr:`finger_above`)
+        ``-(outer + grow)``: with the gap's they bound each finger's rows grown by the descent
+        margin."""
+        return self._next_rows + self._outer_rows
+
+    @functools.cached_property
+    def finger_above(self) -> np.ndarray:
+        return self.anchors - self._outer_rows
+
+    def subset(self, keep: np.ndarray, outer: bool = True) -> StackedFingers:
+        """The starts where ``keep`` ((n,) bool) holds (without their outer rows unless
+        ``outer``: a check between the pads reads none)."""
+        index = np.flatnonzero(keep)
+        if self._index is not None:
+            index = self._index.take(index)
+        return StackedFingers(self.geometry, self.starts, self.inner[keep], self.outer[keep] if outer else None, index)
+
+    def check_rows(self, reach: int) -> None:
+        """Raise ValueError unless every start has 0 <= inner and outer + ``reach`` <= the
+        footprint's margin (the per-bin checks' bound: ``reach`` is how far past ``outer`` a
+        check reads) and the layout's."""
+        if not self.inner.size:
+            return
+        low, high = int(self.inner.min()), int(self.outer.max()) + reach
+        if low < 0 or high > self.geometry.margin:
+            raise ValueError(f"finger rows inner={low}..outer={high - 1} are outside 0..{self.geometry.margin - 1}: an aperture beyond the gripper's limits?")
+        if high > self.margin:
+            raise ValueError(f"finger rows reach {high - 1} rows from the start, past the {self.margin} rows the stacked layout holds")
+
+
+class StackedRowSums:
+    """:class:`_RowWindowSums` of a (B, P, P) stack of binary maps at once (map k in bin k's
+    frame), cumulated down the rows in the layout of :class:`StackedStarts` (``margin`` rows
+    above and below each map): :meth:`between` reads, for each start, its own map's sum over
+    a range of rows, columns c + cols[0] .. c + cols[1] around the start (zeros outside the
+    map). int16 where no sum can overflow it (half the memory the gathers read)."""
+
+    def __init__(self, binary: np.ndarray, cols: tuple[int, int], margin: int) -> None:
+        binary = np.asarray(binary)
+        if binary.ndim != 3 or binary.shape[1] != binary.shape[2]:
+            raise ValueError(f"StackedRowSums needs a (B, P, P) stack of maps, got shape {binary.shape}")
+        b, p, m = binary.shape[0], binary.shape[1], int(margin)
+        # Columns padded only as far as the window reaches. Rows are summed only from a map's
+        # first set row to its last: above them the sums cumulate nothing, below nothing more.
+        left, right = max(0, -cols[0]), max(0, cols[1])
+        padded = np.zeros((b, p, left + p + right), dtype=np.uint8)
+        padded[:, :, left : left + p] = binary
+        dtype = np.int16 if p * (cols[1] - cols[0] + 1) <= np.iinfo(np.int16).max else np.int32
+        down = np.empty((b, p + 2 * m + 1, p), dtype=dtype)
+        set_rows: np.ndarray = np.any(binary, axis=2)
+        for k in range(b):
+            rows = np.flatnonzero(set_rows[k])
+            first, stop = (int(rows[0]), int(rows[-1]) + 1) if rows.size else (0, 0)
+            down[k, : m + first + 1] = 0
+            if stop > first:
+                integral = cv2.integral(padded[k, first:stop], sdepth=cv2.CV_32S)
+                np.subtract(
+                    integral[:, left + cols[1] + 1 : left + cols[1] + 1 + p],
+                    integral[:, left + cols[0] : left + cols[0] + p],
+                    out=down[k, m + first : m + stop + 1],
+                    casting="unsafe",  # the sums fit the dtype chosen above
+                )
+            down[k, m + stop + 1 :] = down[k, m + stop]
+        self._down = down.reshape(-1)
+        self.size, self.margin, self.bins = p, m, b
+
+    def between(self, first: np.ndarray, stop: np.ndarray) -> np.ndarray:
+        """(n,) int: the sums over the rows from layout index ``first`` to ``stop`` (same
+        column, exclusive), e.g. ``StackedFingers.gap_above`` .. ``gap_below``."""
+        result: np.ndarray = self._down.take(stop) - self._down.take(first)
+        return result
+
+    def rows(self, first: np.ndarray | int, last: np.ndarray | int, starts: StackedStarts | StackedFingers) -> np.ndarray:
+        """(n,) int: sums over rows r + first .. r + last (inclusive) at each start (offsets
+        within the margin)."""
+        if (starts.size, starts.margin) != (self.size, self.margin):
+            raise ValueError(f"starts laid out for P={starts.size}, margin={starts.margin}, not these sums' P={self.size}, margin={self.margin}")
+        p, anchors = self.size, starts.anchors
+        return self.between(anchors + np.asarray(first) * p, anchors + (np.asarray(last) + 1) * p)
+
+    def boxes(self, rows: tuple[int, int]) -> np.ndarray:
+        """(B, P, P) int: the sums over rows r + rows[0] .. r + rows[1] at every (r, c) of
+        every map (a fixed box at each start)."""
+        p, m = self.size, self.margin
+        if min(rows[0], -rows[1]) < -m:
+            raise ValueError(f"box rows {rows} exceed the margin {m}")
+        down = self._down.reshape(self.bins, p + 2 * m + 1, p)
+        boxes: np.ndarray = down[:, m + rows[1] + 1 : m + rows[1] + 1 + p] - down[:, m + rows[0] : m + rows[0] + p]
+        return boxes
+
+
+@functools.lru_cache(maxsize=8)
+def _workspace_limits(shape: tuple[int, int], geometry: FingerGeometry) -> np.ndarray:
+    """(16, P, P) int16, read-only: the largest ``outer`` for which both fingers stay on the
+    workspace from each start (:class:`_WorkspaceRows`: rows r - outer and r + outer inside,
+    which in a row-convex column holds exactly for outer <= the distance to the nearer end of
+    the column's run; -1 where the start is outside every run)."""
+    per_bin = _workspace_rows(shape, geometry)
+    p, m = per_bin[0].size, per_bin[0].margin
+    limits = np.full((N_ROTATIONS, p, p), -1, dtype=np.int16)
+    rows = np.arange(m, m + p)[:, None]  # the anchor rows in _WorkspaceRows' padded frame
+    for k, workspace in enumerate(per_bin):
+        full = workspace._full.reshape(p + 2 * m, p)
+        has_run = full.any(axis=0)
+        top = np.argmax(full, axis=0)
+        bottom = p + 2 * m - 1 - np.argmax(full[::-1], axis=0)
+        limits[k] = np.where(has_run, np.minimum(rows - top, bottom - rows), -1)
+    limits.flags.writeable = False
+    return limits
+
+
+class StackedCollisionCheck:
+    """:class:`CollisionCheck` of every rotation bin at once: which starts of
+    :class:`StackedFingers` let the fingers and palm descend and push freely, each start at its
+    own finger rows. The same sums as the 16 per-bin checks, so the same answers, read for all
+    the bins' starts with three gathers: the finger sums below and above, and one per start
+    that joins the palm's (fixed) box and the workspace test.
+
+    Args:
+        rot_heights: (16, P, P) heights in metres, map k in bin k's frame
+            (:attr:`~unveiler.perception.rotation.RotatedScene.nearest`), padded from a
+            heightmap of shape ``shape``.
+        shape, geometry, gripper, descent_margin: as in :class:`CollisionCheck`.
+        unknown: optional (16, P, P) bool (:func:`unknown_in_bins`), blocked for the fingers.
+    """
+
+    def __init__(
+        self,
+        rot_heights: np.ndarray,
+        shape: tuple[int, int],
+        geometry: FingerGeometry,
+        gripper: GripperSpec,
+        descent_margin: float,
+        unknown: np.ndarray | None = None,
+    ) -> None:
+        g, m = geometry, geometry.margin
+        rot_heights = np.asarray(rot_heights)
+        p = rot_heights.shape[-1]
+        if rot_heights.shape != (N_ROTATIONS, p, p):
+            raise ValueError(f"rot_heights must be ({N_ROTATIONS}, P, P), one map per bin, got {rot_heights.shape}")
+        limits = _workspace_limits(tuple(shape), geometry)
+        if limits.shape != rot_heights.shape:
+            raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
+        blocked = rot_heights > gripper.grasp_height - descent_margin
+        if unknown is not None:
+            unknown = np.asarray(unknown)
+            if unknown.shape != rot_heights.shape or unknown.dtype != np.bool_:
+                raise ValueError(f"unknown must be a {rot_heights.shape} bool stack in the bins' frames, got {unknown.shape} {unknown.dtype}")
+            blocked = blocked | unknown
+        # Grown outward and along the push only, as in CollisionCheck.
+        rows = layout_margin(geometry)
+        self._near = StackedRowSums(blocked, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), rows)
+        under_palm = rot_heights > gripper.grasp_height + gripper.finger_length
+        if under_palm.any():
+            if max(g.palm_rows, g.palm_cols) > m:
+                raise ValueError(f"box offsets rows={(-g.palm_rows, g.palm_rows)} cols={(-g.palm_cols, g.palm_cols)} exceed the margin {m}")
+            # The palm's box holds a cell under it exactly where the dilation by the box is set
+            # (the box is symmetric about the start; outside the map counts as empty).
+            kernel = np.ones((2 * g.palm_rows + 1, 2 * g.palm_cols + 1), dtype=np.uint8)
+            palm = np.stack([cv2.dilate(bin_cells, kernel, borderType=cv2.BORDER_CONSTANT, borderValue=0) for bin_cells in under_palm.view(np.uint8)])
+            # A start whose palm lands on something passes for no finger rows at all.
+            limits = limits.copy()
+            np.copyto(limits, np.int16(-1), where=palm.view(bool))
+        self._limits = limits.reshape(-1)
+        self.geometry = geometry
+
+    def free(self, fingers: StackedFingers) -> np.ndarray:
+        """(n,) bool: no descent contact at each start, and the fingers stay on the workspace."""
+        fingers.check_rows(self.geometry.grow + 1)
+        if fingers.margin != self._near.margin:
+            raise ValueError(f"starts laid out for margin {fingers.margin}, not the stacked check's {self._near.margin} (layout_margin)")
+        near = self._near
+        # Counts are never negative: both fingers are clear exactly when their bits are all 0.
+        hits = np.bitwise_or(near.between(fingers.gap_below, fingers.finger_below), near.between(fingers.finger_above, fingers.gap_above))
+        result: np.ndarray = (hits == 0) & (fingers.outer <= self._limits.take(fingers.at))
+        return result
+
+
+def stacked_collision_check(
+    scene: RotatedScene, geometry: FingerGeometry, gripper: GripperSpec, descent_margin: float, unknown: np.ndarray | None = None
+) -> StackedCollisionCheck:
+    """The :class:`StackedCollisionCheck` of ``scene``'s heights for one footprint, built once
+    and kept with the scene (as :func:`collision_check`); ``unknown`` is the same observation's
+    :func:`unknown_in_bins` or None."""
+    key = ("footprints.stacked_collision_check", geometry, gripper, float(descent_margin), unknown is not None)
+    return scene.memo(key, lambda: StackedCollisionCheck(scene.nearest, scene.shape, geometry, gripper, descent_margin, unknown))
+
+
+def stacked_capture_hits(rot_cells: np.ndarray, fingers: StackedFingers) -> np.ndarray:
+    """:func:`capture_hits` of every bin at once: ``rot_cells`` (16, P, P) bool, map k the
+    object's graspable cells in bin k's frame; (n,) int, one per start of ``fingers``, each at
+    its own ``inner``."""
+    if fingers.inner.size and (int(fingers.inner.min()) < 0 or int(fingers.inner.max()) >= min(fingers.geometry.margin, fingers.margin)):
+        raise ValueError(
+            f"finger rows inner={int(fingers.inner.min())}..{int(fingers.inner.max())} are outside 0..{min(fingers.geometry.margin, fingers.margin) - 1}"
+        )
+    return StackedRowSums(rot_cells, fingers.geometry.end_cols, fingers.margin).between(fingers.gap_above, fingers.gap_below)
+
+
+def stacked_finger_descent_hits(rot_cells: np.ndarray, fingers: StackedFingers) -> np.ndarray:
+    """:func:`finger_descent_hits` of every bin at once (``rot_cells`` (16, P, P) bool); (n,)."""
+    fingers.check_rows(fingers.geometry.grow + 1)
+    g = fingers.geometry
+    sums = StackedRowSums(rot_cells, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), fingers.margin)
+    return np.add(sums.between(fingers.gap_below, fingers.finger_below), sums.between(fingers.finger_above, fingers.gap_above), dtype=np.int32)
+
+
+def stacked_finger_sweep_hits(rot_cells: np.ndarray, fingers: StackedFingers) -> np.ndarray:
+    """:func:`finger_sweep_hits` of every bin at once (``rot_cells`` (16, P, P) bool); (n,)."""
+    fingers.check_rows(1)
+    sums = StackedRowSums(rot_cells, fingers.geometry.swept_cols, fingers.margin)
+    # Rows inner + 1 .. outer either side (no descent margin).
+    return np.add(sums.rows(fingers.inner + 1, fingers.outer, fingers), sums.rows(-fingers.outer, -fingers.inner - 1, fingers), dtype=np.int32)
 
 
 def finger_descent_hits(

@@ -28,8 +28,10 @@ def _frame(images: np.ndarray, size: int) -> np.ndarray:
     the square is smaller than the heightmap) -> (N, size, size) float32."""
     if size >= max(images.shape[1:]):
         return pad_for_rotation(images, size=size)[0]
-    # A square smaller than the heightmap: pad to a square, then shrink the whole frame.
-    square, _ = pad_for_rotation(images, size=max(images.shape[1:]))
+    # A square smaller than the heightmap: pad to a square (unless it is one), then shrink the
+    # whole frame.
+    side = max(images.shape[1:])
+    square = images if images.shape[1:] == (side, side) else pad_for_rotation(images, size=side)[0]
     return np.stack([cv2.resize(m, (size, size), interpolation=cv2.INTER_AREA) for m in square]).reshape(-1, size, size)
 
 
@@ -65,7 +67,7 @@ def object_crops(
     heightmap, masks = _check(heightmap, masks)
     if size < 1:
         raise PerceptionError(f"crop size must be positive, got {size}")
-    isolated = np.where(masks, heightmap[None], 0.0).astype(np.float32)
+    isolated = np.where(masks, heightmap[None], np.float32(0.0))
     if mode == "frame":
         return _frame(isolated, size)
     if mode == "centred":

@@ -136,6 +136,18 @@ def to_bin_frame(image: np.ndarray, rotation_bin: int, fill: float = 0.0) -> np.
     return rotate_to_bin(padded, rotation_bin, "nearest", fill)
 
 
+def to_bin_frames(image: np.ndarray, fill: float = 0.0) -> np.ndarray:
+    """(16, P, P): :func:`to_bin_frame` of an (H, W) map for every rotation bin, map k in bin
+    k's frame (padded once), e.g. an object's cells for the decoder's checks of every bin."""
+    image = np.asarray(image)
+    if image.dtype == np.bool_ and fill in (0.0, 1.0):
+        # A mask turns as uint8 (what _warp does with it); converted once, not once per bin.
+        padded, _ = pad_for_rotation(image.view(np.uint8), fill=fill)
+        return np.stack([rotate_to_bin(padded, k, "nearest", fill) for k in range(N_ROTATIONS)]).view(np.bool_)
+    padded, _ = pad_for_rotation(image, fill=fill)
+    return np.stack([rotate_to_bin(padded, k, "nearest", fill) for k in range(N_ROTATIONS)])
+
+
 # -- one observation's heightmap in every bin's frame --------------------------------------------
 
 
