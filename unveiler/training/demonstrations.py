@@ -133,6 +133,48 @@ def pack_step(obs: Observation, decision: Decision, acceptable: Sequence[int] | 
     }
 
 
+RESULTS = ("lifted_named", "lifted_other", "several_lifted", "missed", "collision", "target_lost")
+"""What an executed push-grasp did: lifted the object it was meant for alone, lifted another
+object alone, lifted several, lifted nothing (missed or slipped), collided (the primitive
+aborted), or pushed the target off the table."""
+
+_RESULT_OF_OUTCOME = {
+    Outcome.MULTI_OBJECT_GRASP: "several_lifted",
+    Outcome.GRASP_MISSED: "missed",
+    Outcome.SLIPPED: "missed",
+    Outcome.COLLISION: "collision",
+    Outcome.TARGET_LOST: "target_lost",
+}
+
+
+def attempt_result(outcome: Outcome, grasped_mask: int | None, intended: int) -> str | None:
+    """The :data:`RESULTS` entry of an executed attempt meant for mask ``intended``; None for a
+    step that executed nothing (no valid action, simulator fault)."""
+    if outcome.removed_an_object:
+        return "lifted_named" if grasped_mask is not None and int(grasped_mask) == int(intended) else "lifted_other"
+    return _RESULT_OF_OUTCOME.get(outcome)
+
+
+def pack_attempt(obs: Observation, decision: Decision, step: StepRecord, explore: str = "policy") -> dict[str, np.ndarray] | None:
+    """One executed step as shard arrays (:func:`~unveiler.training.demonstrations.pack_step`
+    plus ``result``, ``grasped_mask`` and ``explore``), or None when it executed nothing or its
+    plan has no pixel and rotation bin (an executor that plans off the heightmap)."""
+    grasp = decision.plan.grasp
+    if not step.executed or grasp is None or grasp.pixel is None or grasp.rotation_bin is None:
+        return None
+    # An environment that does not say which mask was lifted is taken at its outcome, as
+    # StepRecord.removed_selected takes it.
+    grasped = step.info.get("grasped_mask", decision.selection.index if step.outcome.removed_an_object else None)
+    result = attempt_result(step.outcome, grasped, decision.selection.index)
+    if result is None:
+        return None
+    arrays = pack_step(obs, decision, step.acceptable, step.outcome, step.step)
+    arrays["result"] = np.array(result)
+    arrays["grasped_mask"] = np.array(-1 if grasped is None else int(grasped), dtype=np.int32)
+    arrays["explore"] = np.array(explore)
+    return arrays
+
+
 def save_shard(path: Path, steps: list[dict[str, np.ndarray]], meta: dict[str, Any]) -> None:
     """All kept steps of one episode in one .npz: fixed-size arrays stacked, variable-size ones
     (masks, reference crops, probabilities, acceptable sets) concatenated with offsets."""
@@ -208,8 +250,6 @@ def collect_episode(env: ClutterEnv, config: DemoConfig, seed: int, folder: Path
     def keep(obs: Observation, decision: Decision, step: StepRecord) -> None:
         keep_demonstration(obs, decision, step)
         if config.outcomes is not None:
-            from unveiler.training.outcomes import pack_attempt  # outcomes builds on this module
-
             attempt = pack_attempt(obs, decision, step, explore="analytic" if config.learner is None else "policy")
             if attempt is not None:
                 attempts.append(attempt)

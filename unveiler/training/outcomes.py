@@ -48,57 +48,18 @@ from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.runner import run_episode
 from unveiler.core.seeding import as_split, split_seed
 from unveiler.core.types import Decision, ExecutionPlan, Observation, Outcome, Selection, Timings
-from unveiler.training.demonstrations import SPLITS, pack_step, run_episodes, save_shard
+from unveiler.training.demonstrations import RESULTS as RESULTS  # the attempt labels live beside pack_step (no import cycle); named here too
+from unveiler.training.demonstrations import SPLITS, pack_attempt, run_episodes, save_shard
+from unveiler.training.demonstrations import attempt_result as attempt_result
 
 if TYPE_CHECKING:
     from unveiler.sim.env import ClutterEnv
-
-RESULTS = ("lifted_named", "lifted_other", "several_lifted", "missed", "collision", "target_lost")
-"""What an executed push-grasp did: lifted the object it was meant for alone, lifted another
-object alone, lifted several, lifted nothing (missed or slipped), collided (the primitive
-aborted), or pushed the target off the table."""
-
-_RESULT_OF_OUTCOME = {
-    Outcome.MULTI_OBJECT_GRASP: "several_lifted",
-    Outcome.GRASP_MISSED: "missed",
-    Outcome.SLIPPED: "missed",
-    Outcome.COLLISION: "collision",
-    Outcome.TARGET_LOST: "target_lost",
-}
 
 PROGRESS_OUTCOMES = (Outcome.TARGET_RETRIEVED.value, Outcome.OBSTACLE_REMOVED.value)
 """Outcomes that moved the episode toward the target: the target-conditioned decoder's success
 (it names no object, so "the named object" means one that had to go)."""
 
 MODES = ("top", "sampled", "analytic")
-
-
-def attempt_result(outcome: Outcome, grasped_mask: int | None, intended: int) -> str | None:
-    """The :data:`RESULTS` entry of an executed attempt meant for mask ``intended``; None for a
-    step that executed nothing (no valid action, simulator fault)."""
-    if outcome.removed_an_object:
-        return "lifted_named" if grasped_mask is not None and int(grasped_mask) == int(intended) else "lifted_other"
-    return _RESULT_OF_OUTCOME.get(outcome)
-
-
-def pack_attempt(obs: Observation, decision: Decision, step: StepRecord, explore: str = "policy") -> dict[str, np.ndarray] | None:
-    """One executed step as shard arrays (:func:`~unveiler.training.demonstrations.pack_step`
-    plus ``result``, ``grasped_mask`` and ``explore``), or None when it executed nothing or its
-    plan has no pixel and rotation bin (an executor that plans off the heightmap)."""
-    grasp = decision.plan.grasp
-    if not step.executed or grasp is None or grasp.pixel is None or grasp.rotation_bin is None:
-        return None
-    # An environment that does not say which mask was lifted is taken at its outcome, as
-    # StepRecord.removed_selected takes it.
-    grasped = step.info.get("grasped_mask", decision.selection.index if step.outcome.removed_an_object else None)
-    result = attempt_result(step.outcome, grasped, decision.selection.index)
-    if result is None:
-        return None
-    arrays = pack_step(obs, decision, step.acceptable, step.outcome, step.step)
-    arrays["result"] = np.array(result)
-    arrays["grasped_mask"] = np.array(-1 if grasped is None else int(grasped), dtype=np.int32)
-    arrays["explore"] = np.array(explore)
-    return arrays
 
 
 @dataclass(frozen=True)
