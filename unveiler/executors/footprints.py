@@ -228,6 +228,19 @@ def _workspace_rows(shape: tuple[int, int], geometry: FingerGeometry) -> tuple[_
     return tuple(_WorkspaceRows(to_bin_frame(inside, k), geometry) for k in range(N_ROTATIONS))
 
 
+def _finger_blocked(rot_heights: np.ndarray, unknown: np.ndarray | None, limit: float, layout: str) -> np.ndarray:
+    """Cells a descending finger may not enter: heights above ``limit`` (metres) or cells no
+    camera saw (``unknown``, bool of ``rot_heights``' shape; ``layout`` names that shape in the
+    error)."""
+    blocked = rot_heights > limit
+    if unknown is None:
+        return blocked
+    unknown = np.asarray(unknown)
+    if unknown.shape != rot_heights.shape or unknown.dtype != np.bool_:
+        raise ValueError(f"unknown must be a {rot_heights.shape} bool {layout}, got {unknown.shape} {unknown.dtype}")
+    return blocked | unknown
+
+
 class CollisionCheck:
     """Which starts of one rotation bin let the fingers and palm descend and push freely.
 
@@ -270,12 +283,7 @@ class CollisionCheck:
         self._workspace = _workspace_rows(tuple(shape), geometry)[rotation_bin]
         if self._workspace.size != p:
             raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
-        blocked = rot_heights > gripper.grasp_height - descent_margin
-        if unknown is not None:
-            unknown = np.asarray(unknown)
-            if unknown.shape != rot_heights.shape or unknown.dtype != np.bool_:
-                raise ValueError(f"unknown must be a {rot_heights.shape} bool map in the bin's frame, got {unknown.shape} {unknown.dtype}")
-            blocked = blocked | unknown
+        blocked = _finger_blocked(rot_heights, unknown, gripper.grasp_height - descent_margin, "map in the bin's frame")
         # Grown outward and along the push only: toward the object, the planner's side margin
         # keeps the fingers clear of it.
         self._near = _RowWindowSums(blocked, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), m, anchor_rows)
@@ -619,12 +627,7 @@ class StackedCollisionCheck:
         limits = _workspace_limits(tuple(shape), geometry)
         if limits.shape != rot_heights.shape:
             raise ValueError(f"rot_heights {rot_heights.shape} is not padded from a heightmap of shape {tuple(shape)}")
-        blocked = rot_heights > gripper.grasp_height - descent_margin
-        if unknown is not None:
-            unknown = np.asarray(unknown)
-            if unknown.shape != rot_heights.shape or unknown.dtype != np.bool_:
-                raise ValueError(f"unknown must be a {rot_heights.shape} bool stack in the bins' frames, got {unknown.shape} {unknown.dtype}")
-            blocked = blocked | unknown
+        blocked = _finger_blocked(rot_heights, unknown, gripper.grasp_height - descent_margin, "stack in the bins' frames")
         # Grown outward and along the push only, as in CollisionCheck.
         rows = layout_margin(geometry)
         self._near = StackedRowSums(blocked, (g.pad_cols[0] - g.grow, g.pad_cols[1] + g.grow), rows)
