@@ -19,7 +19,8 @@ from unveiler.eval.conditions import Condition
 from unveiler.eval.protocol import EvalPlan
 from unveiler.eval.rollouts import Job, _failed, load_finished, play_job, record_key, record_problem, run_jobs, store_path
 from unveiler.perception.learned_segmenter import SHIPPED_WEIGHTS
-from unveiler.perception.segmentation import mask_source_weights
+from unveiler.perception.segmentation import mask_source_matcher, mask_source_weights
+from unveiler.perception.target_matching import TargetMatcher
 from unveiler.sim.pool import simulator_pool
 
 POLICY = PolicySpec.parse("heuristic+analytic")
@@ -33,7 +34,7 @@ def jobs_by_source(tmp_path, sources=("true", "depth")):
 
 def test_the_mask_source_is_part_of_a_jobs_key_and_record(tmp_path):
     jobs = jobs_by_source(tmp_path, ("true", "segmenter", "learned", "depth"))
-    assert len({job.key for job in jobs.values()}) == 4 and [job.key[-2] for job in jobs.values()] == list(jobs)
+    assert len({job.key for job in jobs.values()}) == 4 and [job.key[-3] for job in jobs.values()] == list(jobs)
     assert Job(POLICY, tmp_path / "case-7.json", tmp_path / "s.jsonl.gz").masks == "true"  # the default: the simulator's masks
     for source, job in jobs.items():
         record = EpisodeRecord(job.episode_id, None, 6, (), info=job.meta)
@@ -49,7 +50,7 @@ def test_a_learned_segmenters_weights_are_part_of_the_key_and_record(tmp_path):
     assert mask_source_weights("learned") == shipped and mask_source_weights("true") is None and mask_source_weights("depth") is None
     assert "segmenter_sha256" not in jobs["true"].meta and "segmenter_sha256" not in jobs["depth"].meta
     job = jobs["learned"]
-    assert job.meta["segmenter_sha256"] == shipped and job.key[-1] == shipped
+    assert job.meta["segmenter_sha256"] == shipped and job.key[-2] == shipped
     for weights in ("0" * 64, None):
         info = {k: v for k, v in job.meta.items() if k != "segmenter_sha256"}
         if weights is not None:
@@ -59,6 +60,24 @@ def test_a_learned_segmenters_weights_are_part_of_the_key_and_record(tmp_path):
         assert record_problem(job, record, None) == f"segmenter_sha256 {weights!r} is not the job's {shipped!r}"
     with pytest.raises(ValueError, match="mask source must be one of"):
         mask_source_weights("mask-rcnn")
+
+
+def test_the_target_matchers_settings_are_part_of_a_segmented_jobs_key_and_record(tmp_path):
+    """A record whose target was matched with other settings (or before they were kept) is
+    not taken for a job after the matcher changed; the simulator's masks need no matcher."""
+    jobs = jobs_by_source(tmp_path, ("true", "depth"))
+    assert mask_source_matcher("true") is None and "matcher" not in jobs["true"].meta and jobs["true"].key[-1] is None
+    job = jobs["depth"]
+    assert job.meta["matcher"] == mask_source_matcher("depth") and job.meta["matcher"]["part_min_score"] == TargetMatcher().part_min_score
+    for settings in ({**job.meta["matcher"], "part_min_score": 0.0}, None):
+        info = {k: v for k, v in job.meta.items() if k != "matcher"}
+        if settings is not None:
+            info["matcher"] = settings
+        record = EpisodeRecord(job.episode_id, None, 6, (), info=info)
+        assert record_key(record) != job.key
+        assert record_problem(job, record, None).startswith("matcher ")
+    same = EpisodeRecord(job.episode_id, None, 6, (), info={**job.meta, "matcher": dict(reversed(list(job.meta["matcher"].items())))})
+    assert record_key(same) == job.key and record_problem(job, same, None) is None
 
 
 def test_a_record_of_another_mask_source_is_named_as_such(tmp_path):

@@ -71,19 +71,62 @@ def test_the_target_is_cut_out_of_a_mask_merged_with_the_occluder_lying_on_it():
 
 
 def test_a_big_occluder_lying_on_a_hidden_target_is_not_the_target():
-    # A 12 x 12 object 9 cm tall over the whole footprint, its rim sloping down through the
-    # target's 5 cm: the rim's cells agree with the reference (a quarter of the footprint at
-    # the best shift) but fill little of the object's cells over the footprint.
-    heightmap, masks = scene([(38, 38, 50, 50), (70, 70, 78, 78)], [0.05, 0.05])
-    heightmap[39:49, 39:49] = 0.09
+    # A 12 x 12 object 9 cm tall over the whole footprint.
+    heightmap, masks = scene([(38, 38, 50, 50), (70, 70, 78, 78)], [0.09, 0.05])
     for merged in (masks, np.stack([masks[0] | masks[1]])):
         assert TargetMatcher().match(heightmap, merged, REFERENCE, PRIOR) is None
         found = TargetMatcher().match_pieces(heightmap, merged, REFERENCE, PRIOR)
         assert found == TargetMatch(None, (), 0.0, 0.0, "hidden") and not found.visible and found.region is None
         unchanged, target = apply_match(merged, found)
         assert unchanged is merged and target is None
-    # Without the purity rule the rim would pass for the target's uncovered top.
-    assert TargetMatcher(part_min_purity=0.0).match_pieces(heightmap, masks, REFERENCE, PRIOR).kind == "part"
+
+
+def test_the_purity_rule_against_an_occluders_rim():
+    """A known limit of the default purity: the same object with its rim sloping down through
+    the target's 5 cm. The rim's cells agree with the reference (a quarter of the footprint at
+    the best shift) and fill 23 % of the object's cells over the footprint: a purity of 0.3
+    rejects it, the default 0.15 (chosen on oblique tuning scenes, where a partly hidden
+    target's visible cells fill as little) takes the rim for the target's uncovered top."""
+    heightmap, masks = scene([(38, 38, 50, 50), (70, 70, 78, 78)], [0.05, 0.05])
+    heightmap[39:49, 39:49] = 0.09
+    assert TargetMatcher(part_min_purity=0.3).match_pieces(heightmap, masks, REFERENCE, PRIOR).kind == "hidden"
+    rim = TargetMatcher().match_pieces(heightmap, masks, REFERENCE, PRIOR)
+    assert rim.kind == "part" and rim.coverage == pytest.approx(15 / 64)
+
+
+def shared_target_scene(target_height=0.05):
+    """The target's left half shows at ``target_height``; two 9 cm occluders lie on its right
+    half and the segmenter grew each into one quarter of the target's visible cells."""
+    heightmap, _ = scene([(40, 40, 48, 48), (38, 44, 44, 58), (44, 44, 50, 58), (70, 70, 78, 78)], [target_height, 0.09, 0.09, 0.05])
+    upper = rect_mask(40, 40, 44, 44) | rect_mask(38, 44, 44, 58)
+    lower = rect_mask(44, 40, 48, 44) | rect_mask(44, 44, 50, 58)
+    return heightmap, np.stack([rect_mask(70, 70, 78, 78), upper, lower])
+
+
+def test_a_target_shared_out_among_two_occluders_masks_is_cut_out_of_both():
+    heightmap, masks = shared_target_scene()
+    found = TargetMatcher().match_pieces(heightmap, masks, REFERENCE, PRIOR)
+    # Each mask alone holds a quarter of the footprint; the part over all cells holds half.
+    assert found.kind == "part" and found.pieces == (1, 2) and found.index in (1, 2) and found.coverage == pytest.approx(0.5)
+    assert np.array_equal(found.region, rect_mask(40, 40, 48, 44))
+    carved, target = apply_match(masks, found)
+    assert target == 1 and carved.shape == (4, H, W)
+    assert np.array_equal(carved[0], masks[0]) and np.array_equal(carved[1], found.region)
+    assert np.array_equal(carved[2], rect_mask(38, 44, 44, 58)) and np.array_equal(carved[3], rect_mask(44, 44, 50, 58))
+    fused, target = apply_match(masks, found, carve=False)
+    assert target == 1 and fused.shape == (2, H, W) and np.array_equal(fused[1], masks[1] | masks[2])
+    # The matcher must not depend on the segmenter's order.
+    permuted = TargetMatcher().match_pieces(heightmap, masks[[2, 0, 1]], REFERENCE, PRIOR)
+    assert permuted.pieces == (0, 2) and np.array_equal(permuted.region, found.region)
+
+
+def test_a_part_must_agree_better_than_a_mask():
+    # The shown half is 4 mm taller than the reference: its cells still agree (5 mm), but its
+    # height costs score (exp(-0.004 / 0.02) = 0.82).
+    heightmap, masks = shared_target_scene(0.054)
+    assert TargetMatcher().match_pieces(heightmap, masks, REFERENCE, PRIOR).score == pytest.approx(np.exp(-0.2), abs=1e-3)
+    assert TargetMatcher(part_min_score=0.8).match_pieces(heightmap, masks, REFERENCE, PRIOR).kind == "part"
+    assert TargetMatcher(part_min_score=0.85).match_pieces(heightmap, masks, REFERENCE, PRIOR).kind == "hidden"
 
 
 def test_a_target_the_segmenter_dropped_is_found_in_the_unmasked_cells():
@@ -130,6 +173,14 @@ def test_merge_and_carve_keep_the_other_masks_in_order():
     carved, target = carve_part(np.stack([masks[0], joined]), 1, part)
     assert target == 1 and carved.shape == (4, H, W)
     assert np.array_equal(carved[1], part) and np.array_equal(carved[2], rect_mask(50, 50, 60, 55)) and np.array_equal(carved[3], rect_mask(50, 60, 60, 70))
+    # A part cut out of two masks (and a cell of none) takes the first one's place; the rest of
+    # both follows it, the masks between them keep their order.
+    left, right = rect_mask(50, 40, 60, 50), rect_mask(50, 50, 60, 62)
+    part = rect_mask(50, 46, 60, 54) | rect_mask(49, 48, 50, 49)
+    carved, target = carve_part(np.stack([masks[0], left, masks[1], right]), (3, 1), part)
+    assert target == 1 and carved.shape == (5, H, W)
+    assert np.array_equal(carved[0], masks[0]) and np.array_equal(carved[1], part)
+    assert np.array_equal(carved[2], rect_mask(50, 40, 60, 46)) and np.array_equal(carved[3], rect_mask(50, 54, 60, 62)) and np.array_equal(carved[4], masks[1])
 
 
 def test_bad_inputs_are_named():
@@ -142,6 +193,12 @@ def test_bad_inputs_are_named():
         carve_part(masks, 0, masks[1])
     with pytest.raises(PerceptionError, match="index 5"):
         carve_part(masks, 5, masks[0])
+    with pytest.raises(PerceptionError, match="of no other mask"):
+        carve_part(masks, (0,), masks[0] | masks[1])
+    with pytest.raises(ValueError, match="part_min_score"):
+        TargetMatcher(part_min_score=1.5)
+    with pytest.raises(ValueError, match="only 'pieces' and 'part' may have several"):
+        TargetMatch(0, (0, 1), 1.0, kind="mask", region=masks[0])
     with pytest.raises(PerceptionError, match="masks must be bool"):
         merge_pieces(masks.astype(np.uint8), (0,))
     with pytest.raises(PerceptionError, match="region is"):
@@ -151,7 +208,7 @@ def test_bad_inputs_are_named():
     with pytest.raises(ValueError, match="no index and no pieces"):
         TargetMatch(None, (0,), 1.0, kind="mask", region=masks[0])
     with pytest.raises(ValueError, match="two or more pieces"):
-        TargetMatch(0, (0, 1), 1.0, kind="mask", region=masks[0])
+        TargetMatch(0, (0,), 1.0, kind="pieces", region=masks[0])
     with pytest.raises(ValueError, match="region goes with"):
         TargetMatch(0, (0,), 1.0, kind="mask")
     with pytest.raises(ValueError, match="cell_tolerance must be positive"):

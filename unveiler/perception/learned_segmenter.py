@@ -156,24 +156,57 @@ def instances_from_maps(
     min_seed_px: int,
     min_area_px: int,
     merge_threshold: float | None = None,
+    heights: np.ndarray | None = None,
+    small_seed_px: int | None = None,
+    seed_step_m: float = 0.015,
 ) -> np.ndarray:
     """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
     (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
-    dropped)."""
+    dropped).
+
+    With ``small_seed_px`` (and ``heights``, (H, W) metres), a seed group of ``small_seed_px``
+    to ``min_seed_px`` cells is an object of its own when what it grows into stands apart in
+    height from everything it touches: its median height differs from each touching object's
+    by at least ``seed_step_m``. A sliver of an object that others lie on shows between them
+    lower than they are, by their thickness; two seeds cut out of one object by a doubtful
+    boundary meet at one height. A small group that meets a neighbour at its own height is
+    grown over by the neighbours as without it."""
     fg = foreground > fg_threshold
     seeds = fg & (boundary < boundary_threshold)
-    count, seed_labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
-    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_seed_px)
+    _, seed_labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
+    areas = stats[:, cv2.CC_STAT_AREA]
+    lowest = min_seed_px if small_seed_px is None or heights is None else min(small_seed_px, min_seed_px)
+    tentative = [int(v) for v in np.flatnonzero((areas >= lowest) & (areas < min_seed_px)) if v > 0]
+    small = np.flatnonzero(areas < lowest)
     seed_labels[np.isin(seed_labels, small[small > 0])] = 0
     if not (seed_labels > 0).any():
         return np.zeros((0, *fg.shape), dtype=bool)
     labels = grow_seeds(seed_labels, fg, boundary)
+    if tentative and heights is not None:
+        level = [v for v in tentative if not _stands_apart(labels, v, heights, seed_step_m)]
+        if level:
+            seed_labels[np.isin(seed_labels, level)] = 0
+            labels = grow_seeds(seed_labels, fg, boundary)
     if merge_threshold is not None:
         labels = merge_weak_borders(labels, boundary, merge_threshold)
     values = [v for v in np.unique(labels) if v > 0]
+    if not values:
+        return np.zeros((0, *fg.shape), dtype=bool)
     masks = np.stack([labels == v for v in values])
     kept: np.ndarray = masks[masks.sum(axis=(1, 2)) >= max(min_area_px, 1)]
     return kept
+
+
+def _stands_apart(labels: np.ndarray, value: int, heights: np.ndarray, step_m: float) -> bool:
+    """Whether object ``value`` of an (H, W) label map differs in median height by at least
+    ``step_m`` metres from every object it 4-touches (True when it touches none)."""
+    region = labels == value
+    ring = cv2.dilate(region.astype(np.uint8), np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)).astype(bool) & ~region
+    own = float(np.median(heights[region]))
+    for other in np.unique(labels[ring]):
+        if other > 0 and abs(float(np.median(heights[labels == other])) - own) < step_m:
+            return False
+    return True
 
 
 @dataclass
@@ -192,6 +225,11 @@ class LearnedSegmenter:
             into pieces; off by default: on the held-out training-split views of the four
             collections (compact and household) 0.3 / 0.4 / 0.5 / 0.6 changed precision and
             recall by at most 0.01-0.03 either way (those views split few objects).
+        small_seed_px: when set, seed groups of this many to ``min_seed_px`` cells are objects
+            of their own where they stand apart in height from every object they touch (by
+            ``seed_step_m`` metres of median height; :func:`instances_from_maps`): the visible
+            sliver of an object that others lie on.
+        seed_step_m: the height step that sets such a small group apart.
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -213,6 +251,8 @@ class LearnedSegmenter:
     min_seed_px: int = 15
     min_area_px: int = 8
     merge_threshold: float | None = None
+    small_seed_px: int | None = None
+    seed_step_m: float = 0.015
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -226,6 +266,10 @@ class LearnedSegmenter:
         for name in ("min_seed_px", "min_area_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
+        if self.small_seed_px is not None and not 1 <= self.small_seed_px <= self.min_seed_px:
+            raise ValueError(f"LearnedSegmenter.small_seed_px must be None or 1..min_seed_px ({self.min_seed_px}) cells, got {self.small_seed_px}")
+        if not self.seed_step_m > 0:
+            raise ValueError(f"LearnedSegmenter.seed_step_m must be positive metres, got {self.seed_step_m}")
         default = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))
         path = checkpoint_path(self.weights, default)
         if path.is_file():  # the network is built the way its checkpoint was trained
@@ -269,7 +313,18 @@ class LearnedSegmenter:
         """(N, H, W) bool disjoint masks of the objects in ``heightmap`` ((H, W) metres), with
         optional ``color`` ((H, W, 3) uint8) and ``unknown`` ((H, W) bool, cells no camera saw)."""
         foreground, boundary = self.probabilities(heightmap, color, unknown)
-        return instances_from_maps(foreground, boundary, self.fg_threshold, self.boundary_threshold, self.min_seed_px, self.min_area_px, self.merge_threshold)
+        return instances_from_maps(
+            foreground,
+            boundary,
+            self.fg_threshold,
+            self.boundary_threshold,
+            self.min_seed_px,
+            self.min_area_px,
+            self.merge_threshold,
+            np.asarray(heightmap, np.float32),
+            self.small_seed_px,
+            self.seed_step_m,
+        )
 
 
 def _stored_config(path: Path) -> SegmenterNetConfig:

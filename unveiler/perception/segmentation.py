@@ -227,6 +227,22 @@ def mask_source_weights(name: str) -> str | None:
     return _file_sha256(str(path), status.st_mtime_ns, status.st_size)
 
 
+def mask_source_matcher(name: str) -> dict[str, Any] | None:
+    """The settings of the :class:`~unveiler.perception.target_matching.TargetMatcher` that
+    names the target among a mask source's masks (``ClutterEnv``'s: the defaults), None for
+    ``"true"``, whose target index is the simulator's. Evaluation records keep them
+    (``info["matcher"]``), so that a record whose target was matched with other settings is not
+    taken for a job after the matcher changed."""
+    check_mask_source(name)
+    if name == "true":
+        return None
+    from dataclasses import asdict
+
+    from unveiler.perception.target_matching import TargetMatcher
+
+    return asdict(TargetMatcher())
+
+
 # Keyed by modification time and size as well as the path, so a file rewritten in place
 # (a retrained segmenter copied over the shipped one) is hashed again.
 @functools.cache

@@ -47,16 +47,23 @@ The rules, in order:
    wins on coverage when its pieces are all the target's.
 3. When neither reaches ``min_score``, a merged mask is looked for (``kind="part"``): each mask's
    part is its largest connected set of agreeing cells (closed by one pixel within the mask),
-   scored as a region. A part is the target when its score reaches ``min_score``, its coverage
+   scored as a region. A part is the target when its score reaches ``part_min_score``, its coverage
    reaches ``part_min_coverage``, it has ``part_min_area_px`` cells and it fills at least
    ``part_min_purity`` of the mask's cells inside the footprint (at the part's shift). An object
    lying on a hidden target fails the coverage and the purity: its cells over the footprint are
    taller than the reference by its thickness, so few agree, and those that do (where it slopes
-   down past the target's height) are a small share of it. An object thinner than
-   ``cell_tolerance`` lying flat on the target cannot be told from the target's top this way.
+   down past the target's height) are a small share of it, unless its rim is wide: a rim that
+   fills more than ``part_min_purity`` of it over the footprint is taken for the target's top
+   (the default is low because a partly hidden target seen at a slant fills as little). An
+   object thinner than ``cell_tolerance`` lying flat on the target cannot be told from the
+   target's top this way.
 4. The same test on the cells above the table (``footprint_height``) that no mask holds finds a
    target the segmenter dropped (``kind="unmasked"``, e.g. a small uncovered sliver whose seeds
-   eroded away). Of the parts that pass 3 and 4, the best ranked is the target.
+   eroded away), and on all cells above the table at once finds a target whose visible cells the
+   segmenter shared out among several neighbours (``kind="part"`` with several ``pieces``: the
+   masks it takes cells from). A partly hidden target seen at a slant shows a sliver between
+   its occluders, and a segmenter grows such a sliver into whichever occluders' seeds reach it
+   first. Of the parts that pass 3 and 4, the best ranked is the target.
 5. Otherwise the target is hidden (``kind="hidden"``).
 
 Rules 3 and 4 run only when no mask or union reaches ``min_score``: a part that competed with a
@@ -64,7 +71,7 @@ right mask could cut the target's own edge cells off it as another object.
 
 :func:`apply_match` turns a :class:`TargetMatch` into masks that downstream code (a selector and
 an executor that take ``Observation.masks`` and ``target_index``) can use: the pieces fused into
-one mask (:func:`merge_pieces`), a merged mask cut into the target's part and the rest
+one mask (:func:`merge_pieces`), merged masks cut into the target's part and the rest
 (:func:`carve_part`), an unmasked target appended as a mask.
 """
 
@@ -93,12 +100,13 @@ class TargetMatch:
             highest score); None while the target is hidden or when no mask holds it
             (``"unmasked"``).
         pieces: the input masks whose union is the target, ascending: ``(index,)`` for one mask
-            or a part of one, 2 to ``max_pieces`` indices for a split target, ``()`` when
-            ``index`` is None.
+            or a part of one, 2 to ``max_pieces`` indices for a split target, the masks a part
+            takes cells from (one or more), ``()`` when ``index`` is None.
         score: the score in [0, 1] of ``region`` (0 while hidden).
         coverage: the share of the reference's footprint that the region's agreeing cells cover.
-        kind: ``"mask"``, ``"pieces"``, ``"part"`` (the target is ``region``, a part of mask
-            ``index`` that the segmenter merged with a neighbour), ``"unmasked"`` (``region``:
+        kind: ``"mask"``, ``"pieces"``, ``"part"`` (the target is ``region``, a part of the
+            masks ``pieces`` that the segmenter merged with neighbours; it may also take cells
+            that no mask holds), ``"unmasked"`` (``region``:
             cells above the table that no mask holds) or ``"hidden"``.
         region: (H, W) bool, the target's cells (the mask, the pieces' union or the part); None
             while hidden.
@@ -124,8 +132,10 @@ class TargetMatch:
             )
         if self.index is not None and self.index not in self.pieces:
             raise ValueError(f"TargetMatch.index {self.index} must be one of the pieces {self.pieces}")
-        if (self.kind == "pieces") != (len(self.pieces) > 1):
-            raise ValueError(f"TargetMatch: kind 'pieces' and two or more pieces go together, got kind {self.kind!r} with pieces {self.pieces}")
+        if (self.kind == "pieces" and len(self.pieces) < 2) or (self.kind not in ("pieces", "part") and len(self.pieces) > 1):
+            raise ValueError(
+                f"TargetMatch: kind 'pieces' needs two or more pieces, and only 'pieces' and 'part' may have several; got kind {self.kind!r} with pieces {self.pieces}"
+            )
 
     @property
     def visible(self) -> bool:
@@ -179,6 +189,9 @@ class TargetMatcher:
         part_min_purity: the least share of a merged mask's cells inside the footprint that
             its part must fill (None turns rules 3 and 4 off).
         part_min_area_px: the fewest cells a part may have.
+        part_min_score: the least score of a part (rules 3 and 4), at least ``min_score``: a
+            part is cut out of masks the segmenter drew otherwise, a weaker hypothesis than a
+            mask, so it must agree better.
 
     Chosen on 30 rendered tuning scenes (``runs/tuning-cases``: validation seeds, seen objects,
     15 each of 9-12 objects partial and full, the simulator's masks): height tolerance 0.005 /
@@ -203,6 +216,30 @@ class TargetMatcher:
     min_score gained 1 to 3 scenes in 90 but replaced a right mask in 5 of the 31 depth-segmenter
     scenes, in one cutting 21 of the target's own cells off as another object, so rules 3 and 4
     wait until nothing else reaches min_score.
+
+    The part settings were chosen again for oblique cameras, with the part over all cells above
+    the table (rule 4, several pieces) added, on 240 exported tuning scenes (``unveiler
+    export-scenes --cases <make-cases --split val --object-set seen> --conditions 9-12-partial
+    9-12-full --per-condition 40 --views top oblique-45 oblique-30-d1.0``: validation seeds,
+    seen objects), on the learned and the depth segmenters' masks, scored as above. Of the
+    targets a partial-occlusion scene showed and no mask found, most had 11-47 cells in view
+    (at most a third of the footprint), often shared out among two or three occluders' masks,
+    so that no single mask's part reached a coverage of 0.2 or a purity of 0.3. On the learned
+    segmenter's masks (top-down, 45 and 30 degrees; partial / full): before, 92.5 / 100, 70.0 /
+    87.5 and 72.5 / 75.0 %; the part over all cells with the old settings 95.0 / 100, 80.0 /
+    85.0, 75.0 / 75.0 %; with part_min_coverage 0.1 and part_min_purity 0.15 100 / 100, 92.5 /
+    85.0, 82.5 / 75.0 % (coverage 0.08 and 0.12, purity 0.1, the same within one scene); and
+    part_min_score 0.5 (0.4, 0.6 and 0.7: 87.5, 90.0 and 90.0 % at 45 degrees, full) took back
+    the two hidden targets that 0.3 named (an object of the target's height lying beside its
+    footprint): 100 / 100, 92.5 / 90.0, 82.5 / 75.0 %. On the depth segmenter's masks 90.0 /
+    100, 72.5 / 90.0, 72.5 / 75.0 % became 92.5 / 100, 80.0 / 90.0, 77.5 / 75.0 %; on the
+    degraded simulator masks above (split, merge, both; 30 scenes of each tuning condition,
+    three draws) 100 / 95.6 / 98.9 % (partial) and 100 / 97.8 / 97.8 % (full) became 100 / 100 /
+    100 % and 100 / 97.8 / 97.8 %. What is still missed at a slant is mostly a sliver: at full
+    occlusion every missed target showed 4-7 cells (the truth keeps an instance of 4 cells, the
+    segmenters drop masks under 8, and ``part_min_area_px`` 6 named hidden targets), and a
+    large target cut in two by an object lying across it is not fused (its halves do not
+    touch).
     """
 
     height_tolerance: float = 0.02
@@ -216,9 +253,10 @@ class TargetMatcher:
     adjacency_px: int = 2
     piece_margin: float = 0.1
     coverage_power: float = 0.5
-    part_min_coverage: float = 0.2
-    part_min_purity: float | None = 0.3
+    part_min_coverage: float = 0.1
+    part_min_purity: float | None = 0.15
     part_min_area_px: int = 8
+    part_min_score: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("height_tolerance", "area_slack", "cell_tolerance"):
@@ -233,6 +271,8 @@ class TargetMatcher:
             raise ValueError(f"TargetMatcher.part_min_coverage must be in (0, 1], got {self.part_min_coverage}")
         if self.part_min_purity is not None and not 0 <= self.part_min_purity <= 1:
             raise ValueError(f"TargetMatcher.part_min_purity must be in [0, 1] or None, got {self.part_min_purity}")
+        if not 0 <= self.part_min_score <= 1:
+            raise ValueError(f"TargetMatcher.part_min_score must be in [0, 1], got {self.part_min_score}")
 
     # -- the single-mask score -------------------------------------------------------------------
 
@@ -380,17 +420,32 @@ class TargetMatcher:
         if self.part_min_purity is None:
             return hidden
         # Rules 3 and 4: a part of a merged mask, or of the cells above the table that no mask holds.
-        unmasked: np.ndarray = (heightmap > self.footprint_height) & ~np.any(masks, axis=0)
+        masked: np.ndarray = np.any(masks, axis=0)
+        unmasked: np.ndarray = (heightmap > self.footprint_height) & ~masked
         parts: list[tuple[float, int, TargetMatch]] = []
-        for i, cells in [*enumerate(masks), (None, unmasked)]:
+        # Candidates: each mask (its index), the unmasked cells (None), all cells above the table (-1).
+        candidates: list[tuple[int | None, np.ndarray]] = [*enumerate(masks), (None, unmasked), (-1, masked | unmasked)]
+        for i, cells in candidates:
             part, coverage, k = self._part(cells, ref)
             if coverage < self.part_min_coverage or part.sum() < self.part_min_area_px:
                 continue
             purity = part.sum() / max(1, int((cells & ref.full(ref.inside, k)).sum()))
             score = self._region_score(heightmap, part, ref.top, ref.area, ref.placed)
-            if purity >= self.part_min_purity and score >= self.min_score:
-                found = TargetMatch(i, (i,), score, coverage, "part", part) if i is not None else TargetMatch(None, (), score, coverage, "unmasked", part)
-                parts.append((self._rank(score, coverage), -len(parts), found))
+            if purity < self.part_min_purity or score < max(self.min_score, self.part_min_score):
+                continue
+            if i is None:
+                found = TargetMatch(None, (), score, coverage, "unmasked", part)
+            elif i == -1:
+                # The masks the part takes cells from; a part inside one mask or none was
+                # already a candidate above.
+                shares = (masks & part).sum(axis=(1, 2))
+                pieces = tuple(int(j) for j in np.flatnonzero(shares))
+                if len(pieces) < 2:
+                    continue
+                found = TargetMatch(int(np.argmax(shares)), pieces, score, coverage, "part", part)
+            else:
+                found = TargetMatch(i, (i,), score, coverage, "part", part)
+            parts.append((self._rank(score, coverage), -len(parts), found))
         return max(parts, key=lambda p: p[:2])[2] if parts else hidden
 
 
@@ -418,33 +473,43 @@ def merge_pieces(masks: np.ndarray, pieces: tuple[int, ...] | list[int]) -> tupl
     return out, keep.index(first)
 
 
-def carve_part(masks: np.ndarray, index: int, part: np.ndarray, min_area_px: int = 12) -> tuple[np.ndarray, int]:
-    """Cut a merged mask into the target's part and the rest.
+def carve_part(masks: np.ndarray, pieces: int | tuple[int, ...] | list[int], part: np.ndarray, min_area_px: int = 12) -> tuple[np.ndarray, int]:
+    """Cut merged masks into the target's part and the rest.
 
-    The part replaces mask ``index``; each connected piece of the rest (8-connected) with at
-    least ``min_area_px`` cells becomes a mask right after it, in row-major order of its first
-    cell; smaller slivers of the rest are left to no mask (a sliver is not a graspable object).
+    The part takes the place of the first of ``pieces`` (the other pieces are removed); each
+    connected piece of what is left of them (8-connected) with at least ``min_area_px`` cells
+    becomes a mask right after it, in row-major order of its first cell; smaller slivers of the
+    rest are left to no mask (a sliver is not a graspable object). The part may also hold cells
+    that no mask holds, never cells of a mask outside ``pieces``.
 
     Args:
         masks: (N, H, W) bool.
-        index: the merged mask.
-        part: (H, W) bool, the target's cells, inside mask ``index``.
+        pieces: the merged mask, or several masks the target's cells were shared out among.
+        part: (H, W) bool, the target's cells.
         min_area_px: the least cells a piece of the rest keeps as a mask.
     Returns:
-        (new_masks, target_index): (N + pieces of the rest, H, W) bool; ``index``.
+        (new_masks, target_index): (N - len(pieces) + 1 + pieces of the rest, H, W) bool; the
+        first piece's index.
     """
     masks, part = np.asarray(masks), np.asarray(part)
     if masks.ndim != 3 or masks.dtype != np.bool_:
         raise PerceptionError(f"masks must be bool (N, H, W), got {masks.shape} {masks.dtype}")
-    if not 0 <= index < len(masks):
-        raise PerceptionError(f"index {index} is not one of {len(masks)} masks")
-    if part.shape != masks.shape[1:] or part.dtype != np.bool_ or not part.any() or (part & ~masks[index]).any():
-        raise PerceptionError(f"part must be a non-empty bool {masks.shape[1:]} subset of mask {index}")
-    rest = masks[index] & ~part
-    count, labels, stats, _ = cv2.connectedComponentsWithStats(rest.astype(np.uint8), connectivity=8)
-    kept = [labels == k for k in range(1, count) if stats[k, cv2.CC_STAT_AREA] >= min_area_px]
-    out = np.concatenate([masks[:index], part[None], np.array(kept, dtype=bool).reshape(-1, *part.shape), masks[index + 1 :]])
-    return out, index
+    chosen = sorted({int(pieces)} if isinstance(pieces, (int, np.integer)) else {int(i) for i in pieces})
+    if not chosen or chosen[0] < 0 or chosen[-1] >= len(masks):
+        raise PerceptionError(f"index {pieces} is not one of {len(masks)} masks")
+    others = np.any(np.delete(masks, chosen, axis=0), axis=0) if len(chosen) < len(masks) else np.zeros(part.shape, bool)
+    if part.shape != masks.shape[1:] or part.dtype != np.bool_ or not part.any() or not (part & np.any(masks[chosen], axis=0)).any() or (part & others).any():
+        raise PerceptionError(f"part must be a non-empty bool {masks.shape[1:]} subset of mask {pieces} and of no other mask")
+    kept = []
+    for index in chosen:
+        rest = masks[index] & ~part
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(rest.astype(np.uint8), connectivity=8)
+        kept += [labels == k for k in range(1, count) if stats[k, cv2.CC_STAT_AREA] >= min_area_px]
+    first = chosen[0]
+    before = masks[:first]
+    after = np.delete(masks, chosen, axis=0)[first:]
+    out = np.concatenate([before, part[None], np.array(kept, dtype=bool).reshape(-1, *part.shape), after])
+    return out, first
 
 
 def resolve_target(
@@ -459,14 +524,14 @@ def resolve_target(
 def apply_match(masks: np.ndarray, match: TargetMatch, carve: bool = True) -> tuple[np.ndarray, int | None]:
     """The masks with the target as one mask, and its index (None while hidden).
 
-    Pieces are fused (:func:`merge_pieces`); a part is cut out of its merged mask
-    (:func:`carve_part`) when ``carve``, else the merged mask is named the target as it is; an
-    unmasked target's region is appended as a new last mask.
+    Pieces are fused (:func:`merge_pieces`); a part is cut out of its merged mask or masks
+    (:func:`carve_part`) when ``carve``, else the merged mask (several fused) is named the
+    target as it is; an unmasked target's region is appended as a new last mask.
 
     Args:
         masks: (N, H, W) bool, the masks ``match`` was found among.
         match: :meth:`TargetMatcher.match_pieces`'s answer.
-        carve: cut a part out of its merged mask.
+        carve: cut a part out of its merged masks.
     Returns:
         (new_masks, target_index): (N', H, W) bool and the target's index among them.
     """
@@ -483,8 +548,10 @@ def apply_match(masks: np.ndarray, match: TargetMatch, carve: bool = True) -> tu
         raise PerceptionError(f"the match names mask {match.index}, but there are {len(masks)} masks")
     if match.kind == "pieces":
         return merge_pieces(masks, match.pieces)
-    if match.kind == "part" and carve and (masks[match.index] & ~match.region).any():
-        return carve_part(masks, match.index, match.region)
+    if match.kind == "part" and carve:
+        return carve_part(masks, match.pieces, match.region)
+    if match.kind == "part" and len(match.pieces) > 1:  # not carved: the merged masks are the target
+        return merge_pieces(masks, match.pieces)
     return masks, match.index
 
 
