@@ -4,6 +4,7 @@ what its record must match, the simulator it is played on must take its masks fr
 
 import hashlib
 import pickle
+from dataclasses import asdict
 from importlib import resources
 from pathlib import Path
 from types import SimpleNamespace
@@ -19,7 +20,7 @@ from unveiler.eval.conditions import Condition
 from unveiler.eval.protocol import EvalPlan
 from unveiler.eval.rollouts import Job, _failed, load_finished, play_job, record_key, record_problem, run_jobs, store_path
 from unveiler.perception.learned_segmenter import SHIPPED_WEIGHTS
-from unveiler.perception.segmentation import mask_source_matcher, mask_source_weights
+from unveiler.perception.segmentation import DepthSegmenter, mask_source_settings, mask_source_weights
 from unveiler.perception.target_matching import TargetMatcher
 from unveiler.sim.pool import simulator_pool
 
@@ -62,21 +63,27 @@ def test_a_learned_segmenters_weights_are_part_of_the_key_and_record(tmp_path):
         mask_source_weights("mask-rcnn")
 
 
-def test_the_target_matchers_settings_are_part_of_a_segmented_jobs_key_and_record(tmp_path):
-    """A record whose target was matched with other settings (or before they were kept) is
-    not taken for a job after the matcher changed; the simulator's masks need no matcher."""
-    jobs = jobs_by_source(tmp_path, ("true", "depth"))
-    assert mask_source_matcher("true") is None and "matcher" not in jobs["true"].meta and jobs["true"].key[-1] is None
+def test_the_segmenter_and_matcher_settings_are_part_of_a_segmented_jobs_key_and_record(tmp_path):
+    """A record segmented or matched with other settings (or before they were kept) is not
+    taken for a job after a default changed; the simulator's masks need neither."""
+    jobs = jobs_by_source(tmp_path, ("true", "depth", "learned"))
+    assert mask_source_settings("true") is None and "perception" not in jobs["true"].meta and jobs["true"].key[-1] is None
+    assert mask_source_settings("depth")["segmenter"] == {"type": "DepthSegmenter", **asdict(DepthSegmenter())}
+    learned = mask_source_settings("learned")["segmenter"]
+    assert learned["type"] == "LearnedSegmenter" and learned["min_seed_px"] == 15 and "weights" not in learned
     job = jobs["depth"]
-    assert job.meta["matcher"] == mask_source_matcher("depth") and job.meta["matcher"]["part_min_score"] == TargetMatcher().part_min_score
-    for settings in ({**job.meta["matcher"], "part_min_score": 0.0}, None):
-        info = {k: v for k, v in job.meta.items() if k != "matcher"}
+    assert job.meta["perception"]["matcher"] == asdict(TargetMatcher())
+    changed_matcher = {**job.meta["perception"], "matcher": {**job.meta["perception"]["matcher"], "part_min_score": 0.25}}
+    changed_segmenter = {**job.meta["perception"], "segmenter": {**job.meta["perception"]["segmenter"], "min_area_px": 3}}
+    for settings in (changed_matcher, changed_segmenter, None):
+        info = {k: v for k, v in job.meta.items() if k != "perception"}
         if settings is not None:
-            info["matcher"] = settings
+            info["perception"] = settings
         record = EpisodeRecord(job.episode_id, None, 6, (), info=info)
         assert record_key(record) != job.key
-        assert record_problem(job, record, None).startswith("matcher ")
-    same = EpisodeRecord(job.episode_id, None, 6, (), info={**job.meta, "matcher": dict(reversed(list(job.meta["matcher"].items())))})
+        assert record_problem(job, record, None).startswith("perception ")
+    reordered = {"matcher": job.meta["perception"]["matcher"], "segmenter": dict(reversed(list(job.meta["perception"]["segmenter"].items())))}
+    same = EpisodeRecord(job.episode_id, None, 6, (), info={**job.meta, "perception": reordered})
     assert record_key(same) == job.key and record_problem(job, same, None) is None
 
 

@@ -138,6 +138,37 @@ def test_a_seed_smaller_than_min_seed_px_is_not_an_object():
     assert len(instances(fg, bd, min_seed_px=2)) == 2  # the same seed counts once it is large enough
 
 
+def test_a_small_seed_is_an_object_where_it_stands_apart_in_height():
+    # B is all boundary but for a 4-cell seed: too small for min_seed_px 10. With
+    # small_seed_px it is an object when B lies lower than A by the step, else A grows over it.
+    fg, bd = maps(SQUARE_A | SQUARE_B, SQUARE_B)
+    bd[20:22, 27:29] = LOW
+    for b_height, objects in ((0.02, 2), (0.045, 1)):
+        heights = np.where(SQUARE_A, 0.05, np.where(SQUARE_B, b_height, 0.0)).astype(np.float32)
+        masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=4, seed_step_m=0.015)
+        assert len(masks) == objects and masks[0][SQUARE_A].all()
+        assert_disjoint_masks(masks, (SIDE, SIDE))
+        if objects == 2:  # B's seed grows through B's boundary cells as A's border does
+            assert masks[1][20:22, 27:29].all() and not (masks[1] & ~SQUARE_B).any()
+    # Without the option, or without heights, the small seed is no object, as before.
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8)) == 1
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, small_seed_px=4)) == 1
+    # A seed under small_seed_px stays no object whatever its height.
+    heights = np.where(SQUARE_A, 0.05, np.where(SQUARE_B, 0.02, 0.0)).astype(np.float32)
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=5)) == 1
+
+
+def test_an_isolated_small_seed_is_an_object():
+    blob = np.zeros((SIDE, SIDE), bool)
+    blob[33:37, 33:37] = True  # 16 cells, its seed 4 (the rim is boundary)
+    fg, bd = maps(SQUARE_A | blob, blob)
+    bd[34:36, 34:36] = LOW
+    heights = np.where(SQUARE_A | blob, 0.05, 0.0).astype(np.float32)
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8)) == 1
+    masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=4)
+    assert len(masks) == 2 and sorted(int(m.sum()) for m in masks) == [16, 300]
+
+
 def test_an_object_under_min_area_px_is_dropped():
     blob = np.zeros((SIDE, SIDE), bool)
     blob[33:35, 33:36] = True  # 6 cells
@@ -245,6 +276,9 @@ def test_another_components_checkpoint_is_refused():
         ("boundary_threshold", 1.5, "boundary_threshold"),
         ("min_seed_px", 0, "min_seed_px"),
         ("min_area_px", 0, "min_area_px"),
+        ("small_seed_px", 0, "small_seed_px"),
+        ("small_seed_px", 16, "small_seed_px"),
+        ("seed_step_m", 0.0, "seed_step_m"),
     ],
 )
 def test_bad_thresholds_are_named(option, value, field):

@@ -154,3 +154,26 @@ def test_eval_selection_runs_on_oblique_scenes(two_views, tmp_path):
     summary = json.loads((tmp_path / "selection.json").read_text())
     assert summary["scenes"] == 1 and summary["usable"] == 1 and not summary["skipped"]
     assert sum(r["scenes"] for r in summary["results"]["proximity"].values()) == 1
+
+
+@pytest.mark.sim
+def test_segmentation_report_rows_count_slivers_of_the_target(two_views, tmp_path):
+    from unveiler.eval.segmentation import markdown, scene_segmentation_accuracy
+    from unveiler.perception.segmentation import DepthSegmenter
+    from unveiler.perception.target_matching import TargetMatcher
+
+    out, scenes = two_views
+    (case,) = [p.name for p in (out / "top").iterdir()]
+    folders = [out / view / case for view in scenes]
+    results = scene_segmentation_accuracy(folders, DepthSegmenter())
+    assert sorted(results) == ["oblique-45, partial", "top, partial"]
+    for view, scene in scenes.items():
+        row = results[f"{view}, partial"]
+        shown = int(scene.truth.masks()[scene.truth.target_index].sum())
+        assert row["target_slivers"] == int(shown < TargetMatcher().part_min_area_px)
+        if row["target_slivers"] == 0:
+            assert row["target_matching_tolerant_no_slivers"] == row["target_matching_tolerant"]
+    # A matcher that names larger regions only counts more targets as slivers.
+    strict = scene_segmentation_accuracy(folders, DepthSegmenter(), matcher=TargetMatcher(part_min_area_px=10_000))
+    assert all(row["target_slivers"] == 1 and np.isnan(row["target_matching_tolerant_no_slivers"]) for row in strict.values())
+    assert "target shown in a sliver (scenes)" in markdown(results)

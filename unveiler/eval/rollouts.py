@@ -44,7 +44,7 @@ from unveiler.core.geometry import gripper_for
 from unveiler.core.policy_spec import PolicySpec
 from unveiler.core.records import EpisodeRecord, RecordError
 from unveiler.core.runner import DEFAULT_MAX_STEPS, run_episode
-from unveiler.perception.segmentation import check_mask_source, mask_source_matcher, mask_source_weights
+from unveiler.perception.segmentation import check_mask_source, mask_source_settings, mask_source_weights
 
 if TYPE_CHECKING:
     from unveiler.sim.env import ClutterEnv
@@ -90,7 +90,7 @@ class Job:
             self.gripper,
             self.masks,
             mask_source_weights(self.masks),
-            _settings_key(mask_source_matcher(self.masks)),
+            _settings_key(mask_source_settings(self.masks)),
         )
 
     @property
@@ -98,7 +98,7 @@ class Job:
         """The ``info`` of this job's record: the policy label, its executor fallback, the case
         file name, the job's own ``info`` (e.g. the condition), the gripper's name, the mask
         source, for a learned segmenter's masks the sha256 of its weights, and for any
-        segmenter's masks the target matcher's settings."""
+        segmenter's masks its post-processing and the target matcher's settings."""
         meta = {
             "policy": self.policy.label,
             "fallback": self.policy.fallback,
@@ -110,9 +110,9 @@ class Job:
         weights = mask_source_weights(self.masks)
         if weights is not None:
             meta["segmenter_sha256"] = weights
-        matcher = mask_source_matcher(self.masks)
-        if matcher is not None:
-            meta["matcher"] = matcher
+        perception = mask_source_settings(self.masks)
+        if perception is not None:
+            meta["perception"] = perception
         return meta
 
 
@@ -125,7 +125,7 @@ def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
     """The :attr:`Job.key` of the job that produced ``record``: its episode id, case file name,
     condition, step cap, executor fallback and gripper (so neither another case's record nor one
     run under another cap, with the fallback on where the job has it off, or with another
-    gripper, mask source, segmenter weights or target matcher settings, is taken for a job). A record without a gripper (written before there
+    gripper, mask source, segmenter weights or segmenter and matcher settings, is taken for a job). A record without a gripper (written before there
     were several) was played with the compact one, one without a mask source with the
     simulator's masks."""
     return (
@@ -137,7 +137,7 @@ def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
         record.info.get("gripper", "compact"),
         record.info.get("masks", "true"),
         record.info.get("segmenter_sha256"),
-        _settings_key(record.info.get("matcher")),
+        _settings_key(record.info.get("perception")),
     )
 
 
@@ -165,7 +165,7 @@ def record_problem(job: Job, record: EpisodeRecord, case_hash: str | None) -> st
         ("gripper", job.gripper, record.info.get("gripper", "compact")),
         ("masks", job.masks, record.info.get("masks", "true")),
         ("segmenter_sha256", mask_source_weights(job.masks), record.info.get("segmenter_sha256")),
-        ("matcher", meta.get("matcher"), record.info.get("matcher")),
+        ("perception", meta.get("perception"), record.info.get("perception")),
         ("seed", None, record.seed),
     )
     for name, want, got in expected:

@@ -77,7 +77,7 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
     scenes = any("segment_ms" in r for r in results.values())
     header = ["condition" if not scenes else "view", "scenes", "true masks", "predicted", "matched", "precision", "recall", "mean IoU of matches"]
     header += ["target matched (segmented)", "target matched (segmented, tolerant)"]
-    header += ["segmenter ms (median)"] if scenes else ["target matched (true masks)"]
+    header += ["target shown in a sliver (scenes)", "tolerant, without those", "segmenter ms (median)"] if scenes else ["target matched (true masks)"]
     rows = []
     for name, r in results.items():
         row = [
@@ -91,7 +91,11 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
             fmt(r["mean_iou_of_matches"], 3),
         ]
         row += [f"{pct(r['target_matching_segmented'])} %", f"{pct(r['target_matching_tolerant'])} %"]
-        row += [fmt(r["segment_ms"], 1)] if scenes else [f"{pct(r['target_matching_true_masks'])} %"]
+        if scenes:
+            slivers = r.get("target_slivers")
+            row += ["" if slivers is None else slivers, f"{pct(r['target_matching_tolerant_no_slivers'])} %" if slivers is not None else "", fmt(r["segment_ms"], 1)]
+        else:
+            row += [f"{pct(r['target_matching_true_masks'])} %"]
         rows.append(row)
     return markdown_table(header, rows)
 
@@ -118,6 +122,12 @@ def write_segmentation_report(
         "IoU, or none while the target is hidden; *plain* scores each mask alone (`match`), *tolerant* fuses a split target, carves it out of a "
         "merged mask or adds it when no mask holds it (`match_pieces` + `apply_match`).\n"
     )
+    if scenes:
+        text += (
+            "\nA target *shown in a sliver* shows fewer cells than the matcher names (`part_min_area_px`, 8; the segmenters drop masks under 8 "
+            "cells too), though the truth counts it as visible from 4 cells: such a scene is right only when a mask reaches IoU 0.5 with the "
+            "sliver. *Tolerant, without those* is the tolerant rate over the other scenes.\n"
+        )
     for name, rows in results.items():
         text += f"\n## {name}\n\nSettings: `{settings[name]}`\n\n{markdown(rows)}\n"
     write_text_atomic(out / "segmentation.md", text)
@@ -136,8 +146,10 @@ def scene_segmentation_accuracy(
     :func:`segmentation_accuracy`, on the segmented masks, by the plain match
     (``target_matching_segmented``) and by the tolerant one, which fuses a split target and
     carves it out of a merged mask (``target_matching_tolerant``,
-    :func:`~unveiler.perception.target_matching.resolve_target`); ``segment_ms``: the segmenter's
-    median wall time per heightmap. Folders without a truth are an error (a real scene has no
+    :func:`~unveiler.perception.target_matching.resolve_target`); ``target_slivers``: the scenes
+    whose true target shows fewer cells than the matcher names (``part_min_area_px``; the truth
+    keeps an instance of 4 cells), and ``target_matching_tolerant_no_slivers`` the tolerant
+    rate over the other scenes; ``segment_ms``: the segmenter's median wall time per heightmap. Folders without a truth are an error (a real scene has no
     right answer to score against)."""
     import time
 
@@ -159,7 +171,7 @@ def scene_segmentation_accuracy(
         masks = segment_fused(segmenter, fused, with_color=scene.color is not None)
         elapsed = time.perf_counter() - began
         truth = scene.truth.masks()
-        row = groups.setdefault(view, {"scores": [], "target": [], "tolerant": [], "ms": []})
+        row = groups.setdefault(view, {"scores": [], "target": [], "tolerant": [], "sliver": [], "ms": []})
         row["scores"].append(mask_precision_recall(masks, truth, iou_threshold))
         ws = scene.workspace
         row_px, col_px = ws.world_to_pixel(scene.prior_world[None])[0]
@@ -169,6 +181,8 @@ def scene_segmentation_accuracy(
         row["target"].append(_target_correct(found, masks, truth, scene.truth.target_index, iou_threshold))
         resolved, index = resolve_target(matcher, heights, masks, scene.reference, prior)
         row["tolerant"].append(_target_correct(index, resolved, truth, scene.truth.target_index, iou_threshold))
+        shown = 0 if scene.truth.target_index is None else int(truth[scene.truth.target_index].sum())
+        row["sliver"].append(0 < shown < matcher.part_min_area_px)
         row["ms"].append(1000 * elapsed)
     results: dict[str, dict[str, Any]] = {}
     for view, row in groups.items():
@@ -177,6 +191,8 @@ def scene_segmentation_accuracy(
             **summary,
             "target_matching_segmented": float(np.mean(row["target"])),
             "target_matching_tolerant": float(np.mean(row["tolerant"])),
+            "target_slivers": int(np.sum(row["sliver"])),
+            "target_matching_tolerant_no_slivers": float(np.mean([ok for ok, sliver in zip(row["tolerant"], row["sliver"]) if not sliver] or [np.nan])),
             "segment_ms": float(np.median(row["ms"])),
         }
     return results

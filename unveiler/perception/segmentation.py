@@ -227,20 +227,30 @@ def mask_source_weights(name: str) -> str | None:
     return _file_sha256(str(path), status.st_mtime_ns, status.st_size)
 
 
-def mask_source_matcher(name: str) -> dict[str, Any] | None:
-    """The settings of the :class:`~unveiler.perception.target_matching.TargetMatcher` that
-    names the target among a mask source's masks (``ClutterEnv``'s: the defaults), None for
-    ``"true"``, whose target index is the simulator's. Evaluation records keep them
-    (``info["matcher"]``), so that a record whose target was matched with other settings is not
-    taken for a job after the matcher changed."""
+def mask_source_settings(name: str) -> dict[str, Any] | None:
+    """What decides a mask source's masks and target besides a learned segmenter's weights
+    (:func:`mask_source_weights`): ``{"segmenter": its post-processing defaults, "matcher":
+    the :class:`~unveiler.perception.target_matching.TargetMatcher`'s settings}`` (``ClutterEnv``
+    builds both with their defaults), None for ``"true"``, the simulator's masks and target.
+    Evaluation records keep them (``info["perception"]``), so that a record segmented or matched
+    with other settings is not taken for a job after a default changed."""
     check_mask_source(name)
     if name == "true":
         return None
-    from dataclasses import asdict
+    from dataclasses import MISSING, asdict
 
     from unveiler.perception.target_matching import TargetMatcher
 
-    return asdict(TargetMatcher())
+    kind = DEFAULT_SEGMENTER if name == "segmenter" else name
+    if kind == "learned":
+        from unveiler.perception.learned_segmenter import LearnedSegmenter  # torch: only for the learned one
+
+        segmenter_class: type = LearnedSegmenter
+    else:
+        segmenter_class = DepthSegmenter
+    skipped = ("weights", "config", "threads", "allow_random")
+    defaults = {f.name: f.default for f in fields(segmenter_class) if f.name not in skipped and f.default is not MISSING}
+    return {"segmenter": {"type": segmenter_class.__name__, **defaults}, "matcher": asdict(TargetMatcher())}
 
 
 # Keyed by modification time and size as well as the path, so a file rewritten in place
