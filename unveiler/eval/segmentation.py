@@ -93,7 +93,11 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
         row += [f"{pct(r['target_matching_segmented'])} %", f"{pct(r['target_matching_tolerant'])} %"]
         if scenes:
             slivers = r.get("target_slivers")
-            row += ["" if slivers is None else slivers, f"{pct(r['target_matching_tolerant_no_slivers'])} %" if slivers is not None else "", fmt(r["segment_ms"], 1)]
+            row += [
+                "" if slivers is None else slivers,
+                f"{pct(r['target_matching_tolerant_no_slivers'])} %" if slivers is not None else "",
+                fmt(r["segment_ms"], 1),
+            ]
         else:
             row += [f"{pct(r['target_matching_true_masks'])} %"]
         rows.append(row)
