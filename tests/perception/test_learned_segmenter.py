@@ -158,6 +158,26 @@ def test_a_small_seed_is_an_object_where_it_stands_apart_in_height():
     assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=5)) == 1
 
 
+def test_core_seeds_give_a_thin_sliver_its_own_object():
+    # A two-cell-wide sliver beside square A lies within a cell of the contact everywhere:
+    # the boundary leaves it no seed, the core head gives it one.
+    sliver = np.zeros((SIDE, SIDE), bool)
+    sliver[10:30, 20:22] = True
+    contact = sliver.copy()
+    contact[10:30, 19] = True  # the boundary band lies on both sides of the contact
+    fg, bd = maps(SQUARE_A | sliver, contact)
+    core = np.zeros((SIDE, SIDE), bool)
+    core[11:29, 6:19] = True  # A's cells two cells from its outside, as core_target makes them
+    core = np.where(sliver | core, HIGH, LOW).astype(np.float32)
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 3, 8)) == 1
+    masks = instances_from_maps(fg, bd, 0.5, 0.5, 3, 8, core=core)
+    assert len(masks) == 2 and sorted(int(m.sum()) for m in masks) == [40, 300]
+    assert_disjoint_masks(masks, (SIDE, SIDE))
+    assert any(np.array_equal(m, sliver) for m in masks) and any(np.array_equal(m, SQUARE_A) for m in masks)
+    # Core groups under min_core_px are no seeds.
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 3, 8, core=core, min_core_px=41)) == 1
+
+
 def test_an_isolated_small_seed_is_an_object():
     blob = np.zeros((SIDE, SIDE), bool)
     blob[33:37, 33:37] = True  # 16 cells, its seed 4 (the rim is boundary)
@@ -279,6 +299,8 @@ def test_another_components_checkpoint_is_refused():
         ("small_seed_px", 0, "small_seed_px"),
         ("small_seed_px", 16, "small_seed_px"),
         ("seed_step_m", 0.0, "seed_step_m"),
+        ("core_threshold", 1.0, "core_threshold"),
+        ("min_core_px", 0, "min_core_px"),
     ],
 )
 def test_bad_thresholds_are_named(option, value, field):

@@ -4,6 +4,7 @@ targets, the configuration's checks, the run folder, resuming, and the loader of
 import dataclasses
 import json
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -15,7 +16,7 @@ from unveiler.nn.checkpoints import read_metadata
 from unveiler.perception import segmentation
 from unveiler.perception.learned_segmenter import LearnedSegmenter, SegmenterNetConfig
 from unveiler.sim.segmentation_data import load_segmentation_data
-from unveiler.training.segmenter import SegmenterTrainConfig, boundary_target, train_segmenter, true_masks
+from unveiler.training.segmenter import SegmenterTrainConfig, boundary_target, core_target, train_segmenter, true_masks
 
 SIZE = 32
 TINY = SegmenterTrainConfig(epochs=2, batch_size=4, crop=16, threads=1, network=SegmenterNetConfig(widths=(4, 8)))
@@ -114,6 +115,25 @@ def test_the_boundary_of_a_batch_is_that_of_each_map():
     np.testing.assert_array_equal(boundary_target(batch), np.stack([boundary_target(m) for m in batch]))
 
 
+def test_every_instance_has_a_core_and_touching_cores_never_touch():
+    labels = np.zeros((12, 12), np.int16)
+    labels[1:9, 1:9] = 1  # a wide object: its core is two cells in from every side
+    labels[1:9, 9:11] = 2  # a sliver two cells wide beside it: all of it is as deep as it gets
+    labels[10, 2:6] = 3  # a sliver one cell wide on the table
+    core = core_target(labels)
+    wide_core = np.zeros_like(core)
+    wide_core[2:8, 2:8] = True
+    np.testing.assert_array_equal(core & (labels == 1), wide_core)
+    assert core[labels == 2].all() and core[labels == 3].all() and not core[labels == 0].any()
+    _, groups = cv2.connectedComponents(core.astype(np.uint8), connectivity=4)
+    assert len(np.unique(groups[core])) == 3  # one seed group per instance
+    # The map's edge is no outside cell: an object cut by it keeps its core up to the edge.
+    edge = np.zeros((6, 6), np.int16)
+    edge[:, :4] = 1
+    assert core_target(edge)[:, 0].all() and not core_target(edge)[:, 3].any()
+    np.testing.assert_array_equal(core_target(np.stack([labels, edge[:1, :1].repeat(12, 0).repeat(12, 1)]))[0], core)
+
+
 def test_true_masks_are_the_instances_in_order():
     masks = true_masks(LABELS)
     assert masks.shape == (3, 4, 4) and masks.dtype == np.bool_
@@ -138,6 +158,7 @@ def test_true_masks_are_the_instances_in_order():
         ("lr", 0.0),
         ("boundary_weight", -1.0),
         ("boundary_pos_weight", 0.0),
+        ("core_weight", -1.0),
     ],
 )
 def test_bad_training_settings_are_named(field, value):
@@ -173,6 +194,29 @@ def test_the_trained_checkpoint_loads_into_the_segmenter_and_segments(trained):
     assert masks.dtype == np.bool_ and masks.shape[1:] == (100, 100)
     assert masks.sum(axis=0).max(initial=0) <= 1 and not (masks & unknown).any()
     assert segmenter.probabilities(heights).shape == (2, 100, 100)
+
+
+def test_a_network_with_a_core_head_trains_and_seeds_from_its_cores(collection, tmp_path):
+    config = dataclasses.replace(TINY, epochs=1, network=SegmenterNetConfig(widths=(4, 8), seed_head=True))
+    result = train_segmenter([collection], tmp_path, config, progress=False)
+    assert np.isfinite(result["history"][0]["train_loss"])
+    assert read_metadata(tmp_path / "best.safetensors")["config"]["seed_head"] is True
+    segmenter = LearnedSegmenter(weights=tmp_path / "best.safetensors")
+    assert segmenter.config.seed_head and segmenter.config.outputs == ("foreground", "boundary", "core")
+    heights = np.zeros((40, 40), np.float32)
+    heights[10:20, 10:20] = 0.05
+    unknown = np.zeros((40, 40), bool)
+    unknown[:, :3] = True
+    probs = segmenter.probabilities(heights, None, unknown)
+    assert probs.shape == (3, 40, 40) and (probs[2][unknown] == 0).all() and (probs[1][unknown] == 1).all()
+    masks = segmenter.segment(heights, None, unknown)
+    assert masks.shape[1:] == (40, 40) and not (masks & unknown).any()
+
+
+def test_a_checkpoint_without_a_core_head_loads_as_before(trained):
+    out, _ = trained
+    assert "seed_head" not in read_metadata(out / "best.safetensors")["config"] or not read_metadata(out / "best.safetensors")["config"]["seed_head"]
+    assert not LearnedSegmenter(weights=out / "best.safetensors").config.seed_head
 
 
 def test_a_rerun_of_a_finished_run_trains_no_further(trained, collection):

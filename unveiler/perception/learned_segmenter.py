@@ -6,13 +6,19 @@ heightmap cell and predicts two maps:
 - input: height / ``height_scale`` (clipped to [0, 3]), whether the cell was observed, whether
   colour is given, and the colour's R, G, B in [-0.5, 0.5] (0 where unobserved or absent);
 - output: ``foreground`` (an object is seen in this cell) and ``boundary`` (the cell lies on
-  a contact between two objects: within one cell of a cell of another object).
+  a contact between two objects: within one cell of a cell of another object), and, in a
+  network configured with ``seed_head``, ``core`` (the cell is in its object's core: at least
+  two cells from any other object's or the table's cells, or, for an object nowhere that
+  wide, as far from them as its cells get).
 
 Instances come out of them as in boundary-aware nuclei segmentation (e.g. DCAN, Chen et al.
 2016): the foreground cells away from any boundary are seeds, each 4-connected group of seeds
 one object; a flood ordered by the boundary probability (:func:`grow_seeds`) grows the seeds
 over the rest of the foreground, so two objects meet where a boundary is most certain; objects
-under ``min_area_px`` cells are dropped. Colour matters where heights meet flush (two boxes of
+under ``min_area_px`` cells are dropped. A thin piece of an object (the sliver of one that others
+lie on, seen between them) lies within one cell of a contact everywhere: the boundary leaves it
+no seed, and it is grown into a neighbour. The core head gives every object a seed, thin ones
+too: with it, the seeds are the core's groups of at least ``min_core_px`` cells instead. Colour matters where heights meet flush (two boxes of
 one height side by side), depth where colour misleads (a printed texture, a shadow): the
 training data randomises both (:mod:`unveiler.sim.segmentation_data`).
 
@@ -38,6 +44,7 @@ KIND = "segmenter"
 SHIPPED_WEIGHTS = "segmenter-unet.safetensors"
 IN_CHANNELS = 6
 OUTPUTS = ("foreground", "boundary")
+CORE_OUTPUT = "core"
 
 
 @dataclass(frozen=True)
@@ -53,6 +60,12 @@ class SegmenterNetConfig:
     name: str = field(default="small", metadata={"help": "a label for the network configuration"})
     widths: tuple[int, ...] = field(default=(16, 32, 64, 96), metadata={"help": "U-Net channels per level, full resolution first"})
     height_scale: float = field(default=0.10, metadata={"help": "metres that map to 1 in the height channel"})
+    seed_head: bool = field(default=False, metadata={"help": "a third output: each object's core, seeds for thin pieces (module docstring)"})
+
+    @property
+    def outputs(self) -> tuple[str, ...]:
+        """The network's output maps, in channel order."""
+        return (*OUTPUTS, CORE_OUTPUT) if self.seed_head else OUTPUTS
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -61,7 +74,7 @@ class SegmenterNetConfig:
 
 
 def build_network(config: SegmenterNetConfig) -> UNet:
-    return UNet(IN_CHANNELS, len(OUTPUTS), tuple(config.widths))
+    return UNet(IN_CHANNELS, len(config.outputs), tuple(config.widths))
 
 
 def network_inputs(heightmap: np.ndarray, color: np.ndarray | None, observed: np.ndarray, height_scale: float) -> np.ndarray:
@@ -159,6 +172,9 @@ def instances_from_maps(
     heights: np.ndarray | None = None,
     small_seed_px: int | None = None,
     seed_step_m: float = 0.015,
+    core: np.ndarray | None = None,
+    core_threshold: float = 0.5,
+    min_core_px: int = 3,
 ) -> np.ndarray:
     """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
     (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
@@ -170,9 +186,18 @@ def instances_from_maps(
     by at least ``seed_step_m``. A sliver of an object that others lie on shows between them
     lower than they are, by their thickness; two seeds cut out of one object by a doubtful
     boundary meet at one height. A small group that meets a neighbour at its own height is
-    grown over by the neighbours as without it."""
+    grown over by the neighbours as without it.
+
+    With ``core`` ((H, W) probabilities of a core head), the seeds are the foreground cells whose
+    core probability exceeds ``core_threshold``, in 4-connected groups of at least
+    ``min_core_px`` cells; ``min_seed_px``, ``boundary_threshold`` and the small-seed rule then
+    play no part (the boundary still orders the flood)."""
     fg = foreground > fg_threshold
-    seeds = fg & (boundary < boundary_threshold)
+    if core is not None:
+        seeds = fg & (core > core_threshold)
+        min_seed_px, small_seed_px = min_core_px, None
+    else:
+        seeds = fg & (boundary < boundary_threshold)
     _, seed_labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
     areas = stats[:, cv2.CC_STAT_AREA]
     lowest = min_seed_px if small_seed_px is None or heights is None else min(small_seed_px, min_seed_px)
@@ -230,6 +255,10 @@ class LearnedSegmenter:
             ``seed_step_m`` metres of median height; :func:`instances_from_maps`): the visible
             sliver of an object that others lie on.
         seed_step_m: the height step that sets such a small group apart.
+        core_threshold, min_core_px: with weights of a network with a core head
+            (``SegmenterNetConfig.seed_head``), the core probability above which a foreground
+            cell is a seed, and the fewest cells of a seed group; the boundary seeds
+            (``boundary_threshold``, ``min_seed_px``, ``small_seed_px``) are then not used.
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -253,6 +282,8 @@ class LearnedSegmenter:
     merge_threshold: float | None = None
     small_seed_px: int | None = None
     seed_step_m: float = 0.015
+    core_threshold: float = 0.5
+    min_core_px: int = 3
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -260,10 +291,10 @@ class LearnedSegmenter:
     def __post_init__(self) -> None:
         if self.merge_threshold is not None and not 0 < self.merge_threshold < 1:
             raise ValueError(f"LearnedSegmenter.merge_threshold must be a probability in (0, 1) or None, got {self.merge_threshold}")
-        for name in ("fg_threshold", "boundary_threshold"):
+        for name in ("fg_threshold", "boundary_threshold", "core_threshold"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError(f"LearnedSegmenter.{name} must be a probability in (0, 1), got {getattr(self, name)}")
-        for name in ("min_seed_px", "min_area_px"):
+        for name in ("min_seed_px", "min_area_px", "min_core_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
         if self.small_seed_px is not None and not 1 <= self.small_seed_px <= self.min_seed_px:
@@ -276,11 +307,19 @@ class LearnedSegmenter:
             self.config = _stored_config(path)
         self.network = seeded_network(lambda: build_network(self.config), 0)
         self.metadata = load_for_inference(
-            self.network, self.weights, default, KIND, self.config.to_dict(), self.allow_random, "unveiler train-segmenter --data DIR --out DIR"
+            self.network,
+            self.weights,
+            default,
+            KIND,
+            self.config.to_dict(),
+            self.allow_random,
+            "unveiler train-segmenter --data DIR --out DIR",
+            legacy={"seed_head": False},  # checkpoints written before the core head
         )
 
     def probabilities(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:
-        """(2, H, W) float32 foreground and boundary probabilities of one heightmap."""
+        """(C, H, W) float32 probabilities of one heightmap, one map per output in
+        ``config.outputs`` order: foreground, boundary (and core with a core head)."""
         heights = np.asarray(heightmap, dtype=np.float32)
         if heights.ndim != 2:
             raise PerceptionError(f"heightmap must be (H, W), got {heights.shape}")
@@ -306,16 +345,17 @@ class LearnedSegmenter:
         finally:
             if self.threads is not None:
                 torch.set_num_threads(previous)
-        probs[:, ~observed] = np.array([0.0, 1.0], np.float32)[:, None]  # nothing is known to be an object there
+        unseen = {"foreground": 0.0, "boundary": 1.0, CORE_OUTPUT: 0.0}  # nothing is known to be an object there
+        probs[:, ~observed] = np.array([unseen[name] for name in self.config.outputs], np.float32)[:, None]
         return probs
 
     def segment(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:
         """(N, H, W) bool disjoint masks of the objects in ``heightmap`` ((H, W) metres), with
         optional ``color`` ((H, W, 3) uint8) and ``unknown`` ((H, W) bool, cells no camera saw)."""
-        foreground, boundary = self.probabilities(heightmap, color, unknown)
+        probs = self.probabilities(heightmap, color, unknown)
         return instances_from_maps(
-            foreground,
-            boundary,
+            probs[0],
+            probs[1],
             self.fg_threshold,
             self.boundary_threshold,
             self.min_seed_px,
@@ -324,6 +364,9 @@ class LearnedSegmenter:
             np.asarray(heightmap, np.float32),
             self.small_seed_px,
             self.seed_step_m,
+            probs[2] if self.config.seed_head else None,
+            self.core_threshold,
+            self.min_core_px,
         )
 
 
@@ -334,6 +377,11 @@ def _stored_config(path: Path) -> SegmenterNetConfig:
         raise CheckpointError(f"{path} holds a {metadata.get('kind')!r} checkpoint, not {KIND!r}")
     stored = metadata.get("config", {})
     try:
-        return SegmenterNetConfig(name=str(stored["name"]), widths=tuple(int(w) for w in stored["widths"]), height_scale=float(stored["height_scale"]))
+        return SegmenterNetConfig(
+            name=str(stored["name"]),
+            widths=tuple(int(w) for w in stored["widths"]),
+            height_scale=float(stored["height_scale"]),
+            seed_head=bool(stored.get("seed_head", False)),  # checkpoints before the core head have none
+        )
     except (KeyError, TypeError, ValueError) as exc:
         raise PerceptionError(f"{path}: its configuration is not a segmenter's ({exc})") from None

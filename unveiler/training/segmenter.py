@@ -6,9 +6,11 @@ Inputs are what a segmenter is given at run time
 camera saw at the table's height and marked unknown); a gap takes the label of its nearest
 observed cell (:func:`fill_label_gaps`). Targets per heightmap cell: foreground (an instance label is there, however small) and
 boundary (an instance cell with a cell of another instance among its 8 neighbours: a band two
-cells wide along each contact). Loss: binary cross-entropy of the foreground over every cell
-plus ``boundary_weight`` times that of the boundary over the foreground cells (with
-``boundary_pos_weight`` on its positives, which are rare). Batches are random ``crop`` x
+cells wide along each contact), and for a network with a core head the core
+(:func:`core_target`). Loss: binary cross-entropy of the foreground over every cell plus
+``boundary_weight`` times that of the boundary over the foreground cells (with
+``boundary_pos_weight`` on its positives, which are rare), plus ``core_weight`` times that of
+the core over every cell. Batches are random ``crop`` x
 ``crop`` windows (the network is fully convolutional; a crop costs a third of the full map),
 turned by a random multiple of 90 degrees and mirrored; the colour is withheld from
 ``color_dropout`` of the examples so that the network also works from depth alone.
@@ -30,6 +32,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import torch
 from torch.nn import functional as F
@@ -55,6 +58,7 @@ class SegmenterTrainConfig:
     boundary_weight: float = field(default=1.0, metadata={"help": "weight of the boundary loss"})
     boundary_pos_weight: float = field(default=3.0, metadata={"help": "weight of the boundary loss's positive cells"})
     color_dropout: float = field(default=0.2, metadata={"help": "share of examples trained without colour"})
+    core_weight: float = field(default=1.0, metadata={"help": "weight of the core loss (a network with a core head)"})
     seed: int = field(default=0, metadata={"help": "seeds the initialisation, the batches and the crops"})
     threads: int = field(default=2, metadata={"help": "torch threads"})
     network: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -65,8 +69,8 @@ class SegmenterTrainConfig:
                 raise ValueError(f"SegmenterTrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.val_fraction < 1 or not 0 <= self.color_dropout <= 1:
             raise ValueError(f"SegmenterTrainConfig: val_fraction must be in (0, 1) and color_dropout in [0, 1], got {self.val_fraction}, {self.color_dropout}")
-        if self.lr <= 0 or self.boundary_weight < 0 or self.boundary_pos_weight <= 0:
-            raise ValueError("SegmenterTrainConfig: lr and boundary_pos_weight must be positive, boundary_weight non-negative")
+        if self.lr <= 0 or self.boundary_weight < 0 or self.boundary_pos_weight <= 0 or self.core_weight < 0:
+            raise ValueError("SegmenterTrainConfig: lr and boundary_pos_weight must be positive, boundary_weight and core_weight non-negative")
 
 
 def boundary_target(labels: np.ndarray) -> np.ndarray:
@@ -83,6 +87,29 @@ def boundary_target(labels: np.ndarray) -> np.ndarray:
                 neighbour = padded[..., 1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
                 out |= (instances > 0) & (neighbour > 0) & (neighbour != instances)
     return out
+
+
+CORE_DEPTH = 2.0
+"""Cells (L2 distance) a core cell lies from any cell of another instance or of the table."""
+
+
+def core_target(labels: np.ndarray) -> np.ndarray:
+    """(..., H, W) bool: the cells of each instance (labels > 0) at least :data:`CORE_DEPTH`
+    from any cell outside it (another instance, the table; the map's edge does not count), or,
+    where an instance is nowhere that deep (a sliver one or two cells wide), its deepest
+    cells: every instance has a core, and cores of touching instances never touch (a core
+    cell lies at least one cell from the other instance's core)."""
+    labels = np.asarray(labels)
+    flat = labels.reshape(-1, *labels.shape[-2:])
+    out = np.zeros(flat.shape, dtype=bool)
+    for k, lab in enumerate(flat):
+        for value in np.unique(lab[lab > 0]):
+            inside = lab == value
+            # Padded with the instance itself so that the map's edge is no outside cell.
+            padded = np.pad(inside, 1, mode="edge").astype(np.uint8)
+            depth = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+            out[k] |= inside & (depth >= min(CORE_DEPTH, float(depth[inside].max())) - 1e-6)
+    return out.reshape(labels.shape)
 
 
 def true_masks(labels: np.ndarray) -> np.ndarray:
@@ -129,45 +156,44 @@ def _inputs(data: dict[str, np.ndarray], index: np.ndarray, scale: float, no_col
     return np.stack([network_inputs(data["heights"][i], None if drop else data["color"][i], ~data["unknown"][i], scale) for i, drop in zip(index, no_color)])
 
 
-def _batch(
-    data: dict[str, np.ndarray], index: np.ndarray, config: SegmenterTrainConfig, rng: np.random.Generator
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Inputs (B, 6, c, c), foreground and boundary targets (B, c, c) of random crops."""
+def _batch(data: dict[str, np.ndarray], index: np.ndarray, config: SegmenterTrainConfig, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """Inputs (B, 6, c, c) and targets (B, T, c, c) of random crops: foreground, boundary
+    (and the core for a network with a core head)."""
     x = _inputs(data, index, config.network.height_scale, rng.random(len(index)) < config.color_dropout)
-    fg = data["foreground"][index]
-    bd = data["boundary"][index]
-    h, w = fg.shape[-2:]
+    maps = ["foreground", "boundary", "core"][: len(config.network.outputs)]
+    targets = np.stack([data[name][index] for name in maps], axis=1)
+    h, w = targets.shape[-2:]
     c = min(config.crop, h, w)
-    xs, fgs, bds = [], [], []
+    xs, ts = [], []
     for k in range(len(index)):
         r, q = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
         turns, flip = int(rng.integers(4)), bool(rng.random() < 0.5)
-        parts = [x[k, :, r : r + c, q : q + c], fg[k, r : r + c, q : q + c], bd[k, r : r + c, q : q + c]]
+        parts = [x[k, :, r : r + c, q : q + c], targets[k, :, r : r + c, q : q + c]]
         parts = [np.rot90(p, turns, axes=(-2, -1)) for p in parts]
         if flip:
             parts = [p[..., ::-1] for p in parts]
         xs.append(parts[0])
-        fgs.append(parts[1])
-        bds.append(parts[2])
-    return (
-        torch.from_numpy(np.ascontiguousarray(np.stack(xs))),
-        torch.from_numpy(np.stack(fgs).astype(np.float32)),
-        torch.from_numpy(np.stack(bds).astype(np.float32)),
-    )
+        ts.append(parts[1])
+    return torch.from_numpy(np.ascontiguousarray(np.stack(xs))), torch.from_numpy(np.stack(ts).astype(np.float32))
 
 
-def _loss(logits: torch.Tensor, fg: torch.Tensor, bd: torch.Tensor, config: SegmenterTrainConfig) -> torch.Tensor:
+def _loss(logits: torch.Tensor, targets: torch.Tensor, config: SegmenterTrainConfig) -> torch.Tensor:
+    fg, bd = targets[:, 0], targets[:, 1]
     fg_loss = F.binary_cross_entropy_with_logits(logits[:, 0], fg)
     per_cell = F.binary_cross_entropy_with_logits(logits[:, 1], bd, pos_weight=torch.tensor(config.boundary_pos_weight), reduction="none")
     bd_loss = (per_cell * fg).sum() / fg.sum().clamp(min=1.0)
-    return fg_loss + config.boundary_weight * bd_loss
+    loss = fg_loss + config.boundary_weight * bd_loss
+    if targets.shape[1] > 2:
+        loss = loss + config.core_weight * F.binary_cross_entropy_with_logits(logits[:, 2], targets[:, 2])
+    return loss
 
 
 def evaluate_instances(network: torch.nn.Module, data: dict[str, np.ndarray], index: Sequence[int], scale: float, batch: int = 64) -> dict[str, float]:
     """Pooled precision, recall and F1 at IoU 0.5 on the full heightmaps ``index`` (colour
     given), with fixed post-processing (foreground 0.5, boundary 0.5, seeds of 3 cells, objects
-    of 8): the epochs are compared on the network alone; the shipped post-processing settings
-    are chosen afterwards on the same held-out views."""
+    of 8; with a core head, its cores above 0.5 as the seeds): the epochs are compared on the
+    network alone; the shipped post-processing settings are chosen afterwards on the same
+    held-out views."""
     network.eval()
     tp, predicted, true = 0, 0, 0
     index = list(index)
@@ -178,7 +204,8 @@ def evaluate_instances(network: torch.nn.Module, data: dict[str, np.ndarray], in
             for k, i in enumerate(chunk):
                 known = ~data["unknown"][i]
                 fg, bd = probs[k, 0] * known, np.where(known, probs[k, 1], 1.0)
-                masks = instances_from_maps(fg, bd, 0.5, 0.5, 3, 8)
+                core = probs[k, 2] * known if probs.shape[1] > 2 else None
+                masks = instances_from_maps(fg, bd, 0.5, 0.5, 3, 8, core=core)
                 score = mask_precision_recall(masks, true_masks(data["labels"][i]))
                 tp, predicted, true = tp + int(score["true_positives"]), predicted + int(score["predicted"]), true + int(score["true"])
     precision, recall = tp / max(predicted, 1), tp / max(true, 1)
@@ -221,6 +248,7 @@ def load_training_data(folders: Sequence[str | Path], held_out_only: float | Non
     )
     data["foreground"] = data["labels"] != 0
     data["boundary"] = boundary_target(data["labels"])
+    data["core"] = core_target(data["labels"])
     return data
 
 
@@ -285,8 +313,8 @@ def _train(
         with torch_state_kept():
             torch.manual_seed(config.seed * 1000 + epoch)
             for b in range(steps_per_epoch):
-                x, fg, bd = _batch(data, order[b * config.batch_size : (b + 1) * config.batch_size], config, rng)
-                loss = _loss(network(x), fg, bd, config)
+                x, targets = _batch(data, order[b * config.batch_size : (b + 1) * config.batch_size], config, rng)
+                loss = _loss(network(x), targets, config)
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
