@@ -211,6 +211,12 @@ def test_a_network_with_a_core_head_trains_and_seeds_from_its_cores(collection, 
     assert probs.shape == (3, 40, 40) and (probs[2][unknown] == 0).all() and (probs[1][unknown] == 1).all()
     masks = segmenter.segment(heights, None, unknown)
     assert masks.shape[1:] == (40, 40) and not (masks & unknown).any()
+    # Seeding from the boundary instead gives what the same maps give without a core head.
+    from unveiler.perception.learned_segmenter import instances_from_maps
+
+    boundary_seeded = LearnedSegmenter(weights=tmp_path / "best.safetensors", core_seeds=False).segment(heights, None, unknown)
+    expected = instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights)
+    assert np.array_equal(boundary_seeded, expected)
 
 
 def test_a_checkpoint_without_a_core_head_loads_as_before(trained):

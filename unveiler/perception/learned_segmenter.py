@@ -259,6 +259,8 @@ class LearnedSegmenter:
             (``SegmenterNetConfig.seed_head``), the core probability above which a foreground
             cell is a seed, and the fewest cells of a seed group; the boundary seeds
             (``boundary_threshold``, ``min_seed_px``, ``small_seed_px``) are then not used.
+        core_seeds: with a core head, seed from its cores; False seeds from the boundary as a
+            network without one does (to compare the two on the same weights).
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -284,6 +286,7 @@ class LearnedSegmenter:
     seed_step_m: float = 0.015
     core_threshold: float = 0.5
     min_core_px: int = 3
+    core_seeds: bool = True
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -364,7 +367,7 @@ class LearnedSegmenter:
             np.asarray(heightmap, np.float32),
             self.small_seed_px,
             self.seed_step_m,
-            probs[2] if self.config.seed_head else None,
+            probs[2] if self.config.seed_head and self.core_seeds else None,
             self.core_threshold,
             self.min_core_px,
         )
