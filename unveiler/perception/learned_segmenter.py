@@ -15,12 +15,16 @@ Instances come out of them as in boundary-aware nuclei segmentation (e.g. DCAN, 
 2016): the foreground cells away from any boundary are seeds, each 4-connected group of seeds
 one object; a flood ordered by the boundary probability (:func:`grow_seeds`) grows the seeds
 over the rest of the foreground, so two objects meet where a boundary is most certain; objects
-under ``min_area_px`` cells are dropped. A thin piece of an object (the sliver of one that others
-lie on, seen between them) lies within one cell of a contact everywhere: the boundary leaves it
-no seed, and it is grown into a neighbour. The core head gives every object a seed, thin ones
-too: with it, the seeds are the core's groups of at least ``min_core_px`` cells instead. Colour matters where heights meet flush (two boxes of
+under ``min_area_px`` cells are dropped. Colour matters where heights meet flush (two boxes of
 one height side by side), depth where colour misleads (a printed texture, a shadow): the
 training data randomises both (:mod:`unveiler.sim.segmentation_data`).
+
+A thin piece of an object (the sliver of one that others lie on, seen between them) lies within
+one cell of a contact everywhere: the boundary leaves it no seed, and it is grown into a
+neighbour. The core head gives every object a seed, thin ones too: with it, the seeds are the
+core's groups of at least ``min_core_px`` cells instead. On held-out views it did not segment
+better than the boundary seeds (``reports/perception/held-out/core-head.md``), so the shipped
+weights have no core head.
 
 Cells that no camera saw (``unknown``) are never part of a mask.
 """
