@@ -192,12 +192,17 @@ MASK_SOURCES = ("true", "segmenter", *SEGMENTERS)
 segmenter."""
 
 
+RUNTIME_FIELDS = ("config", "threads", "allow_random")
+"""A segmenter dataclass's fields that are not settings of its masks: the network built from its
+weights, torch's thread count, the test-only random initialisation."""
+
+
 def segmenter_settings(segmenter: Segmenter) -> dict[str, Any]:
     """A segmenter's settings for a report: a dataclass's fields (a learned one's weights by
     their metadata's training command and validation scores rather than its network)."""
     if not is_dataclass(segmenter):
         return {"type": type(segmenter).__name__}
-    settings = {f.name: getattr(segmenter, f.name) for f in fields(segmenter) if f.name not in ("config", "threads", "allow_random")}
+    settings = {f.name: getattr(segmenter, f.name) for f in fields(segmenter) if f.name not in RUNTIME_FIELDS}
     settings = {k: (str(v) if isinstance(v, Path) else v) for k, v in settings.items()}
     metadata = getattr(segmenter, "metadata", None)
     if isinstance(metadata, dict):
@@ -248,7 +253,7 @@ def mask_source_settings(name: str) -> dict[str, Any] | None:
         segmenter_class: type = LearnedSegmenter
     else:
         segmenter_class = DepthSegmenter
-    skipped = ("weights", "config", "threads", "allow_random")
+    skipped = ("weights", *RUNTIME_FIELDS)  # the weights are keyed by their sha256
     defaults = {f.name: f.default for f in fields(segmenter_class) if f.name not in skipped and f.default is not MISSING}
     return {"segmenter": {"type": segmenter_class.__name__, **defaults}, "matcher": asdict(TargetMatcher())}
 
