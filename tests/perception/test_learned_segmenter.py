@@ -145,17 +145,40 @@ def test_a_small_seed_is_an_object_where_it_stands_apart_in_height():
     bd[20:22, 27:29] = LOW
     for b_height, objects in ((0.02, 2), (0.045, 1)):
         heights = np.where(SQUARE_A, 0.05, np.where(SQUARE_B, b_height, 0.0)).astype(np.float32)
-        masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=4, seed_step_m=0.015)
+        masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=4, seed_step_m=0.015, small_seed_rule="height")
         assert len(masks) == objects and masks[0][SQUARE_A].all()
         assert_disjoint_masks(masks, (SIDE, SIDE))
         if objects == 2:  # B's seed grows through B's boundary cells as A's border does
             assert masks[1][20:22, 27:29].all() and not (masks[1] & ~SQUARE_B).any()
     # Without the option, or without heights, the small seed is no object, as before.
     assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8)) == 1
-    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, small_seed_px=4)) == 1
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, small_seed_px=4, small_seed_rule="height")) == 1
     # A seed under small_seed_px stays no object whatever its height.
     heights = np.where(SQUARE_A, 0.05, np.where(SQUARE_B, 0.02, 0.0)).astype(np.float32)
-    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=5)) == 1
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=5, small_seed_rule="height")) == 1
+
+
+def test_a_small_seed_is_an_object_where_a_sure_contact_walls_it_off():
+    # B is all boundary but for a 4-cell seed, too small for min_seed_px 10. With a sure contact
+    # around it (0.95 over B, and on A's side of the A-B contact) it is an object of its own;
+    # behind a doubtful one (0.5: a piece of A cut off by a stretch of boundary) A grows over it.
+    for b_boundary, objects in ((HIGH, 2), (0.5, 1)):
+        fg, bd = maps(SQUARE_A | SQUARE_B)
+        bd[SQUARE_B] = b_boundary
+        bd[10:30, 19] = b_boundary
+        bd[20:22, 27:29] = LOW
+        masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, small_seed_px=4, seed_contact=0.7)
+        assert len(masks) == objects and masks[0][SQUARE_A].all()
+        assert_disjoint_masks(masks, (SIDE, SIDE))
+        if objects == 2:
+            assert masks[1][20:22, 27:29].all() and not (masks[1] & ~SQUARE_B).any()
+        assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8)) == 1  # without the option, as before
+    # The contact rule needs no heights, and a seed under small_seed_px stays no object.
+    fg, bd = maps(SQUARE_A | SQUARE_B, SQUARE_B)
+    bd[20:22, 27:29] = LOW
+    assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, small_seed_px=5, seed_contact=0.7)) == 1
+    with pytest.raises(ValueError, match="small_seed_rule"):
+        instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, small_seed_px=4, small_seed_rule="colour")
 
 
 def test_core_seeds_give_a_thin_sliver_its_own_object():
@@ -185,8 +208,9 @@ def test_an_isolated_small_seed_is_an_object():
     bd[34:36, 34:36] = LOW
     heights = np.where(SQUARE_A | blob, 0.05, 0.0).astype(np.float32)
     assert len(instances_from_maps(fg, bd, 0.5, 0.5, 10, 8)) == 1
-    masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=4)
-    assert len(masks) == 2 and sorted(int(m.sum()) for m in masks) == [16, 300]
+    for rule in ("contact", "height"):
+        masks = instances_from_maps(fg, bd, 0.5, 0.5, 10, 8, heights=heights, small_seed_px=4, small_seed_rule=rule)
+        assert len(masks) == 2 and sorted(int(m.sum()) for m in masks) == [16, 300]
 
 
 def test_an_object_under_min_area_px_is_dropped():
@@ -297,8 +321,9 @@ def test_another_components_checkpoint_is_refused():
         ("min_seed_px", 0, "min_seed_px"),
         ("min_area_px", 0, "min_area_px"),
         ("small_seed_px", 0, "small_seed_px"),
-        ("small_seed_px", 16, "small_seed_px"),
         ("seed_step_m", 0.0, "seed_step_m"),
+        ("seed_contact", 1.0, "seed_contact"),
+        ("small_seed_rule", "colour", "small_seed_rule"),
         ("core_threshold", 1.0, "core_threshold"),
         ("min_core_px", 0, "min_core_px"),
     ],

@@ -15,7 +15,11 @@ Instances come out of them as in boundary-aware nuclei segmentation (e.g. DCAN, 
 2016): the foreground cells away from any boundary are seeds, each 4-connected group of seeds
 one object; a flood ordered by the boundary probability (:func:`grow_seeds`) grows the seeds
 over the rest of the foreground, so two objects meet where a boundary is most certain; objects
-under ``min_area_px`` cells are dropped. Colour matters where heights meet flush (two boxes of
+under ``min_area_px`` cells are dropped. Seed groups under ``min_seed_px`` cells are pieces of
+an object cut off by a doubtful stretch of boundary more often than objects, but a small or
+mostly hidden object shows no more: a group of ``small_seed_px`` cells or more stays an object
+when the network is sure of the contact between it and everything it touches (the "contact"
+rule of :func:`instances_from_maps`, on by default). Colour matters where heights meet flush (two boxes of
 one height side by side), depth where colour misleads (a printed texture, a shadow): the
 training data randomises both (:mod:`unveiler.sim.segmentation_data`).
 
@@ -129,11 +133,11 @@ def grow_seeds(seeds: np.ndarray, foreground: np.ndarray, boundary: np.ndarray) 
     return labels
 
 
-def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: float) -> np.ndarray:
-    """(H, W) labels with every two touching objects merged whose shared border (the cells of
-    either that 4-touch the other) has a mean boundary probability below ``threshold``: where
-    the network does not see a contact between two pieces, they are one object (a seed split
-    by a short stretch of doubtful boundary). Merges chain (union-find over the pairs)."""
+def border_means(labels: np.ndarray, boundary: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The borders between the objects of an (H, W) label map (0 = none): (P, 2) int pairs
+    (lower label, higher label) of the objects that 4-touch, and (P,) the mean ``boundary``
+    probability ((H, W)) over their shared border (the cells of either that 4-touch the
+    other). Both are empty when no two objects touch."""
     pairs, values = [], []
     for a, b, pa, pb in ((labels[:, :-1], labels[:, 1:], boundary[:, :-1], boundary[:, 1:]), (labels[:-1], labels[1:], boundary[:-1], boundary[1:])):
         touching = (a > 0) & (b > 0) & (a != b)
@@ -142,10 +146,21 @@ def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: floa
         values += [pa[touching], pb[touching]]
     weights = np.concatenate(values)
     if not len(weights):
-        return labels
+        return np.zeros((0, 2), np.int64), np.zeros(0)
     keys, inverse = np.unique(np.concatenate(pairs), axis=0, return_inverse=True)
     inverse = inverse.ravel()
-    means = np.bincount(inverse, weights=weights) / np.bincount(inverse)
+    means: np.ndarray = np.bincount(inverse, weights=weights) / np.bincount(inverse)
+    return keys, means
+
+
+def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: float) -> np.ndarray:
+    """(H, W) labels with every two touching objects merged whose shared border has a mean
+    boundary probability below ``threshold`` (:func:`border_means`): where the network does not
+    see a contact between two pieces, they are one object (a seed split by a short stretch of
+    doubtful boundary). Merges chain (union-find over the pairs)."""
+    keys, means = border_means(labels, boundary)
+    if not len(keys):
+        return labels
     parent = {int(v): int(v) for v in np.unique(labels[labels > 0])}
 
     def root(v: int) -> int:
@@ -165,6 +180,10 @@ def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: floa
     return merged
 
 
+SMALL_SEED_RULES = ("contact", "height")
+"""How :func:`instances_from_maps` tells a small seed group that is an object of its own."""
+
+
 def instances_from_maps(
     foreground: np.ndarray,
     boundary: np.ndarray,
@@ -179,42 +198,62 @@ def instances_from_maps(
     core: np.ndarray | None = None,
     core_threshold: float = 0.5,
     min_core_px: int = 3,
+    small_seed_rule: str = "contact",
+    seed_contact: float = 0.7,
 ) -> np.ndarray:
     """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
     (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
     dropped).
 
-    With ``small_seed_px`` (and ``heights``, (H, W) metres), a seed group of ``small_seed_px``
-    to ``min_seed_px`` cells is an object of its own when what it grows into stands apart in
-    height from everything it touches: its median height differs from each touching object's
-    by at least ``seed_step_m``. A sliver of an object that others lie on shows between them
-    lower than they are, by their thickness; two seeds cut out of one object by a doubtful
-    boundary meet at one height. A small group that meets a neighbour at its own height is
-    grown over by the neighbours as without it.
+    With ``small_seed_px``, a seed group of ``small_seed_px`` to ``min_seed_px`` cells is
+    tentative: all seeds are grown, and it stays an object of its own when what it grew into
+    passes ``small_seed_rule``; the others are grown over by their neighbours as without it.
+
+    - ``"contact"``: the mean boundary probability over its border with every object it
+      touches is at least ``seed_contact`` (:func:`border_means`). A small object that others
+      lie against or on shows a few seed cells walled off by a contact the network is sure
+      of; a piece of an object cut off by a doubtful stretch of boundary meets the rest of it
+      where the network is not.
+    - ``"height"`` (needs ``heights``, (H, W) metres; without them no group is tentative): its
+      median height differs from each touching object's by at least ``seed_step_m``. A sliver
+      of an object that others lie on shows between them lower than they are, by their
+      thickness; two seeds cut out of one object meet at one height.
+
+    A tentative group that touches no object is always kept (an isolated small object).
 
     With ``core`` ((H, W) probabilities of a core head), the seeds are the foreground cells whose
     core probability exceeds ``core_threshold``, in 4-connected groups of at least
     ``min_core_px`` cells; ``min_seed_px``, ``boundary_threshold`` and the small-seed rule then
     play no part (the boundary still orders the flood)."""
+    if small_seed_rule not in SMALL_SEED_RULES:
+        raise ValueError(f"small_seed_rule must be one of {SMALL_SEED_RULES}, got {small_seed_rule!r}")
     fg = foreground > fg_threshold
     if core is not None:
         seeds = fg & (core > core_threshold)
         min_seed_px, small_seed_px = min_core_px, None
     else:
         seeds = fg & (boundary < boundary_threshold)
+    if small_seed_rule == "height" and heights is None:
+        small_seed_px = None
     _, seed_labels, stats, _ = cv2.connectedComponentsWithStats(seeds.astype(np.uint8), connectivity=4)
     areas = stats[:, cv2.CC_STAT_AREA]
-    lowest = min_seed_px if small_seed_px is None or heights is None else min(small_seed_px, min_seed_px)
+    lowest = min_seed_px if small_seed_px is None else min(small_seed_px, min_seed_px)
     tentative = [int(v) for v in np.flatnonzero((areas >= lowest) & (areas < min_seed_px)) if v > 0]
     small = np.flatnonzero(areas < lowest)
     seed_labels[np.isin(seed_labels, small[small > 0])] = 0
     if not (seed_labels > 0).any():
         return np.zeros((0, *fg.shape), dtype=bool)
     labels = grow_seeds(seed_labels, fg, boundary)
-    if tentative and heights is not None:
-        level = [v for v in tentative if not _stands_apart(labels, v, heights, seed_step_m)]
-        if level:
-            seed_labels[np.isin(seed_labels, level)] = 0
+    if tentative:
+        if small_seed_rule == "contact":
+            pairs, means = border_means(labels, boundary)
+            weak = {int(v) for v in pairs[means < seed_contact].ravel()}
+            rejected = [v for v in tentative if v in weak]
+        else:
+            assert heights is not None  # no group is tentative without them
+            rejected = [v for v in tentative if not _stands_apart(labels, v, heights, seed_step_m)]
+        if rejected:
+            seed_labels[np.isin(seed_labels, rejected)] = 0
             labels = grow_seeds(seed_labels, fg, boundary)
     if merge_threshold is not None:
         labels = merge_weak_borders(labels, boundary, merge_threshold)
@@ -254,11 +293,15 @@ class LearnedSegmenter:
             into pieces; off by default: on the held-out training-split views of the four
             collections (compact and household) 0.3 / 0.4 / 0.5 / 0.6 changed precision and
             recall by at most 0.01-0.03 either way (those views split few objects).
-        small_seed_px: when set, seed groups of this many to ``min_seed_px`` cells are objects
-            of their own where they stand apart in height from every object they touch (by
-            ``seed_step_m`` metres of median height; :func:`instances_from_maps`): the visible
-            sliver of an object that others lie on.
-        seed_step_m: the height step that sets such a small group apart.
+        small_seed_px: when set, seed groups of this many to ``min_seed_px`` cells (none when it
+            is not below ``min_seed_px``) are objects of their own where they pass ``small_seed_rule`` (:func:`instances_from_maps`): a
+            small or mostly hidden object that shows only a few cells away from contacts.
+        small_seed_rule: ``"contact"``: such a group is walled off from every object it
+            touches by a mean boundary probability of at least ``seed_contact``; ``"height"``:
+            it stands apart in median height from every object it touches by ``seed_step_m``
+            metres (the visible sliver of an object that others lie on).
+        seed_contact: the "contact" rule's least mean boundary probability of a border.
+        seed_step_m: the "height" rule's step.
         core_threshold, min_core_px: with weights of a network with a core head
             (``SegmenterNetConfig.seed_head``), the core probability above which a foreground
             cell is a seed, and the fewest cells of a seed group; the boundary seeds
@@ -278,6 +321,18 @@ class LearnedSegmenter:
     precision / recall 0.955 / 0.962, 0.963 / 0.953 and 0.962 / 0.927 on the oblique views and
     0.983 / 0.989, 0.980 / 0.987 and 0.982 / 0.980 top-down; seeds of 3 cells at 0.3 gave 0.900
     / 0.963 oblique (more splits); the smallest object 8 or 16 cells changed nothing.
+
+    The small seeds (``small_seed_px`` 8, the "contact" rule at 0.7) came later, from exported
+    **tuning** scenes (validation seeds, seen objects, 9-12 objects, top-down, 45 and 30
+    degrees; 240 scenes through ``heightmap_from_rgbd``): most objects no mask found there
+    were small or mostly hidden ones (8-50 cells) grown into a neighbour's mask, with a seed of
+    9-14 cells walled off by a sure contact (mean boundary 0.8-1.0). Seeds of 8 cells alone
+    raised recall on those scenes from 0.882-0.982 to 0.927-0.990 and cost precision up to
+    0.017; the contact rule kept the recall and half of that precision (0.954-1.000 against
+    0.961-1.000 before). Seeds of 5, and a rule at 0.6 or 0.8, were no better. On the held-out
+    views (``reports/perception/held-out/contact-seeds.md``) it moved pooled precision / recall
+    per collection by -0.010..0 / 0..+0.008 (partial-occlusion validation views 0.981 / 0.971
+    -> 0.978 / 0.978).
     """
 
     weights: str | Path | None = None
@@ -286,7 +341,9 @@ class LearnedSegmenter:
     min_seed_px: int = 15
     min_area_px: int = 8
     merge_threshold: float | None = None
-    small_seed_px: int | None = None
+    small_seed_px: int | None = 8
+    small_seed_rule: str = "contact"
+    seed_contact: float = 0.7
     seed_step_m: float = 0.015
     core_threshold: float = 0.5
     min_core_px: int = 3
@@ -298,14 +355,16 @@ class LearnedSegmenter:
     def __post_init__(self) -> None:
         if self.merge_threshold is not None and not 0 < self.merge_threshold < 1:
             raise ValueError(f"LearnedSegmenter.merge_threshold must be a probability in (0, 1) or None, got {self.merge_threshold}")
-        for name in ("fg_threshold", "boundary_threshold", "core_threshold"):
+        if self.small_seed_rule not in SMALL_SEED_RULES:
+            raise ValueError(f"LearnedSegmenter.small_seed_rule must be one of {SMALL_SEED_RULES}, got {self.small_seed_rule!r}")
+        for name in ("fg_threshold", "boundary_threshold", "core_threshold", "seed_contact"):
             if not 0 < getattr(self, name) < 1:
                 raise ValueError(f"LearnedSegmenter.{name} must be a probability in (0, 1), got {getattr(self, name)}")
         for name in ("min_seed_px", "min_area_px", "min_core_px"):
             if getattr(self, name) < 1:
                 raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
-        if self.small_seed_px is not None and not 1 <= self.small_seed_px <= self.min_seed_px:
-            raise ValueError(f"LearnedSegmenter.small_seed_px must be None or 1..min_seed_px ({self.min_seed_px}) cells, got {self.small_seed_px}")
+        if self.small_seed_px is not None and self.small_seed_px < 1:
+            raise ValueError(f"LearnedSegmenter.small_seed_px must be None or >= 1 cell, got {self.small_seed_px}")
         if not self.seed_step_m > 0:
             raise ValueError(f"LearnedSegmenter.seed_step_m must be positive metres, got {self.seed_step_m}")
         default = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))
@@ -374,6 +433,8 @@ class LearnedSegmenter:
             probs[2] if self.config.seed_head and self.core_seeds else None,
             self.core_threshold,
             self.min_core_px,
+            self.small_seed_rule,
+            self.seed_contact,
         )
 
 
