@@ -74,6 +74,21 @@ def test_a_record_counts_only_for_its_own_case_condition_and_cap(tmp_path):
     assert [record_key(r) for r in EpisodeStore(store).read()] == [j.key for j in [*others, job]]
 
 
+def test_a_runs_records_stay_after_those_of_other_settings(tmp_path):
+    # A store holding a record of the same case under another setting (here another step cap,
+    # as another segmenter's would be): after the run, the run's record comes last, so the
+    # readers that take a case's last record (compare-runs, benchmark-report) read this run's.
+    policy = PolicySpec.parse("heuristic+analytic")
+    case = case_files(shipped_cases() / "2-6-partial")[0]
+    store = store_path(tmp_path, policy)
+    job = Job(policy, case, store, 4, {"condition": "2-6-partial"})
+    other = Job(policy, case, store, 6, {"condition": "2-6-partial"})
+    EpisodeStore(store).append([_failed(other, "stand-in")])
+    run_jobs([job], progress=False)
+    contents = EpisodeStore(store).scan()
+    assert contents.members == 1 and [record_key(r) for r in contents.records] == [other.key, job.key]
+
+
 class CountedEnv:
     """Stands in for ClutterEnv in the simulator pool: counts the simulators built."""
 

@@ -413,9 +413,11 @@ class RunStores:
             self._compact(store)
 
     def _compact(self, store: EpisodeStore) -> None:
-        """One gzip member, the records in job order; of a job's records only the one the run
-        took (a rerun supersedes an error record) is kept, other records as they are."""
-        last = len(self.position)
+        """One gzip member: the records of no job of this run first, as they are, then the
+        run's in job order; of a job's records only the one the run took (a rerun supersedes an
+        error record) is kept. The run's records stay last because readers that take a case's
+        last record (``compare-runs``, ``benchmark-report``) must read this run's, not those of
+        other settings stored beside them (another segmenter's, another gripper's)."""
         kept: list[EpisodeRecord] = []
         seen: set[Hashable] = set()
         for record in store.scan(strict=False).records:
@@ -425,7 +427,7 @@ class RunStores:
             elif key not in seen:
                 seen.add(key)
                 kept.append(self.finished[key])
-        kept.sort(key=lambda r: self.position.get(record_key(r), last))
+        kept.sort(key=lambda r: self.position.get(record_key(r), -1))  # stable: the others keep their order
         store.rewrite(kept)
 
 
