@@ -15,13 +15,13 @@ Instances come out of them as in boundary-aware nuclei segmentation (e.g. DCAN, 
 2016): the foreground cells away from any boundary are seeds, each 4-connected group of seeds
 one object; a flood ordered by the boundary probability (:func:`grow_seeds`) grows the seeds
 over the rest of the foreground, so two objects meet where a boundary is most certain; objects
-under ``min_area_px`` cells are dropped. Seed groups under ``min_seed_px`` cells are pieces of
-an object cut off by a doubtful stretch of boundary more often than objects, but a small or
+under ``min_area_px`` cells are dropped. Seed groups under ``min_seed_px`` cells are more often
+pieces of an object cut off by a doubtful stretch of boundary than objects, but a small or
 mostly hidden object shows no more: a group of ``small_seed_px`` cells or more stays an object
 when the network is sure of the contact between it and everything it touches (the "contact"
-rule of :func:`instances_from_maps`, on by default). Colour matters where heights meet flush (two boxes of
-one height side by side), depth where colour misleads (a printed texture, a shadow): the
-training data randomises both (:mod:`unveiler.sim.segmentation_data`).
+rule of :func:`instances_from_maps`, on by default). Colour matters where heights meet flush
+(two boxes of one height side by side), depth where colour misleads (a printed texture, a
+shadow): the training data randomises both (:mod:`unveiler.sim.segmentation_data`).
 
 A thin piece of an object (the sliver of one that others lie on, seen between them) lies within
 one cell of a contact everywhere: the boundary leaves it no seed, and it is grown into a
@@ -294,8 +294,10 @@ class LearnedSegmenter:
             collections (compact and household) 0.3 / 0.4 / 0.5 / 0.6 changed precision and
             recall by at most 0.01-0.03 either way (those views split few objects).
         small_seed_px: when set, seed groups of this many to ``min_seed_px`` cells (none when it
-            is not below ``min_seed_px``) are objects of their own where they pass ``small_seed_rule`` (:func:`instances_from_maps`): a
-            small or mostly hidden object that shows only a few cells away from contacts.
+            is not below ``min_seed_px``) are objects of their own where they pass
+            ``small_seed_rule`` (:func:`instances_from_maps`): a small or mostly hidden object
+            that shows only a few cells away from contacts. None, or a value not below
+            ``min_seed_px`` (``small_seed_px=15`` on a command line), keeps none.
         small_seed_rule: ``"contact"``: such a group is walled off from every object it
             touches by a mean boundary probability of at least ``seed_contact``; ``"height"``:
             it stands apart in median height from every object it touches by ``seed_step_m``
@@ -327,9 +329,9 @@ class LearnedSegmenter:
     degrees; 240 scenes through ``heightmap_from_rgbd``): most objects no mask found there
     were small or mostly hidden ones (8-50 cells) grown into a neighbour's mask, with a seed of
     9-14 cells walled off by a sure contact (mean boundary 0.8-1.0). Seeds of 8 cells alone
-    raised recall on those scenes from 0.882-0.982 to 0.927-0.990 and cost precision up to
-    0.017; the contact rule kept the recall and half of that precision (0.954-1.000 against
-    0.961-1.000 before). Seeds of 5, and a rule at 0.6 or 0.8, were no better. On the held-out
+    raised recall on those scenes from 0.882-0.982 to 0.927-0.990 and cost precision (0.944-1.000
+    against 0.961-1.000); the contact rule kept that recall at a smaller cost (0.954-1.000).
+    Seeds of 5, and a rule at 0.6 or 0.8, were no better. On the held-out
     views (``reports/perception/held-out/contact-seeds.md``) it moved pooled precision / recall
     per collection by -0.010..0 / 0..+0.008 (partial-occlusion validation views 0.981 / 0.971
     -> 0.978 / 0.978).
