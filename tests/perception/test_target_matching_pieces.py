@@ -45,6 +45,22 @@ def test_three_pieces_in_any_order_make_one_target():
     assert TargetMatcher(max_pieces=2).match_pieces(heightmap, masks, REFERENCE, PRIOR).pieces in ((1, 2), (2, 3))
 
 
+def test_a_target_cut_in_two_by_an_object_lying_across_it_is_rebuilt_from_both_halves():
+    # 0, 1: the target's halves either side of a 2-column bar (2) lying across it, 9 cm tall,
+    # which the halves touch but not each other; 3: far away.
+    boxes = [(40, 40, 48, 43), (40, 45, 48, 48), (36, 43, 52, 45), (70, 70, 78, 78)]
+    heightmap, masks = scene(boxes, [0.05, 0.05, 0.09, 0.05])
+    found = TargetMatcher().match_pieces(heightmap, masks, REFERENCE, PRIOR)
+    assert found.kind == "pieces" and found.pieces == (0, 1)
+    assert np.array_equal(found.region, masks[0] | masks[1])
+    assert TargetMatcher(max_pieces=2).match_pieces(heightmap, masks, REFERENCE, PRIOR).pieces == (0, 1)
+    assert TargetMatcher(max_pieces=2, bridge_pieces=False).match_pieces(heightmap, masks, REFERENCE, PRIOR).pieces != (0, 1)
+    # A bar lower than the target is no object lying on it: the halves alone are no union (the
+    # three masks, which touch, still are one).
+    heightmap, masks = scene(boxes, [0.05, 0.05, 0.03, 0.05])
+    assert TargetMatcher(max_pieces=2).match_pieces(heightmap, masks, REFERENCE, PRIOR).pieces != (0, 1)
+
+
 def test_a_touching_neighbour_of_the_same_height_is_not_fused_with_the_target():
     heightmap, masks = scene([(40, 48, 48, 56), (40, 40, 48, 48)], [0.05, 0.05])
     found = TargetMatcher().match_pieces(heightmap, masks, REFERENCE, PRIOR)

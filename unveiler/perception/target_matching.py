@@ -37,7 +37,10 @@ The rules, in order:
 
 1. Candidates are the single masks and the unions of 2 to ``max_pieces`` masks that are
    connected through adjacency (touching after a dilation by ``adjacency_px``), among the
-   ``piece_candidates`` masks with the highest score that touch the dilated footprint. Each
+   ``piece_candidates`` masks with the highest score that touch the dilated footprint. Two
+   masks that both touch a third one standing over the footprint higher than the reference's
+   top (its 90th-percentile height there above the top by ``cell_tolerance``) are adjacent
+   too: an object lying across the target cuts it into pieces that do not touch. Each
    candidate region is scored as above and ranked by ``score * coverage ** coverage_power``:
    of two regions that look alike, the one that explains more of the reference wins.
 2. A union is the target (``kind="pieces"``) when its rank beats every single mask's by the
@@ -183,6 +186,8 @@ class TargetMatcher:
         max_pieces: the most masks a split target is rebuilt from (1 turns unions off).
         piece_candidates: how many of the best-scoring masks near the prior unions are made of.
         adjacency_px: masks touching after a dilation by this many pixels are neighbours.
+        bridge_pieces: two masks that both touch one standing over the footprint higher than
+            the reference's top are neighbours too (rule 1); False: only touching ones.
         piece_margin: a union's rank must beat every single mask's by the factor 1 + this.
         coverage_power: the exponent of coverage in the rank ``score * coverage ** power``.
         part_min_coverage: the least coverage of a merged mask's part (0 < x <= 1).
@@ -237,9 +242,13 @@ class TargetMatcher:
     three draws) 100 / 95.6 / 98.9 % (partial) and 100 / 97.8 / 97.8 % (full) became 100 / 100 /
     100 % and 100 / 97.8 / 97.8 %. What is still missed at a slant is mostly a sliver: at full
     occlusion every missed target showed 4-7 cells (the truth keeps an instance of 4 cells, the
-    segmenters drop masks under 8, and ``part_min_area_px`` 6 named hidden targets), and a
-    large target cut in two by an object lying across it is not fused (its halves do not
-    touch).
+    segmenters drop masks under 8, and ``part_min_area_px`` 6 named hidden targets).
+
+    Pieces joined through an object lying across the target (rule 1) came after the small
+    seeds of the learned segmenter, on the same tuning scenes: on its masks 100 / 100, 92.5 /
+    90.0, 82.5 / 75.0 % became 100 / 100, 95.0 / 90.0, 85.0 / 75.0 %; on the depth segmenter's
+    45-degree partial scenes 80.0 -> 82.5 %, no other row moved; on the degraded simulator masks
+    (seeded draws) nothing changed.
     """
 
     height_tolerance: float = 0.02
@@ -251,6 +260,7 @@ class TargetMatcher:
     max_pieces: int = 3
     piece_candidates: int = 6
     adjacency_px: int = 2
+    bridge_pieces: bool = True
     piece_margin: float = 0.1
     coverage_power: float = 0.5
     part_min_coverage: float = 0.1
@@ -347,15 +357,23 @@ class TargetMatcher:
     def _rank(self, score: float, coverage: float) -> float:
         return float(score * coverage**self.coverage_power)
 
-    def _unions(self, masks: np.ndarray, scores: np.ndarray, ref: _Reference) -> list[tuple[int, ...]]:
-        """Connected sets of 2 to ``max_pieces`` masks among the best candidates near the prior."""
+    def _unions(self, heightmap: np.ndarray, masks: np.ndarray, scores: np.ndarray, ref: _Reference) -> list[tuple[int, ...]]:
+        """Connected sets of 2 to ``max_pieces`` masks among the best candidates near the prior:
+        two are neighbours when they touch, or when both touch a mask that stands over the
+        footprint higher than the reference's top (rule 1)."""
         if self.max_pieces < 2:
             return []
         near = [i for i in np.argsort(-scores, kind="stable") if (masks[i] & ref.placed).any()][: self.piece_candidates]
         near = sorted(int(i) for i in near)
         kernel = np.ones((2 * self.adjacency_px + 1,) * 2, np.uint8)
-        grown = {i: cv2.dilate(masks[i].astype(np.uint8), kernel).astype(bool) for i in near}
-        touching = {(i, j) for i, j in combinations(near, 2) if (grown[i] & masks[j]).any() or (grown[j] & masks[i]).any()}
+        grown = [cv2.dilate(m.astype(np.uint8), kernel).astype(bool) for m in masks]
+
+        def touch(i: int, j: int) -> bool:
+            return bool((grown[i] & masks[j]).any() or (grown[j] & masks[i]).any())
+
+        over = [masks[k] & ref.placed for k in range(len(masks))] if self.bridge_pieces else []
+        bridges = [k for k, cells in enumerate(over) if cells.any() and np.percentile(heightmap[cells], TOP_PERCENTILE) > ref.top + self.cell_tolerance]
+        touching = {(i, j) for i, j in combinations(near, 2) if touch(i, j) or any(k not in (i, j) and touch(i, k) and touch(j, k) for k in bridges)}
 
         def connected(group: tuple[int, ...]) -> bool:
             reached, frontier = {group[0]}, [group[0]]
@@ -407,7 +425,7 @@ class TargetMatcher:
             best = max(eligible, key=lambda i: (ranks[i], scores[i], -i))
             found = TargetMatch(best, (best,), float(scores[best]), float(coverages[best]), "mask", masks[best].copy())
             union_rank = ranks[best] * (1.0 + self.piece_margin)
-        for group in self._unions(masks, scores, ref):
+        for group in self._unions(heightmap, masks, scores, ref):
             region: np.ndarray = np.any(masks[list(group)], axis=0)
             score = self._region_score(heightmap, region, ref.top, ref.area, ref.placed)
             coverage = self._coverage(ref, region)[0]
