@@ -324,8 +324,8 @@ class LearnedSegmenter:
     0.983 / 0.989, 0.980 / 0.987 and 0.982 / 0.980 top-down; seeds of 3 cells at 0.3 gave 0.900
     / 0.963 oblique (more splits); the smallest object 8 or 16 cells changed nothing.
 
-    The small seeds (``small_seed_px`` 8, the "contact" rule at 0.7) came later, from exported
-    **tuning** scenes (validation seeds, seen objects, 9-12 objects, top-down, 45 and 30
+    The small seeds (``small_seed_px`` 8, the "contact" rule at 0.7) came later, with the
+    weights shipped before the current ones (kept since), from exported **tuning** scenes (validation seeds, seen objects, 9-12 objects, top-down, 45 and 30
     degrees; 240 scenes through ``heightmap_from_rgbd``): most objects no mask found there
     were small or mostly hidden ones (8-50 cells) grown into a neighbour's mask, with a seed of
     9-14 cells walled off by a sure contact (mean boundary 0.8-1.0). Seeds of 8 cells alone
