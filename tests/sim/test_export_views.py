@@ -4,6 +4,7 @@ eval-selection on oblique scenes."""
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -165,8 +166,8 @@ def test_segmentation_report_rows_count_slivers_of_the_target(two_views, tmp_pat
     out, scenes = two_views
     (case,) = [p.name for p in (out / "top").iterdir()]
     folders = [out / view / case for view in scenes]
-    results = scene_segmentation_accuracy(folders, DepthSegmenter())
-    assert sorted(results) == ["oblique-45, partial", "top, partial"]
+    results, skipped = scene_segmentation_accuracy(folders, DepthSegmenter())
+    assert sorted(results) == ["oblique-45, partial", "top, partial"] and skipped == []
     for view, scene in scenes.items():
         row = results[f"{view}, partial"]
         shown = int(scene.truth.masks()[scene.truth.target_index].sum())
@@ -174,6 +175,40 @@ def test_segmentation_report_rows_count_slivers_of_the_target(two_views, tmp_pat
         if row["target_slivers"] == 0:
             assert row["target_matching_tolerant_no_slivers"] == row["target_matching_tolerant"]
     # A matcher that names larger regions only counts more targets as slivers.
-    strict = scene_segmentation_accuracy(folders, DepthSegmenter(), matcher=TargetMatcher(part_min_area_px=10_000))
+    strict, _ = scene_segmentation_accuracy(folders, DepthSegmenter(), matcher=TargetMatcher(part_min_area_px=10_000))
     assert all(row["target_slivers"] == 1 and np.isnan(row["target_matching_tolerant_no_slivers"]) for row in strict.values())
     assert "target shown in a sliver (scenes)" in markdown(results)
+
+
+@pytest.mark.sim
+def test_a_scene_that_cannot_be_read_is_left_out_of_the_segmentation_report(two_views, tmp_path):
+    out, _ = two_views
+    (case,) = [p.name for p in (out / "top").iterdir()]
+    scenes = tmp_path / "scenes"
+    for view in ("top", "oblique-45"):
+        shutil.copytree(out / view / case, scenes / view / case)
+    damaged = scenes / "oblique-45" / case / "scene.json"
+    damaged.write_text(damaged.read_text()[:50])  # cut off mid-write
+    assert main(["segmentation-report", "--segmenters", "depth", "--scene-dirs", str(scenes), "--out", str(tmp_path / "report")]) == 0
+    report = json.loads((tmp_path / "report" / "segmentation.json").read_text())
+    assert [s["scene"] for s in report["skipped"]] == [str(damaged.parent)] and "scene.json" in report["skipped"][0]["reason"]
+    assert sorted(report["results"]["depth"]) == ["top, partial"]
+    assert str(damaged.parent) in (tmp_path / "report" / "segmentation.md").read_text()
+
+
+@pytest.mark.sim
+def test_a_case_with_no_acceptable_first_removal_is_not_exported(tmp_path, monkeypatch, capsys):
+    # A scene needs a right next removal to be scored (load_scene refuses an empty one), so a
+    # case whose oracle finds none is left out and the export says so.
+    from unveiler.sim.env import ClutterEnv
+
+    reset = ClutterEnv.reset
+
+    def reset_with_nothing_acceptable(self, *args, **kwargs):
+        obs, info = reset(self, *args, **kwargs)
+        return obs, {**info, "acceptable": []}
+
+    monkeypatch.setattr(ClutterEnv, "reset", reset_with_nothing_acceptable)
+    assert main(["export-scenes", "--per-condition", "1", "--conditions", "2-6-partial", "--views", "top", "--out", str(tmp_path)]) == 0
+    assert not list(tmp_path.rglob("scene.json"))
+    assert "1 case(s) left out: the oracle finds no acceptable next removal" in capsys.readouterr().out

@@ -93,6 +93,9 @@ def export_scenes(args: argparse.Namespace) -> int:
         raise SystemExit(f"export-scenes: {exc}") from None
     folders = export(files, args.out, sensor=sensor, seed=args.seed) if views is None else export(files, args.out, seed=args.seed, views=views)
     print(f"{len(folders)} scene folders under {args.out}{f' ({len(files)} cases x views {list(views)})' if views else ''}")
+    left_out = len(files) - len(folders) // (len(views) if views else 1)  # one folder per case and view
+    if left_out:
+        print(f"{left_out} case(s) left out: the oracle finds no acceptable next removal in their first state")
     return 0
 
 

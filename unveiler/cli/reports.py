@@ -70,16 +70,17 @@ def segmentation_report(args: argparse.Namespace) -> int:
     except (TypeError, ValueError, CheckpointError) as exc:
         raise SystemExit(f"segmentation-report: {exc}") from None
     results: dict[str, Any] = {}
+    skipped: list[dict[str, str]] = []
     if args.scene_dirs:
         folders = sorted({p.parent for d in args.scene_dirs for p in Path(d).rglob("scene.json")})
         if not folders:
             raise SystemExit(f"segmentation-report: no scene.json below {' '.join(args.scene_dirs)}")
         for name, segmenter in segmenters.items():
-            results[name] = scene_segmentation_accuracy(folders, segmenter, args.iou)
+            results[name], skipped = scene_segmentation_accuracy(folders, segmenter, args.iou)  # the same folders fail for every segmenter
     else:
         for name, segmenter in segmenters.items():
             results[name] = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou)
-    report = write_segmentation_report(args.out, segmenters, results, args.iou, args.command_line, scenes=bool(args.scene_dirs))
+    report = write_segmentation_report(args.out, segmenters, results, args.iou, args.command_line, scenes=bool(args.scene_dirs), skipped=skipped)
     print(report.read_text(encoding="utf-8"))
     print(f"Report: {report}")
     return 0

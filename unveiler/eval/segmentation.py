@@ -13,6 +13,7 @@ import numpy as np
 from unveiler.core.records import write_text_atomic
 from unveiler.eval.conditions import Condition
 from unveiler.eval.tables import fmt, markdown_table, pct
+from unveiler.perception.camera import PerceptionError
 from unveiler.perception.segmentation import Segmenter, mask_iou, mask_precision_recall, segment_fused, segmentation_input, segmenter_settings
 from unveiler.perception.target_matching import TargetMatcher, resolve_target
 
@@ -105,12 +106,19 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
 
 
 def write_segmentation_report(
-    out: str | Path, segmenters: dict[str, Segmenter], results: dict[str, dict[str, dict[str, Any]]], iou_threshold: float, command: str, scenes: bool = False
+    out: str | Path,
+    segmenters: dict[str, Segmenter],
+    results: dict[str, dict[str, dict[str, Any]]],
+    iou_threshold: float,
+    command: str,
+    scenes: bool = False,
+    skipped: Sequence[dict[str, str]] = (),
 ) -> Path:
     """Write ``segmentation.md`` (what was measured, how, and one :func:`markdown` table per
     segmenter) and ``segmentation.json`` (the command, each segmenter's settings and
     ``results``) under ``out``; returns the markdown file's path. ``scenes``: the results are
-    :func:`scene_segmentation_accuracy`'s (exported scene folders), else the rendered cases'."""
+    :func:`scene_segmentation_accuracy`'s (exported scene folders), else the rendered cases';
+    ``skipped``: the scene folders it left out, with their reasons (listed in both files)."""
     out = Path(out)
     settings = {name: segmenter_settings(s) for name, s in segmenters.items()}
     if scenes:
@@ -132,17 +140,26 @@ def write_segmentation_report(
             "cells too), though the truth counts it as visible from 4 cells: such a scene is right only when a mask reaches IoU 0.5 with the "
             "sliver. *Tolerant, without those* is the tolerant rate over the other scenes.\n"
         )
+    if skipped:
+        text += f"\n{len(skipped)} scene folder(s) could not be read and are left out:\n\n" + "".join(f"- `{s['scene']}`: {s['reason']}\n" for s in skipped)
     for name, rows in results.items():
         text += f"\n## {name}\n\nSettings: `{settings[name]}`\n\n{markdown(rows)}\n"
     write_text_atomic(out / "segmentation.md", text)
-    payload = {"command": command, "segmenters": settings, "iou_threshold": iou_threshold, "source": "scenes" if scenes else "cases", "results": results}
+    payload = {
+        "command": command,
+        "segmenters": settings,
+        "iou_threshold": iou_threshold,
+        "source": "scenes" if scenes else "cases",
+        "skipped": list(skipped),
+        "results": results,
+    }
     write_text_atomic(out / "segmentation.json", json.dumps(payload, indent=1, default=str))
     return out / "segmentation.md"
 
 
 def scene_segmentation_accuracy(
     folders: Sequence[Path], segmenter: Segmenter, iou_threshold: float = 0.5, matcher: TargetMatcher | None = None
-) -> dict[str, dict[str, Any]]:
+) -> tuple[dict[str, dict[str, Any]], list[dict[str, str]]]:
     """Mask precision and recall on labelled scene folders with a ``truth`` (exported by
     ``unveiler export-scenes``), grouped by the view each was exported with: the real-camera
     path (the depth image to a heightmap, the segmenter on it and its colour, cells no point
@@ -153,8 +170,12 @@ def scene_segmentation_accuracy(
     :func:`~unveiler.perception.target_matching.resolve_target`); ``target_slivers``: the scenes
     whose true target shows fewer cells than the matcher names (``part_min_area_px``; the truth
     keeps an instance of 4 cells), and ``target_matching_tolerant_no_slivers`` the tolerant
-    rate over the other scenes; ``segment_ms``: the segmenter's median wall time per heightmap. Folders without a truth are an error (a real scene has no
-    right answer to score against)."""
+    rate over the other scenes; ``segment_ms``: the segmenter's median wall time per heightmap.
+
+    Returns the rows by view, and the scenes left out with their reasons (``{"scene", "reason"}``):
+    a folder that cannot be read (a damaged or incomplete scene.json) is left out rather than
+    ending the report. Folders without a truth are an error (a real scene has no right answer
+    to score against)."""
     import time
 
     from unveiler.perception.rgbd import heightmap_from_rgbd
@@ -162,8 +183,13 @@ def scene_segmentation_accuracy(
 
     matcher = matcher or TargetMatcher()
     groups: dict[str, dict[str, list[Any]]] = {}
+    skipped: list[dict[str, str]] = []
     for folder in folders:
-        scene = load_scene(folder)
+        try:
+            scene = load_scene(folder)
+        except PerceptionError as exc:
+            skipped.append({"scene": str(folder), "reason": str(exc)})
+            continue
         if scene.truth is None:
             raise ValueError(f"{folder}: the scene has no truth labels to score against (export it with unveiler export-scenes)")
         view = str(scene.meta.get("view", {}).get("name") or Path(folder).parent.name)
@@ -199,7 +225,7 @@ def scene_segmentation_accuracy(
             "target_matching_tolerant_no_slivers": float(np.mean([ok for ok, sliver in zip(row["tolerant"], row["sliver"]) if not sliver] or [np.nan])),
             "segment_ms": float(np.median(row["ms"])),
         }
-    return results
+    return results, skipped
 
 
 def _pooled(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:

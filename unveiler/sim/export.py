@@ -256,7 +256,9 @@ def export_scenes(
     (default :class:`SensorModel`: top-down); with ``views`` (folder name -> sensor, e.g. from
     :func:`view_sensor`), one folder per view and case, ``out/<view>/<case>``, all views of a
     case rendered from the same state. Returns the folders, case after case. A folder that
-    already has its scene.json is kept (a rerun resumes)."""
+    already has its scene.json is kept (a rerun resumes). A case whose first state has no
+    acceptable next removal (the oracle finds no object it may take first, e.g. every one over
+    a hidden target held down by another) is left out: a scene needs one to be scored."""
     from unveiler.sim.env import ClutterEnv
 
     if views is not None and sensor is not None:
@@ -274,11 +276,14 @@ def export_scenes(
     try:
         for k, case in enumerate(cases):
             folders = {view: (out / view if view else out) / Path(case).stem for view in sensors}
-            written += folders.values()
             missing = [view for view, folder in folders.items() if not (folder / "scene.json").exists()]
             if not missing:
+                written += folders.values()
                 continue
             _, info = env.reset(options={"case": case})
+            if not info["acceptable"]:
+                continue
+            written += folders.values()
             for view in missing:
                 _write_scene(env, info, Path(case), folders[view], view, sensors[view], seed, k)
     finally:
