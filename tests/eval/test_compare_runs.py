@@ -53,3 +53,30 @@ def test_the_command_writes_its_table(runs, tmp_path, capsys):
     assert json.loads((tmp_path / "cmp" / "comparison.json").read_text())["rows"][0]["pairs"] == 10
     assert main(["compare-runs", str(tmp_path / "none"), str(b)]) == 2
     assert "no episode stores" in capsys.readouterr().err
+
+
+def test_prune_records_keeps_the_last_record_of_each_job_across_perception_settings(tmp_path, capsys):
+    # Three runs into one folder: learned masks with one segmenter's settings, the same cases
+    # again after a default changed, and true masks. Pruning drops the first run's records only.
+    def run(successes, masks, settings):
+        records = []
+        for k, success in enumerate(successes):
+            base = record("sre+fcn", k, success, 2, condition="9-12-partial", max_steps=6)
+            info = {**base.info, "gripper": "compact", "masks": masks}
+            if settings is not None:
+                info["perception"] = {"segmenter": {"small_seed_px": settings}}
+            records.append(EpisodeRecord(base.episode_id, None, 6, base.steps, info=info))
+        return records
+
+    store = EpisodeStore(tmp_path / "episodes" / "sre+fcn.jsonl.gz")
+    with store.writing() as writer:
+        writer.append(run([False] * 4, "learned", 15) + run([True] * 4, "learned", 8) + run([True, False, True, False], "true", None))
+    assert main(["prune-records", str(tmp_path), "--dry-run"]) == 0
+    assert "8 kept, 4 would be dropped" in capsys.readouterr().out and len(store.read()) == 12
+    assert main(["prune-records", str(tmp_path)]) == 0
+    kept = store.read()
+    assert len(kept) == 8 and all(r.info.get("perception", {}).get("segmenter", {}).get("small_seed_px") != 15 for r in kept)
+    assert [len(v) for v in folder_records(tmp_path, 6, masks="learned").values()] == [4]
+    assert main(["prune-records", str(tmp_path)]) == 0 and "8 kept, 0 dropped" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="no episode stores"):
+        main(["prune-records", str(tmp_path / "absent")])

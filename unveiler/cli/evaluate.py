@@ -275,7 +275,35 @@ def experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _prune_records_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("folders", nargs="+", help="evaluation folders (the --out of unveiler eval or experiment)")
+    p.add_argument("--dry-run", action="store_true", help="count the records that would be dropped; write nothing")
+
+
+def prune_records(args: argparse.Namespace) -> int:
+    """Drop the records superseded by a rerun under other segmenter weights or perception settings."""
+    from unveiler.core.episode_store import StoreBusyError
+    from unveiler.eval.rollouts import STORE_SUFFIX, prune_superseded
+
+    stores = sorted(p for folder in args.folders for p in (Path(folder) / "episodes").glob(f"*{STORE_SUFFIX}"))
+    if not stores:
+        raise SystemExit(f"prune-records: no episode stores (episodes/*{STORE_SUFFIX}) under {' '.join(args.folders)}")
+    for path in stores:
+        try:
+            kept, dropped = prune_superseded(path, dry_run=args.dry_run)
+        except StoreBusyError as exc:
+            raise SystemExit(f"prune-records: {exc}") from None
+        print(f"{path}: {kept} kept, {dropped} {'would be dropped' if args.dry_run else 'dropped'}")
+    return 0
+
+
 COMMANDS = (
     Command("eval", "evaluate selector+executor pairs on the grid: report, error decomposition, bound check", _eval_arguments, evaluate),
     Command("experiment", "run an experiment spec (baselines/*.toml): one table of the paper, every method side by side", _experiment_arguments, experiment),
+    Command(
+        "prune-records",
+        "drop the episode records that a rerun under other segmenter weights or perception settings superseded",
+        _prune_records_arguments,
+        prune_records,
+    ),
 )

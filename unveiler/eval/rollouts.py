@@ -141,6 +141,27 @@ def record_key(record: EpisodeRecord) -> tuple[Hashable, ...]:
     )
 
 
+PERCEPTION_FIELDS = 2
+"""The last fields of :func:`record_key`: the segmenter's weights and the perception settings."""
+
+
+def prune_superseded(path: str | os.PathLike[str], dry_run: bool = False) -> tuple[int, int]:
+    """Drop from one episode store the records that a later record of the same job under other
+    segmenter weights or perception settings supersedes (:func:`record_key` without its last
+    :data:`PERCEPTION_FIELDS` fields): after a segmenter or matcher default changed and a run
+    played every episode again, the store holds both, and only the last is read
+    (``compare-runs``, ``benchmark-report``). Records of other cases, caps, grippers or mask
+    sources are kept. Returns (kept, dropped); ``dry_run`` counts without writing."""
+    store = EpisodeStore(path)
+    with store.writing():
+        records = store.scan(strict=True).records
+        last = {record_key(r)[:-PERCEPTION_FIELDS]: i for i, r in enumerate(records)}
+        kept = [r for i, r in enumerate(records) if last[record_key(r)[:-PERCEPTION_FIELDS]] == i]
+        if len(kept) < len(records) and not dry_run:
+            store.rewrite(kept)
+    return len(kept), len(records) - len(kept)
+
+
 def case_sha256(path: str | os.PathLike[str]) -> str:
     """The sha256 (hex) of a case file's bytes: kept in a record's ``info["case_sha256"]``, so a
     record is only taken for the case file it was played on."""
