@@ -155,8 +155,9 @@ def prune_superseded(path: str | os.PathLike[str], dry_run: bool = False) -> tup
     store = EpisodeStore(path)
     with store.writing():
         records = store.scan(strict=True).records
-        last = {record_key(r)[:-PERCEPTION_FIELDS]: i for i, r in enumerate(records)}
-        kept = [r for i, r in enumerate(records) if last[record_key(r)[:-PERCEPTION_FIELDS]] == i]
+        jobs = [record_key(r)[:-PERCEPTION_FIELDS] for r in records]
+        last = {job: i for i, job in enumerate(jobs)}
+        kept = [r for i, (r, job) in enumerate(zip(records, jobs)) if last[job] == i]
         if len(kept) < len(records) and not dry_run:
             store.rewrite(kept)
     return len(kept), len(records) - len(kept)
