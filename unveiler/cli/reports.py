@@ -48,6 +48,11 @@ def _segmentation_arguments(p: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="a field of the segmenter (one segmenter only), e.g. edge_step=0.015; repeatable",
     )
+    p.add_argument(
+        "--knock-over-target",
+        action="store_true",
+        help="rendered cases only: knock each target over first (a quarter turn, then the scene settles), its reference left upright",
+    )
     add_cases_flag(p)
     p.add_argument("--out", default="reports/perception")
 
@@ -71,6 +76,8 @@ def segmentation_report(args: argparse.Namespace) -> int:
         raise SystemExit(f"segmentation-report: {exc}") from None
     results: dict[str, Any] = {}
     skipped: list[dict[str, str]] = []
+    if args.scene_dirs and args.knock_over_target:
+        raise SystemExit("segmentation-report: --knock-over-target knocks over a simulated target; it does not apply to exported --scene-dirs")
     if args.scene_dirs:
         folders = sorted({p.parent for d in args.scene_dirs for p in Path(d).rglob("scene.json")})
         if not folders:
@@ -79,8 +86,10 @@ def segmentation_report(args: argparse.Namespace) -> int:
             results[name], skipped = scene_segmentation_accuracy(folders, segmenter, args.iou)  # the same folders fail for every segmenter
     else:
         for name, segmenter in segmenters.items():
-            results[name] = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou)
-    report = write_segmentation_report(args.out, segmenters, results, args.iou, args.command_line, scenes=bool(args.scene_dirs), skipped=skipped)
+            results[name] = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou, knock_over=args.knock_over_target)
+    report = write_segmentation_report(
+        args.out, segmenters, results, args.iou, args.command_line, scenes=bool(args.scene_dirs), skipped=skipped, knock_over=args.knock_over_target
+    )
     print(report.read_text(encoding="utf-8"))
     print(f"Report: {report}")
     return 0

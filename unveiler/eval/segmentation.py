@@ -26,16 +26,34 @@ def _target_correct(found: int | None, masks: np.ndarray, true_masks: np.ndarray
     return bool(mask_iou(masks[found : found + 1], true_masks[true_index : true_index + 1])[0, 0] >= iou_threshold)
 
 
+KNOCK_AXES = ((1.0, 0.0), (0.0, 1.0))
+"""The horizontal axes a knocked-over target is turned about, case after case in turn."""
+
+
 def segmentation_accuracy(
-    segmenter: Segmenter, cases: Path, conditions: Sequence[Condition], scenes: int, iou_threshold: float = 0.5, matcher: TargetMatcher | None = None
+    segmenter: Segmenter,
+    cases: Path,
+    conditions: Sequence[Condition],
+    scenes: int,
+    iou_threshold: float = 0.5,
+    matcher: TargetMatcher | None = None,
+    knock_over: bool = False,
 ) -> dict[str, dict[str, Any]]:
     """Per condition: the first ``scenes`` case files' initial observations, segmented from the
     heightmap (and colour) alone and matched against the simulator's masks. Pooled precision
     = matched / predicted masks over all scenes, recall = matched / true masks. Target
     matching (:class:`TargetMatcher`) is scored on the simulator's masks and on the
-    segmenter's: the share of scenes where it names the target, or nothing when it is hidden."""
+    segmenter's: the share of scenes where it names the target, or nothing when it is hidden.
+
+    ``knock_over``: each case's target is first knocked over
+    (:meth:`~unveiler.sim.env.ClutterEnv.knock_over_target`, a quarter turn about the x and the
+    y axis in turn, then the scene settles), while the reference stays the upright one the case
+    gives: how perception copes with a target that a push tipped over. A case whose scene comes
+    out broken, or whose target falls off the table or ends with nothing in view, is left out
+    (``knocked_out``: how many)."""
     matcher = matcher or TargetMatcher()
     from unveiler.sim.env import ClutterEnv
+    from unveiler.sim.world import SimulationFault
 
     env = ClutterEnv()
     results: dict[str, dict[str, Any]] = {}
@@ -45,9 +63,18 @@ def segmentation_accuracy(
             if not files:
                 raise FileNotFoundError(f"no case files in {cases / condition.name}")
             rows, on_true, on_segmented, on_tolerant = [], [], [], []
-            for case in files:
+            knocked_out = 0
+            for k, case in enumerate(files):
                 _, info = env.reset(options={"case": case})
                 obs = info["observation"]
+                if knock_over:
+                    try:
+                        obs = env.knock_over_target(KNOCK_AXES[k % len(KNOCK_AXES)])
+                    except (SimulationFault, RuntimeError):
+                        obs = None
+                    if obs is None:
+                        knocked_out += 1
+                        continue
                 # The segmenter reads what it reads on a robot (gaps filled, unseen cells marked).
                 fused = env.fused
                 assert fused is not None  # reset observed the scene
@@ -61,11 +88,14 @@ def segmentation_accuracy(
                 )
                 resolved, index = resolve_target(matcher, heights, masks, *args)
                 on_tolerant.append(_target_correct(index, resolved, obs.masks, obs.target_index, iou_threshold))
+            if not rows:
+                raise RuntimeError(f"{condition.name}: no case could be scored ({knocked_out} knocked-over targets left out)")
             results[condition.name] = {
                 **_pooled(rows),
                 "target_matching_true_masks": float(np.mean(on_true)),
                 "target_matching_segmented": float(np.mean(on_segmented)),
                 "target_matching_tolerant": float(np.mean(on_tolerant)),
+                **({"knocked_out": knocked_out} if knock_over else {}),
             }
     finally:
         env.close()
@@ -79,6 +109,9 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
     header = ["condition" if not scenes else "view", "scenes", "true masks", "predicted", "matched", "precision", "recall", "mean IoU of matches"]
     header += ["target matched (segmented)", "target matched (segmented, tolerant)"]
     header += ["target shown in a sliver (scenes)", "tolerant, without those", "segmenter ms (median)"] if scenes else ["target matched (true masks)"]
+    knocked = any("knocked_out" in r for r in results.values())
+    if knocked:
+        header += ["knocked out"]
     rows = []
     for name, r in results.items():
         row = [
@@ -101,6 +134,8 @@ def markdown(results: dict[str, dict[str, Any]]) -> str:
             ]
         else:
             row += [f"{pct(r['target_matching_true_masks'])} %"]
+        if knocked:
+            row += [r.get("knocked_out", "")]
         rows.append(row)
     return markdown_table(header, rows)
 
@@ -113,12 +148,14 @@ def write_segmentation_report(
     command: str,
     scenes: bool = False,
     skipped: Sequence[dict[str, str]] = (),
+    knock_over: bool = False,
 ) -> Path:
     """Write ``segmentation.md`` (what was measured, how, and one :func:`markdown` table per
     segmenter) and ``segmentation.json`` (the command, each segmenter's settings and
     ``results``) under ``out``; returns the markdown file's path. ``scenes``: the results are
     :func:`scene_segmentation_accuracy`'s (exported scene folders), else the rendered cases';
-    ``skipped``: the scene folders it left out, with their reasons (listed in both files)."""
+    ``skipped``: the scene folders it left out, with their reasons (listed in both files);
+    ``knock_over``: the rendered cases' targets were knocked over first (said in both files)."""
     out = Path(out)
     settings = {name: segmenter_settings(s) for name, s in segmenters.items()}
     if scenes:
@@ -128,6 +165,12 @@ def write_segmentation_report(
         )
     else:
         source = "the heightmap of each case's first observation (two rendered RGB-D cameras fused, DESIGN section 6), against the simulator's visible masks"
+        if knock_over:
+            source += (
+                ", after the target was knocked over (`ClutterEnv.knock_over_target`: a quarter turn about the x and the y axis in turn, then the "
+                "scene settles) while its reference stays the upright one; cases whose scene broke, whose target left the table or that showed "
+                "nothing are left out (*knocked out*)"
+            )
     text = (
         f"# Segmentation\n\nProduced by `{command}` on {source}; a predicted mask counts when its one-to-one (Hungarian) match reaches IoU "
         f"{iou_threshold}. Target matched: the share of scenes where `TargetMatcher` (defaults) names a mask overlapping the true target's by that "
@@ -150,6 +193,7 @@ def write_segmentation_report(
         "segmenters": settings,
         "iou_threshold": iou_threshold,
         "source": "scenes" if scenes else "cases",
+        "knock_over": knock_over,
         "skipped": list(skipped),
         "results": results,
     }

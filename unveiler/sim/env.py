@@ -347,6 +347,21 @@ class ClutterEnv(gym.Env):
             self._obs, self._groups = segmented_observation(fused, self.case.target_reference, prior, self.workspace, self.segmenter, self.matcher)
         self._labels = self.oracle.label(self.world, self.target_body)
 
+    def knock_over_target(self, axis: Sequence[float] = (1.0, 0.0)) -> Observation | None:
+        """Knock the target over (:meth:`World.tip_over`: a quarter turn about the horizontal
+        world axis ``axis``, then the scene settles) and observe again, the step count unchanged:
+        a robustness test of perception on a target that no longer rests as its reference shows
+        (the reference stays the one the case gives). Returns the new observation. Raises
+        EpisodeOverError before a reset or after the episode ended, SimulationFault when the
+        scene comes out broken, RuntimeError when the target left the table."""
+        self._check_running("knock_over_target")
+        self.world.tip_over(self.target_body, axis)
+        self.world.check_state()
+        if self.world.off_table(self.target_body):
+            raise RuntimeError("the knocked-over target fell off the table")
+        self._observe()
+        return self._obs
+
     def oracle_labels(self) -> OracleLabels | None:
         """The oracle's labels for the current state (privileged: for the oracle selector and evaluation)."""
         return self._labels

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,8 @@ TEXTURE_TILE = 0.05
 """Metres of an object's surface that one repeat of a texture covers in a ``textured`` world."""
 TABLE_SIZE = 0.5
 FLOOR_Z = -0.30
+CLEARANCE = 0.002
+"""Metres above the table a turned body is lifted to (:meth:`World.tip_over`), so it starts clear of it."""
 """A floor below the table catches objects pushed off it (they are then 'lost')."""
 
 
@@ -295,6 +298,25 @@ class World:
             if all(np.linalg.norm(self.client.getBaseVelocity(b)[0]) < speed_tolerance for b in self.objects):
                 break
         return steps
+
+    def tip_over(self, body: int, axis: Sequence[float] = (1.0, 0.0)) -> None:
+        """Turn ``body`` a quarter turn about the horizontal world axis ``axis`` ((x, y), any
+        length) through its centre of mass, lift it until its lowest point clears the table,
+        and let the scene settle: an object knocked over by a push, for robustness tests of
+        what reads the scene (a target matcher must find a target that no longer rests as its
+        reference shows). Neighbours it now overlaps are pushed aside by the settling."""
+        if body not in self.objects:
+            raise ValueError(f"body {body} is not an object of this world (objects: {sorted(self.objects)})")
+        horizontal = np.asarray(axis, dtype=np.float64)
+        if horizontal.shape != (2,) or not np.all(np.isfinite(horizontal)) or not np.linalg.norm(horizontal) > 0:
+            raise ValueError(f"axis must be a non-zero horizontal direction (x, y), got {axis!r}")
+        turn = Rotation.from_rotvec(np.pi / 2 * np.append(horizontal / np.linalg.norm(horizontal), 0.0))
+        position, orientation = self.pose(body)
+        self.client.resetBasePositionAndOrientation(body, position.tolist(), (turn * Rotation.from_quat(orientation)).as_quat().tolist())
+        lowest = self.aabb(body)[0][2]
+        if lowest < CLEARANCE:
+            self.client.resetBasePositionAndOrientation(body, (position + [0.0, 0.0, CLEARANCE - lowest]).tolist(), self.pose(body)[1].tolist())
+        self.settle()
 
     def check_state(self) -> None:
         """Raise SimulationFault for NaN poses or objects sunk into the table."""
