@@ -24,6 +24,20 @@ def test_a_hidden_target_matches_nothing():
     assert TargetMatcher().match(obs.heightmap, obs.masks, REFERENCE, obs.target_prior_px) is None
 
 
+def test_the_height_tolerance_grows_with_a_tall_target():
+    # A 20 cm target whose top is hidden shows its side 4 cm lower; 2 cm of absolute tolerance
+    # alone would reject it, a fifth of its height does not. A 5 cm target keeps the 2 cm.
+    tall = np.full((8, 8), 0.20, np.float32)
+    obs = observation_from_boxes([(40, 40, 48, 44), (70, 70, 78, 78)], target=0, heights=[0.16, 0.20], prior=(43.5, 43.5))
+    assert TargetMatcher().match(obs.heightmap, obs.masks, tall, obs.target_prior_px) == 0
+    assert TargetMatcher(height_tolerance_rel=0.0).match(obs.heightmap, obs.masks, tall, obs.target_prior_px) is None
+    low = observation_from_boxes([(40, 40, 48, 44)], target=0, heights=[0.04], prior=(43.5, 43.5))
+    scores = [TargetMatcher(height_tolerance_rel=r).scores(low.heightmap, low.masks, REFERENCE, low.target_prior_px)[0] for r in (0.2, 0.0)]
+    assert scores[0] == pytest.approx(scores[1]) and scores[0] == pytest.approx(np.exp(-0.01 / 0.02), rel=0.01)
+    with pytest.raises(ValueError, match="height_tolerance_rel"):
+        TargetMatcher(height_tolerance_rel=-0.1)
+
+
 def test_the_tracker_follows_the_target_as_its_prior_drifts():
     tracker = TargetTracker(prior_px=(44.0, 44.0))
     first = observation_from_boxes([(40, 40, 48, 48), (70, 70, 78, 78)], target=0)

@@ -4,10 +4,12 @@ On a real robot nothing labels the target; the task gives its reference (a top-d
 of it alone) and roughly where it is (``target_prior_px``: where it was last seen). Each mask
 gets a score in [0, 1], the product of three agreements:
 
-- height: the mask's top height against the reference's, ``exp(-|dh| / height_tolerance)``
-  (an object lying on a hidden target is taller than the target by its own thickness); the
-  top is the 90th percentile of the cells' heights, since a segmenter's mask can take in a few
-  cells of a taller neighbour's side;
+- height: the mask's top height against the reference's, ``exp(-|dh| / tolerance)`` with the
+  tolerance ``height_tolerance`` or ``height_tolerance_rel`` times the reference's top, whichever
+  is larger (an object lying on a hidden target is taller than the target by its own
+  thickness; a tall target whose top is hidden shows its side lower down); the top is the 90th
+  percentile of the cells' heights, since a segmenter's mask can take in a few cells of a
+  taller neighbour's side;
 - size: the mask's area against the reference's footprint; a partly covered target shows less
   than its footprint, so only a mask larger than the footprint by more than ``area_slack``
   loses score, ``exp(-(ratio - 1 - area_slack) / area_slack)``;
@@ -176,7 +178,9 @@ class TargetMatcher:
     """Scores masks against the target reference (module docstring).
 
     Attributes:
-        height_tolerance: metres of height difference that cost a factor e.
+        height_tolerance: metres of height difference that cost a factor e (at least).
+        height_tolerance_rel: the same as a share of the reference's top height; the larger
+            of the two applies, so that the tolerance grows with the object.
         area_slack: the fraction by which a mask may exceed the reference's footprint for free.
         prior_slack_px: dilation of the placed footprint, heightmap pixels; also the largest
             shift of the reference tried for cell agreement.
@@ -249,9 +253,18 @@ class TargetMatcher:
     90.0, 82.5 / 75.0 % became 100 / 100, 95.0 / 90.0, 85.0 / 75.0 %; on the depth segmenter's
     45-degree partial scenes 80.0 -> 82.5 %, no other row moved; on the degraded simulator masks
     (seeded draws) nothing changed.
+
+    The relative height tolerance came from scale, not from a sweep: 2 cm was chosen on compact
+    objects of 4-8 cm, and a fifth of the reference's top keeps exactly that up to 10 cm tall
+    (no compact case's reference reaches 8 cm), while a 20 cm household object gets 4 cm. A
+    tall target whose top is hidden shows its side to an oblique camera 3-5 cm below its top,
+    which 2 cm rejected. Checked for harm on household tuning scenes (validation seeds, seen
+    objects: 30 rendered cases each of 9-12 partial and full on the simulator's masks, 118
+    exported views on the learned segmenter's): nothing changed there.
     """
 
     height_tolerance: float = 0.02
+    height_tolerance_rel: float = 0.2
     area_slack: float = 0.3
     prior_slack_px: int = 3
     min_score: float = 0.3
@@ -272,7 +285,7 @@ class TargetMatcher:
         for name in ("height_tolerance", "area_slack", "cell_tolerance"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"TargetMatcher.{name} must be positive, got {getattr(self, name)}")
-        for name in ("prior_slack_px", "adjacency_px", "piece_margin", "coverage_power"):
+        for name in ("height_tolerance_rel", "prior_slack_px", "adjacency_px", "piece_margin", "coverage_power"):
             if getattr(self, name) < 0:
                 raise ValueError(f"TargetMatcher.{name} must be >= 0, got {getattr(self, name)}")
         if self.max_pieces < 1 or self.piece_candidates < 1:
@@ -308,7 +321,8 @@ class TargetMatcher:
         area = int(region.sum())
         if area == 0:
             return 0.0
-        height = np.exp(-abs(float(np.percentile(heightmap[region], TOP_PERCENTILE)) - ref_top) / self.height_tolerance)
+        tolerance = max(self.height_tolerance, self.height_tolerance_rel * ref_top)
+        height = np.exp(-abs(float(np.percentile(heightmap[region], TOP_PERCENTILE)) - ref_top) / tolerance)
         excess = area / ref_area - 1.0 - self.area_slack
         size = np.exp(-max(excess, 0.0) / self.area_slack)
         place = float((region & placed).sum() / area) ** 2
