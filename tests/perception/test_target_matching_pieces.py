@@ -5,7 +5,7 @@ import pytest
 
 from tests.fakes import H, W, observation_from_boxes, rect_mask
 from unveiler.perception.camera import PerceptionError
-from unveiler.perception.target_matching import TargetMatch, TargetMatcher, TargetTracker, apply_match, carve_part, merge_pieces
+from unveiler.perception.target_matching import TargetMatch, TargetMatcher, TargetTracker, apply_match, carve_part, merge_pieces, region_extent
 
 REFERENCE = np.full((8, 8), 0.05, np.float32)  # the fake observations' target: 8 x 8 px, 5 cm
 PRIOR = (43.5, 43.5)  # the centre of the target box (40, 40, 48, 48)
@@ -259,3 +259,32 @@ def test_split_and_merged_masks_of_a_rendered_scene_still_give_the_target():
         masks, _ = degrade_masks(obs.masks, list(range(obs.n_objects)), degradation, np.random.default_rng(0))
         new_masks, target = apply_match(masks, TargetMatcher().match_pieces(obs.heightmap, masks, *args))
         assert target is not None and mask_iou(new_masks[target][None], truth)[0, 0] > 0.8
+
+
+# -- rule 5: a target in another rest pose --------------------------------------------------------
+
+STANDING = np.full((6, 6), 0.10, np.float32)  # a 3 x 3 cm post standing 10 cm tall
+
+
+def test_a_knocked_over_target_is_found_by_its_extent():
+    # Lying on its side: a 10 x 3 cm footprint, 3 cm tall, where the standing post was.
+    obs = observation_from_boxes([(40, 30, 46, 50), (70, 70, 78, 78)], target=0, heights=[0.03, 0.05], prior=(42.5, 39.5))
+    matcher = TargetMatcher()
+    found = matcher.match_pieces(obs.heightmap, obs.masks, STANDING, obs.target_prior_px)
+    assert found.kind == "pose" and found.index == 0 and found.score == pytest.approx(1.0)
+    assert apply_match(obs.masks, found)[1] == 0
+    assert TargetMatcher(pose_min_score=None).match_pieces(obs.heightmap, obs.masks, STANDING, obs.target_prior_px).kind == "hidden"
+    np.testing.assert_allclose(region_extent(obs.masks[0], obs.heightmap, 0.005), [0.03, 0.03, 0.10])
+
+
+def test_an_object_lying_on_a_hidden_target_or_far_from_the_prior_is_not_it():
+    # The same 10 x 3 cm object, but raised 10 cm by the post under it: its top is 13 cm.
+    over = observation_from_boxes([(40, 30, 46, 50)], target=None, heights=[0.13], prior=(42.5, 39.5))
+    assert TargetMatcher().match_pieces(over.heightmap, over.masks, STANDING, over.target_prior_px).kind == "hidden"
+    # Lying as the target would, but 25 px (12.5 cm) from the prior: farther than half its length.
+    far = observation_from_boxes([(40, 55, 46, 75)], target=None, heights=[0.03], prior=(42.5, 39.5))
+    assert TargetMatcher().match_pieces(far.heightmap, far.masks, STANDING, far.target_prior_px).kind == "hidden"
+    with pytest.raises(ValueError, match="pose_tolerance"):
+        TargetMatcher(pose_tolerance=0.0)
+    with pytest.raises(ValueError, match="pose_min_score"):
+        TargetMatcher(pose_min_score=1.5)

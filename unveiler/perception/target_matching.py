@@ -69,10 +69,23 @@ The rules, in order:
    masks it takes cells from). A partly hidden target seen at a slant shows a sliver between
    its occluders, and a segmenter grows such a sliver into whichever occluders' seeds reach it
    first. Of the parts that pass 3 and 4, the best ranked is the target.
-5. Otherwise the target is hidden (``kind="hidden"``).
+5. When none of these finds the target, it may lie in another rest pose than its reference
+   shows (``kind="pose"``): knocked over by a push, or put down otherwise than it was scanned.
+   Its top height and footprint then change together, so rules 1-4, which read the reference as
+   it stands, reject it. What a rest pose keeps is the object's extent: the sorted triple of its
+   footprint's two sides (the minimum-area rectangle) and its top height is the same triple of
+   the object's box in any pose that rests on a face of it (:func:`region_extent`). Each mask of
+   at least ``part_min_area_px`` cells whose centroid lies within half the reference's largest
+   extent (plus ``prior_slack_px``) of the prior scores ``exp(-sum |log(d_i / D_i)| /
+   pose_tolerance)`` of its triple ``d`` against the reference's ``D``; the best is the target
+   when it reaches ``pose_min_score``. An object lying on a hidden target fails it, its top
+   raised by the target under it; so does a target only partly in view, which shows less than
+   its extent.
+6. Otherwise the target is hidden (``kind="hidden"``).
 
 Rules 3 and 4 run only when no mask or union reaches ``min_score``: a part that competed with a
-right mask could cut the target's own edge cells off it as another object.
+right mask could cut the target's own edge cells off it as another object; rule 5 only when
+they find nothing either, since an extent is a weaker hint than the reference's own heights.
 
 :func:`apply_match` turns a :class:`TargetMatch` into masks that downstream code (a selector and
 an executor that take ``Observation.masks`` and ``target_index``) can use: the pieces fused into
@@ -88,12 +101,13 @@ from itertools import combinations
 import cv2
 import numpy as np
 
+from unveiler.core.geometry import DEFAULT_PIXEL_SIZE
 from unveiler.perception.camera import PerceptionError
 from unveiler.perception.crops import paste_reference
 from unveiler.perception.masks import mask_centroids
 
 TOP_PERCENTILE = 90
-MATCH_KINDS = ("mask", "pieces", "part", "unmasked", "hidden")
+MATCH_KINDS = ("mask", "pieces", "part", "unmasked", "pose", "hidden")
 
 
 @dataclass(frozen=True)
@@ -112,7 +126,9 @@ class TargetMatch:
         kind: ``"mask"``, ``"pieces"``, ``"part"`` (the target is ``region``, a part of the
             masks ``pieces`` that the segmenter merged with neighbours; it may also take cells
             that no mask holds), ``"unmasked"`` (``region``:
-            cells above the table that no mask holds) or ``"hidden"``.
+            cells above the table that no mask holds), ``"pose"`` (mask ``index``, whose extent
+            matches the reference's in another rest pose; ``score`` is that agreement) or
+            ``"hidden"``.
         region: (H, W) bool, the target's cells (the mask, the pieces' union or the part); None
             while hidden.
     """
@@ -156,6 +172,7 @@ class _Reference:
 
     top: float
     area: float
+    extent: np.ndarray  # (3,) the footprint's two sides and the top height, metres, ascending
     placed: np.ndarray  # (H, W) bool: the footprint at the prior, dilated by prior_slack_px
     window: tuple[slice, slice]
     inside: np.ndarray  # (S, h, w) bool over the window: the undilated footprint, per shift
@@ -201,6 +218,10 @@ class TargetMatcher:
         part_min_score: the least score of a part (rules 3 and 4), at least ``min_score``: a
             part is cut out of masks the segmenter drew otherwise, a weaker hypothesis than a
             mask, so it must agree better.
+        pose_min_score: the least extent agreement of a target in another rest pose (rule 5;
+            None turns it off).
+        pose_tolerance: the summed |log ratio| of the sorted extents that costs a factor e.
+        pixel_size: the heightmap's cell edge in metres (the reference's too), for extents.
 
     Chosen on 30 rendered tuning scenes (``runs/tuning-cases``: validation seeds, seen objects,
     15 each of 9-12 objects partial and full, the simulator's masks): height tolerance 0.005 /
@@ -261,6 +282,19 @@ class TargetMatcher:
     which 2 cm rejected. Checked for harm on household tuning scenes (validation seeds, seen
     objects: 30 rendered cases each of 9-12 partial and full on the simulator's masks, 118
     exported views on the learned segmenter's): nothing changed there.
+
+    Rule 5 (a target in another rest pose) was chosen on tuning data only (validation seeds,
+    seen objects), the learned segmenter's masks, pose_min_score 0.5, taking the largest
+    pose_tolerance under which no tuning row fell. On 240 exported compact views (upright
+    targets: a rule that can only add namings, so only harm shows) 0.5 and 0.7 changed nothing
+    and 1.0 named a wrong mask in four scenes (three rows fell by 2.5 points). On 60 compact
+    9-12 partial cases with the target knocked over (a quarter turn, then the scene settles)
+    57.6 % were found without it, 57.6 / 64.4 / 72.9 % with 0.5 / 0.7 / 1.0. On 118 exported
+    household views 0.7 found three more targets, and in household episodes (30 cases each of
+    9-12 partial and full, perception in the loop, the household gripper) it named targets
+    lying on their side that nothing named before, without naming a hidden one. An extent
+    tells household objects apart far better than compact ones of 4-8 cm, and most knocked-over
+    compact targets it misses are named wrongly by rules 1-4 rather than left hidden.
     """
 
     height_tolerance: float = 0.02
@@ -280,6 +314,9 @@ class TargetMatcher:
     part_min_purity: float | None = 0.15
     part_min_area_px: int = 8
     part_min_score: float = 0.5
+    pose_min_score: float | None = 0.5
+    pose_tolerance: float = 0.7
+    pixel_size: float = DEFAULT_PIXEL_SIZE
 
     def __post_init__(self) -> None:
         for name in ("height_tolerance", "area_slack", "cell_tolerance"):
@@ -296,6 +333,11 @@ class TargetMatcher:
             raise ValueError(f"TargetMatcher.part_min_purity must be in [0, 1] or None, got {self.part_min_purity}")
         if not 0 <= self.part_min_score <= 1:
             raise ValueError(f"TargetMatcher.part_min_score must be in [0, 1], got {self.part_min_score}")
+        if self.pose_min_score is not None and not 0 < self.pose_min_score <= 1:
+            raise ValueError(f"TargetMatcher.pose_min_score must be in (0, 1] or None, got {self.pose_min_score}")
+        for name in ("pose_tolerance", "pixel_size"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"TargetMatcher.{name} must be positive, got {getattr(self, name)}")
 
     # -- the single-mask score -------------------------------------------------------------------
 
@@ -359,7 +401,8 @@ class TargetMatcher:
         inside = shifted > self.footprint_height
         agree = inside & (np.abs(heightmap[window][None] - shifted) <= self.cell_tolerance)
         top = float(np.percentile(reference[footprint], TOP_PERCENTILE))
-        return _Reference(top, float(footprint.sum()), self._placed(reference, heightmap.shape, prior_px), window, inside, agree)
+        extent = region_extent(footprint, reference, self.pixel_size)
+        return _Reference(top, float(footprint.sum()), extent, self._placed(reference, heightmap.shape, prior_px), window, inside, agree)
 
     def _coverage(self, ref: _Reference, region: np.ndarray) -> tuple[float, int]:
         """(coverage, shift index): the region's agreeing cells over the footprint area, at the
@@ -478,7 +521,40 @@ class TargetMatcher:
             else:
                 found = TargetMatch(i, (i,), score, coverage, "part", part)
             parts.append((self._rank(score, coverage), -len(parts), found))
-        return max(parts, key=lambda p: p[:2])[2] if parts else hidden
+        if parts:
+            return max(parts, key=lambda p: p[:2])[2]
+        return self._posed(heightmap, masks, ref, prior_px) if self.pose_min_score is not None else hidden
+
+    def _posed(self, heightmap: np.ndarray, masks: np.ndarray, ref: _Reference, prior_px: tuple[float, float]) -> TargetMatch:
+        """Rule 5: the mask near the prior whose extent best matches the reference's in another
+        rest pose, or hidden."""
+        assert self.pose_min_score is not None  # the caller checked
+        reach_px = float(ref.extent[-1]) / self.pixel_size / 2 + self.prior_slack_px
+        centroids = mask_centroids(masks)
+        best, best_score = None, self.pose_min_score
+        for i, mask in enumerate(masks):
+            if mask.sum() < self.part_min_area_px or np.hypot(*(centroids[i] - np.asarray(prior_px))) > reach_px:
+                continue
+            mismatch = float(np.abs(np.log(region_extent(mask, heightmap, self.pixel_size) / ref.extent)).sum())
+            score = float(np.exp(-mismatch / self.pose_tolerance))
+            if score >= best_score:
+                best, best_score = i, score
+        if best is None:
+            return TargetMatch(None, (), 0.0, 0.0, "hidden")
+        return TargetMatch(best, (best,), best_score, self._coverage(ref, masks[best])[0], "pose", masks[best].copy())
+
+
+def region_extent(region: np.ndarray, heights: np.ndarray, pixel_size: float) -> np.ndarray:
+    """(3,) float64 metres, ascending: the two sides of an (H, W) bool region's minimum-area
+    rectangle (``cv2.minAreaRect`` over its cells, one cell added for the cells' own width) and
+    its top height (the 90th percentile of ``heights``, (H, W) metres, over it; at least one
+    cell). Of a whole object resting on a face of its box, the box's sides in any such pose."""
+    cells = np.argwhere(region).astype(np.float32)
+    if len(cells) == 0:
+        raise PerceptionError("the extent of an empty region")
+    _, sides, _ = cv2.minAreaRect(cells)
+    top = max(float(np.percentile(heights[region], TOP_PERCENTILE)), pixel_size)
+    return np.sort(np.array([(sides[0] + 1) * pixel_size, (sides[1] + 1) * pixel_size, top]))
 
 
 def merge_pieces(masks: np.ndarray, pieces: tuple[int, ...] | list[int]) -> tuple[np.ndarray, int]:
