@@ -87,7 +87,7 @@ class RGBDPlanner:
         self.policy = FactorisedPolicy(make_selector(selector, **(selector_config or {})), make_executor(executor, **(executor_config or {})), fallback=True)
         self.workspace = workspace or Workspace()
         self.segmenter = segmenter or make_segmenter()
-        self.matcher = matcher or TargetMatcher()
+        self.matcher = matcher or TargetMatcher(pixel_size=self.workspace.pixel_size)
         self.tracker: TargetTracker | None = None
 
     def reset(self) -> None:

@@ -262,7 +262,7 @@ def observation_from_scene(scene: LabelledScene, segmenter: Segmenter | None = N
     masks the labels name (the right next removals). Raises PerceptionError when nothing is
     segmented or no label falls on a mask."""
     segmenter = segmenter or make_segmenter()
-    matcher = matcher or TargetMatcher()
+    matcher = matcher or TargetMatcher(pixel_size=scene.workspace.pixel_size)
     fused = heightmap_from_rgbd(scene.depth, scene.intrinsics, scene.camera_pose, scene.workspace, scene.color, scene.depth_units)
     masks = segment_fused(segmenter, fused, with_color=scene.color is not None)
     if len(masks) == 0:

@@ -294,7 +294,9 @@ class TargetMatcher:
     9-12 partial and full, perception in the loop, the household gripper) it named targets
     lying on their side that nothing named before, without naming a hidden one. An extent
     tells household objects apart far better than compact ones of 4-8 cm, and most knocked-over
-    compact targets it misses are named wrongly by rules 1-4 rather than left hidden.
+    compact targets it misses are named wrongly by rules 1-4 rather than left hidden. Measured
+    once after, on evaluation data, it also names a hidden target's neighbour in a few
+    full-occlusion scenes (1-2 per row of 20-60; ``reports/perception/README.md``).
     """
 
     height_tolerance: float = 0.02
