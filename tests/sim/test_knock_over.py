@@ -78,3 +78,14 @@ def test_the_report_flag_knocks_targets_over_and_refuses_exported_scenes(tmp_pat
     assert "knocked over" in (tmp_path / "segmentation.md").read_text()
     with pytest.raises(SystemExit, match="does not apply to exported"):
         main(["segmentation-report", "--scene-dirs", str(tmp_path), "--knock-over-target", "--out", str(tmp_path)])
+
+
+def test_the_report_takes_matcher_options_and_names_them(tmp_path):
+    out = tmp_path / "rule5-off"
+    assert main(["segmentation-report", "--scenes", "1", "--conditions", "2-6-partial", "--matcher-opt", "pose_min_score=None", "--out", str(out)]) == 0
+    assert json.loads((out / "segmentation.json").read_text())["matcher"]["pose_min_score"] is None
+    assert "pose_min_score=None" in (out / "segmentation.md").read_text()
+    with pytest.raises(SystemExit, match="pose_tolernce"):
+        main(["segmentation-report", "--matcher-opt", "pose_tolernce=0.5", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit, match="must be a number"):
+        main(["segmentation-report", "--matcher-opt", "pose_tolerance=wide", "--out", str(tmp_path)])

@@ -49,6 +49,13 @@ def _segmentation_arguments(p: argparse.ArgumentParser) -> None:
         help="a field of the segmenter (one segmenter only), e.g. edge_step=0.015; repeatable",
     )
     p.add_argument(
+        "--matcher-opt",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a field of TargetMatcher, e.g. pose_tolerance=0.5 or pose_min_score=None; repeatable",
+    )
+    p.add_argument(
         "--knock-over-target",
         action="store_true",
         help="rendered cases only: knock each target over first (a quarter turn, then the scene settles), its reference left upright",
@@ -62,7 +69,7 @@ def segmentation_report(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from unveiler.core.options import parse_options
-    from unveiler.eval.segmentation import scene_segmentation_accuracy, segmentation_accuracy, write_segmentation_report
+    from unveiler.eval.segmentation import matcher_from_options, scene_segmentation_accuracy, segmentation_accuracy, write_segmentation_report
     from unveiler.nn.checkpoints import CheckpointError
     from unveiler.perception.segmentation import make_segmenter
 
@@ -71,6 +78,7 @@ def segmentation_report(args: argparse.Namespace) -> int:
         if options and len(args.segmenters) > 1:
             raise ValueError("--segmenter-opt applies to one segmenter: name one with --segmenters")
         segmenters = {name: make_segmenter(name, **options) for name in args.segmenters}
+        matcher = matcher_from_options({k: v for pair in args.matcher_opt for k, v in parse_options(pair, f"--matcher-opt {pair}").items()})
         chosen = conditions(args.conditions)
     except (TypeError, ValueError, CheckpointError) as exc:
         raise SystemExit(f"segmentation-report: {exc}") from None
@@ -83,12 +91,20 @@ def segmentation_report(args: argparse.Namespace) -> int:
         if not folders:
             raise SystemExit(f"segmentation-report: no scene.json below {' '.join(args.scene_dirs)}")
         for name, segmenter in segmenters.items():
-            results[name], skipped = scene_segmentation_accuracy(folders, segmenter, args.iou)  # the same folders fail for every segmenter
+            results[name], skipped = scene_segmentation_accuracy(folders, segmenter, args.iou, matcher)  # the same folders fail for every segmenter
     else:
         for name, segmenter in segmenters.items():
-            results[name] = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou, knock_over=args.knock_over_target)
+            results[name] = segmentation_accuracy(segmenter, Path(args.cases), chosen, args.scenes, args.iou, matcher, knock_over=args.knock_over_target)
     report = write_segmentation_report(
-        args.out, segmenters, results, args.iou, args.command_line, scenes=bool(args.scene_dirs), skipped=skipped, knock_over=args.knock_over_target
+        args.out,
+        segmenters,
+        results,
+        args.iou,
+        args.command_line,
+        scenes=bool(args.scene_dirs),
+        skipped=skipped,
+        knock_over=args.knock_over_target,
+        matcher=matcher,
     )
     print(report.read_text(encoding="utf-8"))
     print(f"Report: {report}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,22 @@ def _target_correct(found: int | None, masks: np.ndarray, true_masks: np.ndarray
     if true_index is None or found is None:
         return found is None and true_index is None
     return bool(mask_iou(masks[found : found + 1], true_masks[true_index : true_index + 1])[0, 0] >= iou_threshold)
+
+
+def matcher_from_options(options: dict[str, Any]) -> TargetMatcher:
+    """A :class:`TargetMatcher` with the fields in ``options`` changed from its defaults (the
+    text ``None`` is None, which turns rules off); an unknown field or a value of the wrong
+    type is a ValueError that names it (a value out of range, the matcher's own)."""
+    known = sorted(f.name for f in fields(TargetMatcher))
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise ValueError(f"unknown TargetMatcher option(s) {unknown}; fields: {known}")
+    values = {k: None if isinstance(v, str) and v.lower() == "none" else v for k, v in options.items()}
+    for key, value in values.items():
+        default = getattr(TargetMatcher(), key)
+        if value is not None and isinstance(default, (int, float)) and (isinstance(value, bool) or not isinstance(value, (int, float))):
+            raise ValueError(f"TargetMatcher option {key} must be a number, got {value!r}")
+    return TargetMatcher(**values)
 
 
 KNOCK_AXES = ((1.0, 0.0), (0.0, 1.0))
@@ -149,13 +166,16 @@ def write_segmentation_report(
     scenes: bool = False,
     skipped: Sequence[dict[str, str]] = (),
     knock_over: bool = False,
+    matcher: TargetMatcher | None = None,
 ) -> Path:
     """Write ``segmentation.md`` (what was measured, how, and one :func:`markdown` table per
     segmenter) and ``segmentation.json`` (the command, each segmenter's settings and
     ``results``) under ``out``; returns the markdown file's path. ``scenes``: the results are
     :func:`scene_segmentation_accuracy`'s (exported scene folders), else the rendered cases';
     ``skipped``: the scene folders it left out, with their reasons (listed in both files);
-    ``knock_over``: the rendered cases' targets were knocked over first (said in both files)."""
+    ``knock_over``: the rendered cases' targets were knocked over first (said in both files);
+    ``matcher``: the target matcher the results used (its fields that differ from the
+    defaults are named in the markdown, all of them in the JSON)."""
     out = Path(out)
     settings = {name: segmenter_settings(s) for name, s in segmenters.items()}
     if scenes:
@@ -173,7 +193,7 @@ def write_segmentation_report(
             )
     text = (
         f"# Segmentation\n\nProduced by `{command}` on {source}; a predicted mask counts when its one-to-one (Hungarian) match reaches IoU "
-        f"{iou_threshold}. Target matched: the share of scenes where `TargetMatcher` (defaults) names a mask overlapping the true target's by that "
+        f"{iou_threshold}. Target matched: the share of scenes where `TargetMatcher` ({_matcher_text(matcher)}) names a mask overlapping the true target's by that "
         "IoU, or none while the target is hidden; *plain* scores each mask alone (`match`), *tolerant* fuses a split target, carves it out of a "
         "merged mask or adds it when no mask holds it (`match_pieces` + `apply_match`).\n"
     )
@@ -194,11 +214,18 @@ def write_segmentation_report(
         "iou_threshold": iou_threshold,
         "source": "scenes" if scenes else "cases",
         "knock_over": knock_over,
+        "matcher": asdict(matcher or TargetMatcher()),
         "skipped": list(skipped),
         "results": results,
     }
     write_text_atomic(out / "segmentation.json", json.dumps(payload, indent=1, default=str))
     return out / "segmentation.md"
+
+
+def _matcher_text(matcher: TargetMatcher | None) -> str:
+    """ "defaults", or the fields of ``matcher`` that differ from them."""
+    changed = {k: v for k, v in asdict(matcher or TargetMatcher()).items() if v != getattr(TargetMatcher(), k)}
+    return "defaults" if not changed else ", ".join(f"{k}={v}" for k, v in changed.items()) + ", other fields as default"
 
 
 def scene_segmentation_accuracy(
