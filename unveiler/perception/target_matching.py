@@ -285,15 +285,17 @@ class TargetMatcher:
 
     Rule 5 (a target in another rest pose) was chosen on tuning data only (validation seeds,
     seen objects), the learned segmenter's masks, pose_min_score 0.5, taking the largest
-    pose_tolerance under which no tuning row fell. On 240 exported compact views (upright
-    targets: a rule that can only add namings, so only harm shows) 0.5 and 0.7 changed nothing
-    and 1.0 named a wrong mask in four scenes (three rows fell by 2.5 points). On 60 compact
-    9-12 partial cases with the target knocked over (a quarter turn, then the scene settles)
-    57.6 % were found without it, 57.6 / 64.4 / 72.9 % with 0.5 / 0.7 / 1.0. On 118 exported
-    household views 0.7 found three more targets, and in household episodes (30 cases each of
-    9-12 partial and full, perception in the loop, the household gripper) it named targets
-    lying on their side that nothing named before, without naming a hidden one. An extent
-    tells household objects apart far better than compact ones of 4-8 cm, and most knocked-over
+    pose_tolerance under which no tuning row fell (``unveiler segmentation-report --segmenters
+    learned --matcher-opt pose_tolerance=T``, or ``pose_min_score=None`` for the rule off, with
+    ``--scene-dirs runs/scenes-tune``, ``--scene-dirs runs/scenes-tune-household``, and ``--cases
+    data/tuning-compact --conditions 9-12-partial 9-12-full --scenes 60 --knock-over-target``).
+    On the 240 exported compact views (upright targets: a rule that can only add namings, so
+    only harm shows) 0.5 and 0.7 changed nothing and 1.0 named a wrong mask in four scenes
+    (three rows fell by 2.5 points). With the compact targets knocked over, partial / full:
+    62.7 / 73.3 % off, 67.8 / 78.3, 72.9 / 78.3 and 79.7 / 78.3 % with 0.5 / 0.7 / 1.0. On the
+    118 exported household views, 45 degrees and top-down partial: 90.0 and 93.3 % off, 93.3 and
+    93.3 with 0.5, 96.7 and 96.7 % with 0.7 and 1.0, the full rows unchanged. An extent tells
+    household objects apart far better than compact ones of 4-8 cm, and most knocked-over
     compact targets it misses are named wrongly by rules 1-4 rather than left hidden. Measured
     once after, on evaluation data, it also names a hidden target's neighbour in a few
     full-occlusion scenes (1-2 per row of 20-60; ``reports/perception/README.md``).
