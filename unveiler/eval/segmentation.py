@@ -35,7 +35,7 @@ def matcher_from_options(options: dict[str, Any]) -> TargetMatcher:
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise ValueError(f"unknown TargetMatcher option(s) {unknown}; fields: {known}")
-    values = {k: None if isinstance(v, str) and v.lower() == "none" else v for k, v in options.items()}
+    values: dict[str, Any] = {k: None if isinstance(v, str) and v.lower() == "none" else v for k, v in options.items()}
     for key, value in values.items():
         default = getattr(TargetMatcher(), key)
         if value is not None and isinstance(default, (int, float)) and (isinstance(value, bool) or not isinstance(value, (int, float))):
