@@ -36,8 +36,9 @@ def matcher_from_options(options: dict[str, Any]) -> TargetMatcher:
     if unknown:
         raise ValueError(f"unknown TargetMatcher option(s) {unknown}; fields: {known}")
     values: dict[str, Any] = {k: None if isinstance(v, str) and v.lower() == "none" else v for k, v in options.items()}
+    defaults = TargetMatcher()
     for key, value in values.items():
-        default = getattr(TargetMatcher(), key)
+        default = getattr(defaults, key)
         if value is not None and isinstance(default, (int, float)) and (isinstance(value, bool) or not isinstance(value, (int, float))):
             raise ValueError(f"TargetMatcher option {key} must be a number, got {value!r}")
     return TargetMatcher(**values)
@@ -224,7 +225,8 @@ def write_segmentation_report(
 
 def _matcher_text(matcher: TargetMatcher | None) -> str:
     """ "defaults", or the fields of ``matcher`` that differ from them."""
-    changed = {k: v for k, v in asdict(matcher or TargetMatcher()).items() if v != getattr(TargetMatcher(), k)}
+    defaults = asdict(TargetMatcher())
+    changed = {k: v for k, v in asdict(matcher or TargetMatcher()).items() if v != defaults[k]}
     return "defaults" if not changed else ", ".join(f"{k}={v}" for k, v in changed.items()) + ", other fields as default"
 
 
