@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, fields
+from dataclasses import asdict, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -280,9 +280,10 @@ def scene_segmentation_accuracy(
         row_px, col_px = ws.world_to_pixel(scene.prior_world[None])[0]
         prior = (float(row_px), float(col_px))
         heights = np.where(fused.unknown, np.float32(0.0), fused.filled)  # what the segmenter read
-        found = matcher.match(heights, masks, scene.reference, prior) if len(masks) else None
+        scene_matcher = matcher if matcher.pixel_size == ws.pixel_size else replace(matcher, pixel_size=ws.pixel_size)  # extents in the scene's cells
+        found = scene_matcher.match(heights, masks, scene.reference, prior) if len(masks) else None
         row["target"].append(_target_correct(found, masks, truth, scene.truth.target_index, iou_threshold))
-        resolved, index = resolve_target(matcher, heights, masks, scene.reference, prior)
+        resolved, index = resolve_target(scene_matcher, heights, masks, scene.reference, prior)
         row["tolerant"].append(_target_correct(index, resolved, truth, scene.truth.target_index, iou_threshold))
         shown = 0 if scene.truth.target_index is None else int(truth[scene.truth.target_index].sum())
         row["sliver"].append(0 < shown < matcher.part_min_area_px)
