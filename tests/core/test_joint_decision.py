@@ -1,5 +1,6 @@
 """The joint decision of FactorisedPolicy (issue 19): the top-K objects planned in one call, the
-pair maximising pi_sel ** w * P(success) executed, and its spelling in a policy label."""
+pair maximising pi_sel ** w * P(success) (or the expected progress toward the target) executed,
+and its spelling in a policy label."""
 
 import itertools
 
@@ -14,8 +15,9 @@ from unveiler.core.types import ExecutionPlan, Selection
 CENTRES = [(15, 15), (15, 50), (15, 85), (50, 15), (50, 50), (50, 85), (85, 15), (85, 50)]
 
 
-def scene(n=5):
-    return observation_from_boxes([square(c) for c in CENTRES[:n]], target=0)
+def scene(n=5, target=0):
+    prior = None if target is not None else CENTRES[0]
+    return observation_from_boxes([square(c) for c in CENTRES[:n]], target=target, prior=prior)
 
 
 class FixedSelector:
@@ -117,7 +119,7 @@ def test_the_selection_records_the_selectors_pick_the_mode_and_the_candidates():
     info = decision.selection.info
     assert decision.selection.index == 1
     assert info["selected"] == 0 and info["decided"] == "joint" and info["rule"] == "fixed"  # the selector's info is kept
-    assert len(info["candidates"]) == 3 and set(info["candidates"][0]) == {"index", "prob", "success", "score", "valid"}
+    assert len(info["candidates"]) == 3 and set(info["candidates"][0]) == {"index", "prob", "success", "value", "score", "valid"}
     assert np.array_equal(decision.selection.probs, [0.5, 0.3, 0.2, 0.0])
     assert executor.single == []  # one batched call, no single plans
 
@@ -201,10 +203,58 @@ def test_plan_objects_must_answer_one_plan_per_object():
         policy.act(scene(2))
 
 
+# -- the progress objective ------------------------------------------------------------------
+
+
+def test_progress_adds_the_visible_target_to_the_candidates_and_takes_it_when_it_can_be_lifted():
+    # The target (0) ranks last; the selector's pick (1) is an obstacle.
+    probs, index = [0.05, 0.5, 0.3, 0.15], 1
+    policy, executor = joint(probs, [0.6, 0.9, 0.9, 0.9], index=index, top_k=2, objective="progress", obstacle_value=0.5)
+    decision = policy.act(scene(4, target=0))
+    assert executor.batches == [[1, 2, 0]]  # one batched call, the target appended
+    assert decision.selection.index == 0 and decision.selection.info["selected"] == 1
+    values = {c["index"]: c["value"] for c in decision.selection.info["candidates"]}
+    assert values == pytest.approx({1: 0.5, 2: 0.5 * 0.3 / 0.5, 0: 1.0})
+    # 0.4 for the target against 0.45 for the selector's pick.
+    policy, _ = joint(probs, [0.4, 0.9, 0.9, 0.9], index=index, top_k=2, objective="progress", obstacle_value=0.5)
+    assert policy.act(scene(4, target=0)).selection.index == 1
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_progress_maximises_value_times_success(seed):
+    rng = np.random.default_rng(100 + seed)
+    n = 6
+    probs = rng.dirichlet(np.ones(n))
+    success = rng.random(n).tolist()
+    weight, obstacle_value = float(rng.choice([0.0, 0.5, 1.0])), float(rng.uniform(0.2, 1.0))
+    target = None if seed % 3 == 0 else int(rng.integers(n))
+    policy, executor = joint(probs, success, top_k=3, selector_weight=weight, objective="progress", obstacle_value=obstacle_value)
+    decision = policy.act(scene(n, target=target))
+    top = [int(i) for i in np.argsort(-probs, kind="stable")][:3]
+    expected_candidates = top + ([target] if target is not None and target not in top else [])
+    assert executor.batches == [expected_candidates]
+
+    def value(i):
+        return 1.0 if i == target else obstacle_value * (probs[i] / probs.max()) ** weight
+
+    assert decision.selection.index == max(expected_candidates, key=lambda i: value(i) * success[i])
+    for c in decision.selection.info["candidates"]:
+        assert c["value"] == pytest.approx(value(c["index"])) and c["score"] == pytest.approx(c["value"] * c["success"])
+
+
+def test_the_product_objective_never_adds_the_target():
+    policy, executor = joint([0.05, 0.5, 0.3, 0.15], [1.0, 0.1, 0.1, 0.1], index=1, top_k=2)
+    assert policy.act(scene(4, target=0)).selection.index in (1, 2) and executor.batches == [[1, 2]]
+
+
 @pytest.mark.parametrize(
     "options,message",
     [
         ({"decide": "greedy"}, "decide must be one of"),
+        ({"decide": "joint", "objective": "greedy"}, "objective must be one of"),
+        ({"decide": "joint", "objective": "progress", "obstacle_value": 0.0}, "obstacle_value must be a number in"),
+        ({"decide": "joint", "objective": "progress", "obstacle_value": 1.5}, "obstacle_value must be a number in"),
+        ({"decide": "joint", "objective": "progress", "obstacle_value": True}, "obstacle_value must be a number in"),
         ({"decide": "joint", "top_k": -1}, "top_k must be an integer"),
         ({"decide": "joint", "top_k": 1.5}, "top_k must be an integer"),
         ({"decide": "joint", "top_k": True}, "top_k must be an integer"),
@@ -233,6 +283,7 @@ def test_sequential_decisions_are_unchanged():
         ("sre+fcn+joint", {}),
         ("sre+fcn+joint[top_k=2]", {"top_k": 2}),
         ("sre+fcn[collision_check=false]+joint[selector_weight=0.5,top_k=0]", {"top_k": 0, "selector_weight": 0.5}),
+        ("sre+fcn+joint[objective=progress,obstacle_value=0.5]", {"objective": "progress", "obstacle_value": 0.5}),
     ],
 )
 def test_a_joint_policy_label_round_trips(text, config):
@@ -279,6 +330,14 @@ def test_a_joint_fcn_policy_without_a_success_head_is_refused_when_built():
 
 
 def test_every_pair_of_specs_with_a_distinct_decision_has_a_distinct_label():
-    texts = ["sre+fcn", "sre+fcn+joint", "sre+fcn+joint[top_k=2]", "sre+fcn+joint[top_k=3]", "sre+fcn+joint[selector_weight=0]"]
+    texts = [
+        "sre+fcn",
+        "sre+fcn+joint",
+        "sre+fcn+joint[top_k=2]",
+        "sre+fcn+joint[top_k=3]",
+        "sre+fcn+joint[selector_weight=0]",
+        "sre+fcn+joint[objective=progress]",
+        "sre+fcn+joint[objective=progress,obstacle_value=0.8]",
+    ]
     for a, b in itertools.combinations(texts, 2):
         assert PolicySpec.parse(a).label != PolicySpec.parse(b).label

@@ -14,7 +14,23 @@ Two ways to decide (``FactorisedPolicy(decide=...)``):
 
   is executed, a_i the executor's best push-grasp for object i. With ``selector_weight=1``
   (default) it is the probability that the step both removes an object the selector would
-  remove and succeeds, if those were independent; 0 ranks the top-K by success alone.
+  remove and succeeds, if those were independent; 0 ranks the top-K by success alone
+  (``objective="product"``, the default).
+
+  ``objective="progress"``: the expected progress toward the target that the step makes,
+
+      score(i) = value(i) * P(success | s, i, a_i),
+      value(target) = 1,  value(obstacle i) = obstacle_value * (pi_sel(i | s) / max_j pi_sel(j | s)) ** selector_weight,
+
+  and the visible target is always a candidate (planned in the same batched call), whatever
+  its rank. Lifting the target ends the episode; lifting an obstacle is worth at most
+  ``obstacle_value`` (< 1) of that, the selector's pick the most, since at least one more
+  attempt is still needed after it and the protocol allows few. It acts on Eq. 1 where the
+  product objective does not: a target the decoder can lift from where it lies is taken
+  although the selector rates an obstacle higher (a selector trained on the oracle's labels
+  sends the decoder to the target only when the oracle's fit test passes, while a push-grasp
+  often lifts a target that test calls blocked).
+
   The selector's own pick stays in ``selection.info["selected"]``, so eps_sel is measured on
   it as in the sequential mode; ``selection.info["decided"]`` says which mode decided and
   ``selection.info["candidates"]`` what each candidate scored.
@@ -49,6 +65,7 @@ def softmax_score_maps(score_maps: np.ndarray) -> np.ndarray:
 
 
 DECISIONS = ("sequential", "joint")
+OBJECTIVES = ("product", "progress")
 
 
 class FactorisedPolicy:
@@ -68,10 +85,21 @@ class FactorisedPolicy:
         top_k: (joint) how many of the most probable objects are scored; 0 scores every object
             with non-zero probability.
         selector_weight: (joint) the exponent of pi_sel in the score, >= 0.
+        objective: (joint) ``"product"`` or ``"progress"`` (module docstring).
+        obstacle_value: (joint, ``"progress"``) what lifting the selector's most probable
+            obstacle is worth against lifting the target, in (0, 1].
     """
 
     def __init__(
-        self, selector: Selector, executor: Executor, fallback: bool = False, decide: str = "sequential", top_k: int = 3, selector_weight: float = 1.0
+        self,
+        selector: Selector,
+        executor: Executor,
+        fallback: bool = False,
+        decide: str = "sequential",
+        top_k: int = 3,
+        selector_weight: float = 1.0,
+        objective: str = "product",
+        obstacle_value: float = 0.5,
     ) -> None:
         if not callable(getattr(selector, "select", None)):
             raise TypeError(f"selector must have a select(obs) method, got {type(selector).__name__}")
@@ -93,7 +121,12 @@ class FactorisedPolicy:
             raise ValueError(f"top_k must be an integer >= 0 (0: every object), got {top_k!r}")
         if isinstance(selector_weight, bool) or not isinstance(selector_weight, (int, float)) or not selector_weight >= 0:
             raise ValueError(f"selector_weight must be a number >= 0, got {selector_weight!r}")
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective must be one of {OBJECTIVES}, got {objective!r}")
+        if isinstance(obstacle_value, bool) or not isinstance(obstacle_value, (int, float)) or not 0 < obstacle_value <= 1:
+            raise ValueError(f"obstacle_value must be a number in (0, 1], got {obstacle_value!r}")
         self.decide, self.top_k, self.selector_weight = decide, top_k, float(selector_weight)
+        self.objective, self.obstacle_value = objective, float(obstacle_value)
 
     def reset(self) -> None:
         """Clear both components' episode state (for those that keep any)."""
@@ -138,6 +171,9 @@ class FactorisedPolicy:
         if selection.index not in candidates:  # a selector that does not pick its own argmax
             room = len(candidates) if self.top_k == 0 or len(candidates) < self.top_k else self.top_k - 1
             candidates = [selection.index, *candidates[:room]]
+        target = obs.target_index
+        if self.objective == "progress" and target is not None and target not in candidates:
+            candidates.append(target)
         plans = self.executor.plan_objects(obs, candidates)  # type: ignore[attr-defined]  # checked in __init__
         if len(plans) != len(candidates) or not all(isinstance(p, ExecutionPlan) for p in plans):
             raise TypeError(f"{type(self.executor).__name__}.plan_objects must return one ExecutionPlan per object")
@@ -149,8 +185,9 @@ class FactorisedPolicy:
                     f"{type(self.executor).__name__} gave none (an fcn decoder needs a success head)"
                 )
             success = float(plan.info["success_probability"]) if plan.is_valid else 0.0
-            score = float(selection.probs[index]) ** self.selector_weight * success if plan.is_valid else 0.0
-            scored.append({"index": index, "prob": float(selection.probs[index]), "success": success, "score": score, "valid": plan.is_valid})
+            value = self._value(selection.probs, index, target)
+            score = value * success if plan.is_valid else 0.0
+            scored.append({"index": index, "prob": float(selection.probs[index]), "success": success, "value": value, "score": score, "valid": plan.is_valid})
         best = max(range(len(candidates)), key=lambda j: (scored[j]["valid"], scored[j]["score"], -j))
         chosen, plan = candidates[best], plans[best]
         if not plan.is_valid:
@@ -160,6 +197,14 @@ class FactorisedPolicy:
             note(obs, plan)
         info = {**selection.info, "selected": selection.index, "decided": "joint", "candidates": scored}
         return Selection(selection.probs, chosen, selection.scores, info), plan
+
+    def _value(self, probs: np.ndarray, index: int, target: int | None) -> float:
+        """What lifting object ``index`` is worth under the objective (module docstring)."""
+        if self.objective == "product":
+            return float(probs[index]) ** self.selector_weight
+        if index == target:
+            return 1.0
+        return self.obstacle_value * float(probs[index] / probs.max()) ** self.selector_weight
 
     def _fall_back(self, obs: Observation, selection: Selection, plan: ExecutionPlan) -> tuple[Selection, ExecutionPlan]:
         order = [int(i) for i in np.argsort(-selection.probs, kind="stable") if selection.probs[i] > 0 and i != selection.index]

@@ -20,7 +20,7 @@ from unveiler.core.registry import declared_secret_options, make_executor, make_
 _PLAIN_PATH_NAME = re.compile(r"[A-Za-z0-9_+=,.\[\]-]{1,160}")
 """A label that is one file name on any file system as it is (its path name is the label itself)."""
 _NOT_PLAIN = re.compile(r"[^A-Za-z0-9_+=,.\[\]-]+")
-_DECISION_OPTIONS = ("top_k", "selector_weight")
+_DECISION_OPTIONS = ("top_k", "selector_weight", "objective", "obstacle_value")
 """Options of the joint decision (:class:`~unveiler.core.policy.FactorisedPolicy`)."""
 _SLUG_LENGTH = 100  # characters of the slug before the hash: far below the 255-byte name limit
 _HASH_LENGTH = 12  # hex digits of sha256(label) after the slug
