@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from unveiler import FactorisedPolicy
+from unveiler.core.policy_spec import PolicySpec, default_planner
 from unveiler.executors.fcn import FCNExecutor, fcn_config
 from unveiler.executors.fcn import default_weights as fcn_weights
 from unveiler.selectors.sre import SRESelector, sre_config
@@ -89,3 +90,14 @@ def test_decision_joint_12_objects(time_fresh_decisions, scene12, top_k):
     policy = FactorisedPolicy(_sre(sre_config("compact")), _success_decoder(), decide="joint", top_k=top_k)
     decision = time_fresh_decisions(policy, scene12, rounds=20)
     assert decision.plan.is_valid and len(decision.selection.info["candidates"]) == top_k
+
+
+@pytest.mark.parametrize("seed,candidates", [(2026, 1), (2028, 2)], ids=["target-picked", "pick-and-target"])
+def test_decision_default_planner_12_objects(time_fresh_decisions, scene12, seed, candidates):
+    """The default planner (``DEFAULT_PLANNERS["compact"]``: the progress decision, top 1): on
+    seed 2026's scene the SRE picks the target, so one object is planned; on seed 2028's it
+    picks an obstacle and the visible target is planned beside it in the same batched pass."""
+    scene = scene12 if seed == 2026 else observe(*random_scene(np.random.default_rng(seed), 12))
+    policy = PolicySpec.parse(default_planner()).build()
+    decision = time_fresh_decisions(policy, scene, rounds=20)
+    assert decision.plan.is_valid and len(decision.selection.info["candidates"]) == candidates

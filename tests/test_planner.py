@@ -79,3 +79,30 @@ def test_oblique_frames_give_unknown_cells_that_no_mask_covers_and_no_finger_tou
     assert unknown_one[r, c] and removals[0].observation.heightmap[r, c] == pytest.approx(0.12, abs=0.002)
     with pytest.raises(PerceptionError, match="frames\\[1\\] must be an RGBDFrame"):
         RGBDPlanner("heuristic", "analytic").plan([one[0], "depth.png"], reference, prior_world=(0.08, 0.09))
+
+
+def test_the_default_planner_is_the_progress_decision_with_the_outcome_decoder():
+    from unveiler.core.geometry import GRIPPERS
+    from unveiler.core.policy_spec import DEFAULT_PLANNERS, default_planner
+
+    planner = RGBDPlanner()
+    policy = planner.policy
+    assert (policy.decide, policy.objective, policy.top_k, policy.obstacle_value) == ("joint", "progress", 1, 0.5)
+    assert policy.executor.predicts_success and policy.fallback
+    assert default_planner() == default_planner(GRIPPERS["compact"]) == DEFAULT_PLANNERS["compact"]
+    assert default_planner(GRIPPERS["household"]) == DEFAULT_PLANNERS["household"]
+    household = RGBDPlanner(executor_config={"gripper": GRIPPERS["household"]}).policy
+    assert household.executor.gripper == GRIPPERS["household"] and household.decide == "joint"
+    # Naming a pair keeps today's sequential decision; a label decides as it says.
+    assert RGBDPlanner("sre", "fcn").policy.decide == "sequential"
+    assert RGBDPlanner(policy="heuristic+analytic").policy.decide == "sequential"
+    with pytest.raises(ValueError, match="not both"):
+        RGBDPlanner("sre", policy="sre+fcn")
+
+
+def test_the_default_planner_plans_an_example_scene():
+    scene = load_scene(SCENES[0])
+    removal = RGBDPlanner(workspace=scene.workspace).plan(
+        scene.depth, scene.intrinsics, scene.camera_pose, scene.reference, tuple(scene.prior_world), scene.color
+    )
+    assert removal.grasp is not None and removal.decision.selection.info["decided"] == "joint"

@@ -1,9 +1,10 @@
 """One call from an RGB-D frame to the next removal, for use inside another manipulation stack.
 
-:class:`RGBDPlanner` chains the real-camera path (:mod:`unveiler.perception.rgbd`, the depth
-segmenter, the target tracker) with a selector and an executor (by default the shipped SRE
-and action decoder) and returns the object to remove, its mask and a push-grasp in world
-coordinates. It never imports the simulator::
+:class:`RGBDPlanner` chains the real-camera path (:mod:`unveiler.perception.rgbd`, the
+segmenter, the target tracker) with a selector and an executor (by default the default planner,
+:data:`~unveiler.core.policy_spec.DEFAULT_PLANNERS`: the shipped SRE and outcome decoder,
+choosing between the SRE's pick and the visible target) and returns the object to remove, its
+mask and a push-grasp in world coordinates. It never imports the simulator::
 
     planner = RGBDPlanner()                       # shipped weights, default 0.5 m workspace
     removal = planner.plan(depth_mm, intrinsics, camera_pose, target_reference, prior_world=(0.02, -0.05))
@@ -25,13 +26,14 @@ task. ``examples/plan_from_rgbd.py`` runs it on an exported scene folder.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, overload
 
 import numpy as np
 
 from unveiler.core.geometry import Workspace
 from unveiler.core.policy import FactorisedPolicy
+from unveiler.core.policy_spec import PolicySpec, default_planner
 from unveiler.core.registry import make_executor, make_selector
 from unveiler.core.types import Decision, Observation, PushGrasp
 from unveiler.perception.camera import CameraIntrinsics, PerceptionError
@@ -68,7 +70,13 @@ class RGBDPlanner:
 
     Args:
         selector, executor: registry names (``"sre"``, ``"heuristic"``, ...; ``"fcn"``,
-            ``"analytic"``), built with ``selector_config`` / ``executor_config``.
+            ``"analytic"``), built with ``selector_config`` / ``executor_config`` and deciding
+            sequentially (the selector's pick, then the executor's push-grasp for it); one
+            left out is ``"sre"`` or ``"fcn"``. With neither (and no ``policy``): the default
+            planner for the gripper in ``executor_config`` (compact when none is given,
+            :data:`~unveiler.core.policy_spec.DEFAULT_PLANNERS`).
+        policy: a policy label instead (``"sre+fcn+joint[top_k=3]"``; not with ``selector`` or
+            ``executor``); ``selector_config`` / ``executor_config`` are added to its options.
         workspace: the table workspace in the camera pose's world frame (default: the 0.5 m
             square at 5 mm; :func:`~unveiler.perception.rgbd.calibrate_table` fits one).
         segmenter, matcher: the mask and target-matching stages.
@@ -76,15 +84,28 @@ class RGBDPlanner:
 
     def __init__(
         self,
-        selector: str = "sre",
-        executor: str = "fcn",
+        selector: str | None = None,
+        executor: str | None = None,
         workspace: Workspace | None = None,
         segmenter: Segmenter | None = None,
         matcher: TargetMatcher | None = None,
         selector_config: dict | None = None,
         executor_config: dict | None = None,
+        policy: str | None = None,
     ) -> None:
-        self.policy = FactorisedPolicy(make_selector(selector, **(selector_config or {})), make_executor(executor, **(executor_config or {})), fallback=True)
+        if policy is not None and (selector is not None or executor is not None):
+            raise ValueError(f"give a policy label or a selector and executor, not both (policy={policy!r}, selector={selector!r}, executor={executor!r})")
+        if policy is None and selector is None and executor is None:
+            policy = default_planner((executor_config or {}).get("gripper"))
+        if policy is not None:
+            spec = PolicySpec.parse(policy)
+            if selector_config:
+                spec = replace(spec, selector_config={**spec.selector_config, **selector_config})
+            self.policy = spec.build(**(executor_config or {}))
+        else:
+            self.policy = FactorisedPolicy(
+                make_selector(selector or "sre", **(selector_config or {})), make_executor(executor or "fcn", **(executor_config or {})), fallback=True
+            )
         self.workspace = workspace or Workspace()
         self.segmenter = segmenter or make_segmenter()
         self.matcher = matcher or TargetMatcher(pixel_size=self.workspace.pixel_size)

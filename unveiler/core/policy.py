@@ -201,10 +201,10 @@ class FactorisedPolicy:
     def _value(self, probs: np.ndarray, index: int, target: int | None) -> float:
         """What lifting object ``index`` is worth under the objective (module docstring)."""
         if self.objective == "product":
-            return float(probs[index]) ** self.selector_weight
+            return float(float(probs[index]) ** self.selector_weight)  # float ** float is typed Any
         if index == target:
             return 1.0
-        return self.obstacle_value * float(probs[index] / probs.max()) ** self.selector_weight
+        return float(self.obstacle_value * float(probs[index] / probs.max()) ** self.selector_weight)
 
     def _fall_back(self, obs: Observation, selection: Selection, plan: ExecutionPlan) -> tuple[Selection, ExecutionPlan]:
         order = [int(i) for i in np.argsort(-selection.probs, kind="stable") if selection.probs[i] > 0 and i != selection.index]

@@ -22,6 +22,16 @@ _PLAIN_PATH_NAME = re.compile(r"[A-Za-z0-9_+=,.\[\]-]{1,160}")
 _NOT_PLAIN = re.compile(r"[^A-Za-z0-9_+=,.\[\]-]+")
 _DECISION_OPTIONS = ("top_k", "selector_weight", "objective", "obstacle_value")
 """Options of the joint decision (:class:`~unveiler.core.policy.FactorisedPolicy`)."""
+DEFAULT_PLANNERS = {
+    "compact": "sre+fcn[weights=fcn-compact-outcomes-r2.safetensors]+joint[objective=progress,obstacle_value=0.5,top_k=1]",
+    "household": "sre+fcn+joint[objective=progress,obstacle_value=0.5,top_k=1]",
+}
+"""The default planner for each gripper preset (what :class:`~unveiler.planner.RGBDPlanner`
+builds when it is given no selector or executor): the shipped SRE in front of the outcome
+decoder for that gripper, deciding on the expected progress toward the target between the
+SRE's pick and the visible target (:mod:`unveiler.core.policy`). Chosen on tuning cases and
+measured on the shipped cases in ``reports/execution-aware/README.md``. Policy labels name
+what they run, so ``sre+fcn`` stays the sequential pair with the imitation decoder."""
 _SLUG_LENGTH = 100  # characters of the slug before the hash: far below the 255-byte name limit
 _HASH_LENGTH = 12  # hex digits of sha256(label) after the slug
 
@@ -116,16 +126,18 @@ class PolicySpec:
         decision, decision_config = parse_component(parts[2], text) if len(parts) == 3 else ("sequential", {})
         return cls(selector, executor, selector_config, executor_config, fallback=fallback, decision=decision, decision_config=decision_config)
 
-    def build(self, env: Any = None) -> FactorisedPolicy:
+    def build(self, env: Any = None, **executor_config: Any) -> FactorisedPolicy:
         """The policy, its components built by the registry; ``env`` (a ClutterEnv) reaches the
         components that declare ``needs_env`` and is required when one does. An executor whose
         constructor takes a ``gripper`` plans for the env's (``env.gripper_spec``, the simulated
-        hand) unless the spec's options set one."""
+        hand) unless the spec's options set one. ``executor_config`` adds executor options that
+        a label cannot spell (a :class:`~unveiler.core.geometry.GripperSpec`) or overrides the
+        spec's."""
         from unveiler.core.geometry import GripperSpec
         from unveiler.core.registry import check_component
 
         selector = make_selector(self.selector, env=env, **self.selector_config)
-        executor_config = dict(self.executor_config)
+        executor_config = {**self.executor_config, **executor_config}
         gripper = getattr(env, "gripper_spec", None)
         if isinstance(gripper, GripperSpec) and "gripper" not in executor_config:
             try:  # binds the options to the constructor's signature; builds nothing
@@ -136,3 +148,12 @@ class PolicySpec:
                 executor_config["gripper"] = gripper
         executor = make_executor(self.executor, env=env, **executor_config)
         return FactorisedPolicy(selector, executor, fallback=self.fallback, decide=self.decision, **self.decision_config)
+
+
+def default_planner(gripper: Any = None) -> str:
+    """The label of the default planner (:data:`DEFAULT_PLANNERS`) for ``gripper`` (a
+    :class:`~unveiler.core.geometry.GripperSpec`; None or any spec other than the household
+    preset: the compact one's)."""
+    from unveiler.core.geometry import GRIPPERS
+
+    return DEFAULT_PLANNERS["household" if gripper == GRIPPERS["household"] else "compact"]
