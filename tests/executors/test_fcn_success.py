@@ -229,3 +229,16 @@ def test_rank_by_product_adds_the_log_success_to_the_imitation_logits(tmp_path):
     assert plan.info["rank_by"] == "product"
     np.testing.assert_allclose(plan.score_maps, expected_maps, rtol=1e-4, atol=1e-4)
     assert plan.grasp.pixel == tuple(int(i) for i in np.unravel_index(int(np.argmax(expected_maps)), expected_maps.shape)[1:])
+
+
+@pytest.mark.parametrize(
+    "label,condition", [("sre+fcn[weights=fcn-compact-outcomes-r2.safetensors]", "object"), ("target+ppg[weights=fcn-ppg-outcomes-r2.safetensors]", "target")]
+)
+def test_the_round_two_decoders_ship_with_a_success_head_and_their_training_command(label, condition):
+    from unveiler.core.policy_spec import PolicySpec
+
+    executor = PolicySpec.parse(label).build().executor
+    assert executor.predicts_success and executor.config.condition == condition
+    assert "data/outcomes-compact-r2" in executor.metadata["train_command"]
+    plan = executor.plan(scene(), 0)
+    assert plan.is_valid and 0.0 <= plan.info["success_probability"] <= 1.0
