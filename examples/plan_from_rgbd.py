@@ -16,12 +16,13 @@ from unveiler.planner import RGBDPlanner
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("scene", help="a scene folder (with scene.json)")
-    parser.add_argument("--selector", default="sre")
-    parser.add_argument("--executor", default="fcn")
+    parser.add_argument("--selector", default=None, help="with --executor: that pair, deciding sequentially (default: the default planner)")
+    parser.add_argument("--executor", default=None)
+    parser.add_argument("--policy", default=None, help="a policy label instead, e.g. 'sre+fcn+joint[top_k=3]'")
     args = parser.parse_args()
 
     scene = load_scene(args.scene)
-    planner = RGBDPlanner(args.selector, args.executor, workspace=scene.workspace)
+    planner = RGBDPlanner(args.selector, args.executor, workspace=scene.workspace, policy=args.policy)
     removal = planner.plan(
         scene.depth,
         scene.intrinsics,
