@@ -92,12 +92,14 @@ def test_decision_joint_12_objects(time_fresh_decisions, scene12, top_k):
     assert decision.plan.is_valid and len(decision.selection.info["candidates"]) == top_k
 
 
-@pytest.mark.parametrize("seed,candidates", [(2026, 1), (2028, 2)], ids=["target-picked", "pick-and-target"])
-def test_decision_default_planner_12_objects(time_fresh_decisions, scene12, seed, candidates):
-    """The default planner (``DEFAULT_PLANNERS["compact"]``: the progress decision, top 1): on
-    seed 2026's scene the SRE picks the target, so one object is planned; on seed 2028's it
-    picks an obstacle and the visible target is planned beside it in the same batched pass."""
+@pytest.mark.parametrize("seed,planned", [(2026, 1), (2030, 1), (2028, 2)], ids=["target-picked", "target-alone", "pick-and-target"])
+def test_decision_default_planner_12_objects(time_fresh_decisions, scene12, seed, planned):
+    """The default planner (``DEFAULT_PLANNERS["compact"]``: the progress decision, top 1). Seed
+    2026's scene: the SRE picks the target, one object is planned. Seed 2030's: it picks an
+    obstacle, and the visible target, planned first, is predicted to succeed above the
+    obstacle value, so it alone is planned. Seed 2028's: the target's predicted success is
+    below it, so the pick is planned too (a second batched call)."""
     scene = scene12 if seed == 2026 else observe(*random_scene(np.random.default_rng(seed), 12))
     policy = PolicySpec.parse(default_planner()).build()
     decision = time_fresh_decisions(policy, scene, rounds=20)
-    assert decision.plan.is_valid and len(decision.selection.info["candidates"]) == candidates
+    assert decision.plan.is_valid and sum(c["planned"] for c in decision.selection.info["candidates"]) == planned

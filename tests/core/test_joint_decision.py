@@ -119,7 +119,7 @@ def test_the_selection_records_the_selectors_pick_the_mode_and_the_candidates():
     info = decision.selection.info
     assert decision.selection.index == 1
     assert info["selected"] == 0 and info["decided"] == "joint" and info["rule"] == "fixed"  # the selector's info is kept
-    assert len(info["candidates"]) == 3 and set(info["candidates"][0]) == {"index", "prob", "success", "value", "score", "valid"}
+    assert len(info["candidates"]) == 3 and set(info["candidates"][0]) == {"index", "prob", "success", "value", "score", "valid", "planned"}
     assert np.array_equal(decision.selection.probs, [0.5, 0.3, 0.2, 0.0])
     assert executor.single == []  # one batched call, no single plans
 
@@ -211,16 +211,21 @@ def test_progress_adds_the_visible_target_to_the_candidates_and_takes_it_when_it
     probs, index = [0.05, 0.5, 0.3, 0.15], 1
     policy, executor = joint(probs, [0.6, 0.9, 0.9, 0.9], index=index, top_k=2, objective="progress", obstacle_value=0.5)
     decision = policy.act(scene(4, target=0))
-    assert executor.batches == [[1, 2, 0]]  # one batched call, the target appended
+    # The target first, alone: at 0.6 > 0.5 no obstacle can beat it, so nothing else is planned.
+    assert executor.batches == [[0]]
     assert decision.selection.index == 0 and decision.selection.info["selected"] == 1
-    values = {c["index"]: c["value"] for c in decision.selection.info["candidates"]}
-    assert values == pytest.approx({1: 0.5, 2: 0.5 * 0.3 / 0.5, 0: 1.0})
-    # 0.4 for the target against 0.45 for the selector's pick.
-    policy, _ = joint(probs, [0.4, 0.9, 0.9, 0.9], index=index, top_k=2, objective="progress", obstacle_value=0.5)
-    assert policy.act(scene(4, target=0)).selection.index == 1
+    candidates = decision.selection.info["candidates"]
+    assert [(c["index"], c["planned"]) for c in candidates] == [(1, False), (2, False), (0, True)]
+    assert {c["index"]: c["value"] for c in candidates} == pytest.approx({1: 0.5, 2: 0.5 * 0.3 / 0.5, 0: 1.0})
+    assert candidates[0]["score"] is None and candidates[2]["score"] == pytest.approx(0.6)
+    # 0.4 for the target against 0.45 for the selector's pick: the others are planned, in one batch.
+    policy, executor = joint(probs, [0.4, 0.9, 0.9, 0.9], index=index, top_k=2, objective="progress", obstacle_value=0.5)
+    decision = policy.act(scene(4, target=0))
+    assert decision.selection.index == 1 and executor.batches == [[0], [1, 2]]
+    assert all(c["planned"] for c in decision.selection.info["candidates"])
 
 
-@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("seed", range(12))
 def test_progress_maximises_value_times_success(seed):
     rng = np.random.default_rng(100 + seed)
     n = 6
@@ -232,14 +237,23 @@ def test_progress_maximises_value_times_success(seed):
     decision = policy.act(scene(n, target=target))
     top = [int(i) for i in np.argsort(-probs, kind="stable")][:3]
     expected_candidates = top + ([target] if target is not None and target not in top else [])
-    assert executor.batches == [expected_candidates]
+    if target is None:
+        assert executor.batches == [expected_candidates]
+    elif success[target] > obstacle_value:
+        assert executor.batches == [[target]]
+    else:
+        assert executor.batches == [[target], [i for i in expected_candidates if i != target]]
 
     def value(i):
         return 1.0 if i == target else obstacle_value * (probs[i] / probs.max()) ** weight
 
+    # The choice is the one planning every candidate gives.
     assert decision.selection.index == max(expected_candidates, key=lambda i: value(i) * success[i])
-    for c in decision.selection.info["candidates"]:
-        assert c["value"] == pytest.approx(value(c["index"])) and c["score"] == pytest.approx(c["value"] * c["success"])
+    candidates = decision.selection.info["candidates"]
+    assert [c["index"] for c in candidates] == expected_candidates
+    for c in candidates:
+        assert c["value"] == pytest.approx(value(c["index"]))
+        assert c["score"] is None if not c["planned"] else c["score"] == pytest.approx(c["value"] * c["success"])
 
 
 def test_the_product_objective_never_adds_the_target():

@@ -22,14 +22,16 @@ Two ways to decide (``FactorisedPolicy(decide=...)``):
       score(i) = value(i) * P(success | s, i, a_i),
       value(target) = 1,  value(obstacle i) = obstacle_value * (pi_sel(i | s) / max_j pi_sel(j | s)) ** selector_weight,
 
-  and the visible target is always a candidate (planned in the same batched call), whatever
-  its rank. Lifting the target ends the episode; lifting an obstacle is worth at most
-  ``obstacle_value`` (< 1) of that, the selector's pick the most, since at least one more
-  attempt is still needed after it and the protocol allows few. It acts on Eq. 1 where the
+  and the visible target is always a candidate, whatever its rank. Lifting the target ends the
+  episode; lifting an obstacle is worth at most ``obstacle_value`` (< 1) of that, the
+  selector's pick the most, since at least one more attempt is still needed after it and the
+  protocol allows few. It acts on Eq. 1 where the
   product objective does not: a target the decoder can lift from where it lies is taken
   although the selector rates an obstacle higher (a selector trained on the oracle's labels
   sends the decoder to the target only when the oracle's fit test passes, while a push-grasp
-  often lifts a target that test calls blocked).
+  often lifts a target that test calls blocked). The target is planned first, alone; the other
+  candidates only when its predicted success is at most ``obstacle_value``, since above that no
+  obstacle can beat it (the same choice as planning all of them, for one object's cost).
 
   The selector's own pick stays in ``selection.info["selected"]``, so eps_sel is measured on
   it as in the sequential mode; ``selection.info["decided"]`` says which mode decided and
@@ -39,6 +41,7 @@ Two ways to decide (``FactorisedPolicy(decide=...)``):
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 
@@ -165,7 +168,14 @@ class FactorisedPolicy:
     def _decide_jointly(self, obs: Observation, selection: Selection) -> tuple[Selection, ExecutionPlan]:
         """The top-K objects planned in one batched call, the best-scoring pair chosen (module
         docstring); a candidate without a valid plan scores 0. When none has one, the
-        selector's pick and its plan are returned (the fallback, when on, goes on from there)."""
+        selector's pick and its plan are returned (the fallback, when on, goes on from there).
+
+        Progress objective: the visible target is planned first, alone, and the other candidates
+        only when its predicted success is at most ``obstacle_value``. An obstacle is worth at
+        most ``obstacle_value`` and succeeds with probability at most 1, so a target above that
+        wins whatever the others would score: the choice is the one planning every candidate
+        gives, for one object's cost (most steps where the target is visible). The candidates
+        not planned are recorded with ``planned`` False and no success or score."""
         ranked = [int(i) for i in np.argsort(-selection.probs, kind="stable") if selection.probs[i] > 0]
         candidates = ranked if self.top_k == 0 else ranked[: self.top_k]
         if selection.index not in candidates:  # a selector that does not pick its own argmax
@@ -174,29 +184,51 @@ class FactorisedPolicy:
         target = obs.target_index
         if self.objective == "progress" and target is not None and target not in candidates:
             candidates.append(target)
-        plans = self.executor.plan_objects(obs, candidates)  # type: ignore[attr-defined]  # checked in __init__
-        if len(plans) != len(candidates) or not all(isinstance(p, ExecutionPlan) for p in plans):
-            raise TypeError(f"{type(self.executor).__name__}.plan_objects must return one ExecutionPlan per object")
+        plans: dict[int, ExecutionPlan] = {}
+        rest = candidates
+        if self.objective == "progress" and target is not None and len(candidates) > 1:
+            plans[target] = self._plan_batch(obs, [target])[0]
+            target_wins = plans[target].is_valid and self._success(plans[target]) > self.obstacle_value
+            rest = [] if target_wins else [i for i in candidates if i != target]
+        if rest:
+            plans.update(zip(rest, self._plan_batch(obs, rest)))
         scored = []
-        for index, plan in zip(candidates, plans):
-            if plan.is_valid and "success_probability" not in plan.info:
-                raise TypeError(
-                    f"the joint decision needs the executor's predicted success (plan.info['success_probability']); "
-                    f"{type(self.executor).__name__} gave none (an fcn decoder needs a success head)"
-                )
-            success = float(plan.info["success_probability"]) if plan.is_valid else 0.0
-            value = self._value(selection.probs, index, target)
-            score = value * success if plan.is_valid else 0.0
-            scored.append({"index": index, "prob": float(selection.probs[index]), "success": success, "value": value, "score": score, "valid": plan.is_valid})
-        best = max(range(len(candidates)), key=lambda j: (scored[j]["valid"], scored[j]["score"], -j))
-        chosen, plan = candidates[best], plans[best]
+        for index in candidates:
+            entry: dict[str, Any] = {"index": index, "prob": float(selection.probs[index]), "value": self._value(selection.probs, index, target)}
+            plan = plans.get(index)
+            if plan is None:
+                scored.append({**entry, "success": None, "score": None, "valid": None, "planned": False})
+                continue
+            success = self._success(plan)
+            scored.append({**entry, "success": success, "score": entry["value"] * success if plan.is_valid else 0.0, "valid": plan.is_valid, "planned": True})
+        planned = [j for j, entry in enumerate(scored) if entry["planned"]]
+        best = max(planned, key=lambda j: (scored[j]["valid"], scored[j]["score"], -j))
+        chosen, plan = candidates[best], plans[candidates[best]]
         if not plan.is_valid:
-            chosen, plan = selection.index, plans[candidates.index(selection.index)]
+            chosen, plan = selection.index, plans[selection.index]
         note = getattr(self.executor, "note_executed", None)
         if callable(note):
             note(obs, plan)
         info = {**selection.info, "selected": selection.index, "decided": "joint", "candidates": scored}
         return Selection(selection.probs, chosen, selection.scores, info), plan
+
+    def _plan_batch(self, obs: Observation, indices: list[int]) -> list[ExecutionPlan]:
+        """One batched ``plan_objects`` call, its answer checked."""
+        plans = self.executor.plan_objects(obs, indices)  # type: ignore[attr-defined]  # checked in __init__
+        if len(plans) != len(indices) or not all(isinstance(p, ExecutionPlan) for p in plans):
+            raise TypeError(f"{type(self.executor).__name__}.plan_objects must return one ExecutionPlan per object")
+        return list(plans)
+
+    def _success(self, plan: ExecutionPlan) -> float:
+        """The executor's predicted success of ``plan`` (0 for no valid action)."""
+        if not plan.is_valid:
+            return 0.0
+        if "success_probability" not in plan.info:
+            raise TypeError(
+                f"the joint decision needs the executor's predicted success (plan.info['success_probability']); "
+                f"{type(self.executor).__name__} gave none (an fcn decoder needs a success head)"
+            )
+        return float(plan.info["success_probability"])
 
     def _value(self, probs: np.ndarray, index: int, target: int | None) -> float:
         """What lifting object ``index`` is worth under the objective (module docstring)."""
