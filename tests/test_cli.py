@@ -73,11 +73,15 @@ def test_demo_runs_simulated_episodes(capsys, tmp_path):
 
 
 @pytest.mark.sim
-def test_demo_defaults_to_the_shipped_learned_models(capsys, tmp_path):
+def test_demo_defaults_to_the_default_planner(capsys, tmp_path):
+    from unveiler.core.policy_spec import DEFAULT_PLANNERS
+
     assert main(["demo", "--episodes", "1", "--max-steps", "2", "--out", str(tmp_path)]) == 0
-    assert "| sre+fcn | 2-6-partial |" in capsys.readouterr().out
+    assert f"| {DEFAULT_PLANNERS['compact']} | 2-6-partial |" in capsys.readouterr().out
     (record,) = (r.to_dict() for r in EpisodeStore(tmp_path / "episodes.jsonl.gz").read())
-    assert record["steps"][0]["plan"]["info"]["executor"] == "fcn" and record["steps"][0]["plan"]["info"]["collision_check"]
+    step = record["steps"][0]
+    assert step["plan"]["info"]["executor"] == "fcn" and step["plan"]["info"]["collision_check"]
+    assert step["selection"]["info"]["decided"] == "joint"
 
 
 def test_make_cases_passes_the_named_conditions(monkeypatch, tmp_path, capsys):

@@ -6,6 +6,7 @@ from pathlib import Path
 import pytest
 
 from unveiler.cli import build_parser, main
+from unveiler.core.policy_spec import DEFAULT_PLANNERS
 from unveiler.eval.cases import shipped_cases
 
 EVAL = ["eval", "--policies", "heuristic+analytic", "proximity+analytic", "--conditions", "9-12-partial", "--episodes", "1", "--no-decomposition"]
@@ -59,14 +60,23 @@ def test_experiment_overrides_the_specs_caps(planned, tmp_path):
 def test_demo_plays_the_shipped_cases_of_its_tier(monkeypatch, tmp_path):
     calls = []
 
-    def fake_run_demo(selector, executor, episodes, max_steps, cases, out, fallback=True, tier="compact"):
-        calls.append((max_steps, Path(cases), tier))
+    def fake_run_demo(policy, episodes, max_steps, cases, out, fallback=True, tier="compact"):
+        calls.append((policy, max_steps, Path(cases), tier))
         return "summary"
 
     monkeypatch.setattr("unveiler.eval.demo.run_demo", fake_run_demo)
     assert main(["demo", "--out", str(tmp_path)]) == 0
     assert main(["demo", "--tier", "household", "--out", str(tmp_path)]) == 0
-    assert calls == [(6, shipped_cases(), "compact"), (6, shipped_cases("household"), "household")]
+    assert calls == [
+        (DEFAULT_PLANNERS["compact"], 6, shipped_cases(), "compact"),
+        (DEFAULT_PLANNERS["household"], 6, shipped_cases("household"), "household"),
+    ]
+    calls.clear()
+    assert main(["demo", "--selector", "heuristic", "--out", str(tmp_path)]) == 0
+    assert main(["demo", "--policy", "sre+fcn+joint[top_k=2]", "--out", str(tmp_path)]) == 0
+    assert [c[0] for c in calls] == ["heuristic+fcn", "sre+fcn+joint[top_k=2]"]
+    with pytest.raises(SystemExit, match="not both"):
+        main(["demo", "--policy", "sre+fcn", "--executor", "analytic", "--out", str(tmp_path)])
 
 
 @pytest.mark.parametrize("command", ["eval", "demo", "experiment"])

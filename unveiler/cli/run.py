@@ -35,8 +35,9 @@ def decide(args: argparse.Namespace) -> int:
 
 def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=6, help="episodes, cycling through the grid's conditions (default 6)")
-    p.add_argument("--selector", default=None, help="default: sre with the shipped weights (heuristic without them)")
-    p.add_argument("--executor", default=None, help="default: fcn with the shipped weights (analytic without them)")
+    p.add_argument("--policy", default=None, help="a policy label, e.g. 'sre+fcn+joint[top_k=3]' (default: the default planner for the tier's gripper)")
+    p.add_argument("--selector", default=None, help="with --executor (or alone, with fcn): that pair, deciding sequentially, instead of --policy")
+    p.add_argument("--executor", default=None, help="with --selector (or alone, with sre): that pair, deciding sequentially")
     p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help=f"step cap (default {DEFAULT_MAX_STEPS}, the paper's protocol; 15 is an option)")
     p.add_argument("--no-fallback", action="store_true", help="do not fall back to the next object when the executor finds no push-grasp")
     add_tier_flags(p)
@@ -45,12 +46,16 @@ def _demo_arguments(p: argparse.ArgumentParser) -> None:
 
 def demo(args: argparse.Namespace) -> int:
     """Simulated retrievals: a few episodes on shipped unseen-object cases (of ``--tier``) at mixed densities."""
-    from unveiler.eval.demo import default_demo_pair, run_demo
+    from unveiler.eval.demo import default_demo_policy, run_demo
 
-    selector, executor = default_demo_pair()
+    if args.policy is not None and (args.selector or args.executor):
+        raise SystemExit("demo: give --policy or --selector / --executor, not both")
+    if args.selector or args.executor:
+        policy = f"{args.selector or 'sre'}+{args.executor or 'fcn'}"
+    else:
+        policy = args.policy or default_demo_policy(args.tier)
     summary = run_demo(
-        args.selector or selector,
-        args.executor or executor,
+        policy,
         args.episodes,
         args.max_steps,
         cases_folder(args),

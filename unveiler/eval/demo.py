@@ -61,19 +61,21 @@ def describe_decision(obs: Observation, decision: Decision, selector: str, execu
     return "\n".join(lines)
 
 
-def default_demo_pair() -> tuple[str, str]:
-    """The demo's selector and executor: the shipped learned pair (``sre`` + ``fcn``; compared
-    with heuristic + analytic in reports/learned-vs-heuristic) when its weights ship, else the
-    heuristic pair."""
+def default_demo_policy(tier: str = "compact") -> str:
+    """The demo's policy: the default planner for ``tier``'s gripper
+    (:func:`~unveiler.core.policy_spec.default_planner`) when the shipped SRE weights are
+    there, else the heuristic pair (``heuristic+analytic``)."""
+    from unveiler.core.geometry import gripper_for
+    from unveiler.core.policy_spec import default_planner
+    from unveiler.eval.cases import tier_gripper
     from unveiler.nn.shipping import weights_folder
 
-    learned = all((weights_folder() / name).is_file() for name in ("sre-compact.safetensors", "fcn-compact.safetensors"))
-    return ("sre", "fcn") if learned else ("heuristic", "analytic")
+    learned = (weights_folder() / "sre-compact.safetensors").is_file()
+    return default_planner(gripper_for(tier_gripper(tier))) if learned else "heuristic+analytic"
 
 
 def run_demo(
-    selector: str,
-    executor: str,
+    policy_label: str,
     episodes: int,
     max_steps: int,
     cases: str | os.PathLike[str],
@@ -105,7 +107,7 @@ def run_demo(
 
     out = Path(out)
     scene = SceneSpec(object_set=tier_object_set(tier, "unseen"))
-    policy = PolicySpec.parse(f"{selector}+{executor}", fallback=fallback)
+    policy = PolicySpec.parse(policy_label, fallback=fallback)
     store = out / "episodes.jsonl.gz"
     jobs = []
     for k in range(episodes):
