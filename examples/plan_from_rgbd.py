@@ -18,7 +18,7 @@ def main() -> None:
     parser.add_argument("scene", help="a scene folder (with scene.json)")
     parser.add_argument("--selector", default=None, help="with --executor: that pair, deciding sequentially (default: the default planner)")
     parser.add_argument("--executor", default=None)
-    parser.add_argument("--policy", default=None, help="a policy label instead, e.g. 'sre+fcn+joint[top_k=3]'")
+    parser.add_argument("--policy", default=None, help="a policy label instead, e.g. 'sre+fcn[weights=fcn-compact-outcomes.safetensors]+joint[top_k=3]'")
     args = parser.parse_args()
 
     scene = load_scene(args.scene)

@@ -256,6 +256,13 @@ def test_progress_maximises_value_times_success(seed):
         assert c["score"] is None if not c["planned"] else c["score"] == pytest.approx(c["value"] * c["success"])
 
 
+def test_a_success_probability_outside_zero_one_is_refused():
+    # The progress objective's early choice (target above obstacle_value) relies on P <= 1.
+    policy, _ = joint([0.05, 0.5, 0.3, 0.15], [0.4, 1.5, 0.1, 0.1], index=1, top_k=2, objective="progress")
+    with pytest.raises(ValueError, match="not a probability"):
+        policy.act(scene(4, target=0))
+
+
 def test_the_product_objective_never_adds_the_target():
     policy, executor = joint([0.05, 0.5, 0.3, 0.15], [1.0, 0.1, 0.1, 0.1], index=1, top_k=2)
     assert policy.act(scene(4, target=0)).selection.index in (1, 2) and executor.batches == [[1, 2]]

@@ -35,7 +35,11 @@ def decide(args: argparse.Namespace) -> int:
 
 def _demo_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=6, help="episodes, cycling through the grid's conditions (default 6)")
-    p.add_argument("--policy", default=None, help="a policy label, e.g. 'sre+fcn+joint[top_k=3]' (default: the default planner for the tier's gripper)")
+    p.add_argument(
+        "--policy",
+        default=None,
+        help="a policy label, e.g. 'sre+fcn[weights=fcn-compact-outcomes.safetensors]+joint[top_k=3]' (default: the default planner for the tier's gripper)",
+    )
     p.add_argument("--selector", default=None, help="with --executor (or alone, with fcn): that pair, deciding sequentially, instead of --policy")
     p.add_argument("--executor", default=None, help="with --selector (or alone, with sre): that pair, deciding sequentially")
     p.add_argument("--max-steps", type=int, default=DEFAULT_MAX_STEPS, help=f"step cap (default {DEFAULT_MAX_STEPS}, the paper's protocol; 15 is an option)")

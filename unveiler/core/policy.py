@@ -24,10 +24,10 @@ Two ways to decide (``FactorisedPolicy(decide=...)``):
 
   and the visible target is always a candidate, whatever its rank. Lifting the target ends the
   episode; lifting an obstacle is worth at most ``obstacle_value`` (< 1) of that, the
-  selector's pick the most, since at least one more attempt is still needed after it and the
-  protocol allows few. It acts on Eq. 1 where the
-  product objective does not: a target the decoder can lift from where it lies is taken
-  although the selector rates an obstacle higher (a selector trained on the oracle's labels
+  selector's most probable object the most, since at least one more attempt is still needed
+  after it and the protocol allows few. It acts on Eq. 1 where the product objective does
+  not: a target the decoder can lift from where it lies is taken although the selector rates
+  an obstacle higher (a selector trained on the oracle's labels
   sends the decoder to the target only when the oracle's fit test passes, while a push-grasp
   often lifts a target that test calls blocked). The target is planned first, alone; the other
   candidates only when its predicted success is at most ``obstacle_value``, since above that no
@@ -86,7 +86,8 @@ class FactorisedPolicy:
             then measured exactly as it is.
         decide: ``"sequential"`` or ``"joint"`` (module docstring).
         top_k: (joint) how many of the most probable objects are scored; 0 scores every object
-            with non-zero probability.
+            with non-zero probability. The progress objective adds the visible target when
+            it is not among them (K + 1 candidates).
         selector_weight: (joint) the exponent of pi_sel in the score, >= 0.
         objective: (joint) ``"product"`` or ``"progress"`` (module docstring).
         obstacle_value: (joint, ``"progress"``) what lifting the selector's most probable
@@ -166,8 +167,9 @@ class FactorisedPolicy:
         return Decision(selection=selection, plan=plan, timings=Timings(selector_s=selected - start, executor_s=done - selected))
 
     def _decide_jointly(self, obs: Observation, selection: Selection) -> tuple[Selection, ExecutionPlan]:
-        """The top-K objects planned in one batched call, the best-scoring pair chosen (module
-        docstring); a candidate without a valid plan scores 0. When none has one, the
+        """The top-K objects planned in one batched call (two under the progress objective,
+        below), the best-scoring pair chosen (module docstring); a candidate without a valid
+        plan scores 0. When none has one, the
         selector's pick and its plan are returned (the fallback, when on, goes on from there).
 
         Progress objective: the visible target is planned first, alone, and the other candidates
@@ -220,7 +222,8 @@ class FactorisedPolicy:
         return list(plans)
 
     def _success(self, plan: ExecutionPlan) -> float:
-        """The executor's predicted success of ``plan`` (0 for no valid action)."""
+        """The executor's predicted success of ``plan`` (0 for no valid action); a probability
+        outside [0, 1] is refused (the progress objective's early choice relies on it)."""
         if not plan.is_valid:
             return 0.0
         if "success_probability" not in plan.info:
@@ -228,7 +231,10 @@ class FactorisedPolicy:
                 f"the joint decision needs the executor's predicted success (plan.info['success_probability']); "
                 f"{type(self.executor).__name__} gave none (an fcn decoder needs a success head)"
             )
-        return float(plan.info["success_probability"])
+        success = float(plan.info["success_probability"])
+        if not 0.0 <= success <= 1.0:
+            raise ValueError(f"{type(self.executor).__name__} gave success_probability {success!r}, not a probability in [0, 1]")
+        return success
 
     def _value(self, probs: np.ndarray, index: int, target: int | None) -> float:
         """What lifting object ``index`` is worth under the objective (module docstring)."""

@@ -63,14 +63,15 @@ def describe_decision(obs: Observation, decision: Decision, selector: str, execu
 
 def default_demo_policy(tier: str = "compact") -> str:
     """The demo's policy: the default planner for ``tier``'s gripper
-    (:func:`~unveiler.core.policy_spec.default_planner`) when the shipped SRE weights are
-    there, else the heuristic pair (``heuristic+analytic``)."""
+    (:func:`~unveiler.core.policy_spec.default_planner`) when the shipped SRE and that
+    gripper's outcome decoder are there, else the heuristic pair (``heuristic+analytic``)."""
     from unveiler.core.geometry import gripper_for
     from unveiler.core.policy_spec import default_planner
     from unveiler.eval.cases import tier_gripper
     from unveiler.nn.shipping import weights_folder
 
-    learned = (weights_folder() / "sre-compact.safetensors").is_file()
+    decoder = "fcn-household.safetensors" if tier_gripper(tier) == "household" else "fcn-compact-outcomes-r2.safetensors"
+    learned = all((weights_folder() / name).is_file() for name in ("sre-compact.safetensors", decoder))
     return default_planner(gripper_for(tier_gripper(tier))) if learned else "heuristic+analytic"
 
 
