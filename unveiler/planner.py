@@ -75,8 +75,9 @@ class RGBDPlanner:
             left out is ``"sre"`` or ``"fcn"``. With neither (and no ``policy``): the default
             planner for the gripper in ``executor_config`` (compact when none is given,
             :data:`~unveiler.core.policy_spec.DEFAULT_PLANNERS`).
-        policy: a policy label instead (``"sre+fcn[weights=fcn-compact-outcomes.safetensors]+joint[top_k=3]"``; not with ``selector`` or
-            ``executor``); ``selector_config`` / ``executor_config`` are added to its options.
+        policy: a policy label instead (not with ``selector`` or ``executor``), e.g.
+            ``"sre+fcn[weights=fcn-compact-outcomes.safetensors]+joint[top_k=3]"``;
+            ``selector_config`` / ``executor_config`` are added to its options.
         workspace: the table workspace in the camera pose's world frame (default: the 0.5 m
             square at 5 mm; :func:`~unveiler.perception.rgbd.calibrate_table` fits one).
         segmenter, matcher: the mask and target-matching stages.
