@@ -137,6 +137,22 @@ def test_rank_by_imitation_is_the_argmax_of_the_imitation_logits(tmp_path):
         tiny(tmp_path, rank_by="probability")
 
 
+@pytest.mark.parametrize("rank_by", ["product", "success", "imitation"])
+def test_the_ranking_at_the_starts_in_view_is_the_whole_maps_there(tmp_path, monkeypatch, rank_by):
+    from unveiler.executors import fcn
+
+    obs = scene(2, 7)
+    at_starts = [tiny(tmp_path, rank_by=rank_by).plan(obs, index) for index in range(0, 7, 2)]
+    whole = fcn._ranking_values
+    # The whole map computed first, then read at the starts: what the checks saw before.
+    monkeypatch.setattr(fcn, "_ranking_values", lambda rank, logits, success, at: whole(rank, logits, success, None).reshape(-1)[at if at is not None else slice(None)])
+    for index, plan in zip(range(0, 7, 2), at_starts):
+        assert plan.is_valid
+        same_plan(plan, tiny(tmp_path, rank_by=rank_by).plan(obs, index))
+    with pytest.raises(ValueError, match="one per start"):
+        fcn._Ranking(np.zeros(5, dtype=np.float32), fcn._in_view(obs.shape, 144, 4).starts, whole_map=False)
+
+
 # -- sampling ----------------------------------------------------------------------------------
 
 

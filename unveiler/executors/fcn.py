@@ -637,14 +637,6 @@ class FCNExecutor:
         the ranking there (and what the counts in ``info`` need of the rest of the map)."""
         g = self.gripper
         rank_by = self.rank_by if success is not None else "imitation"
-        if rank_by == "success" and success is not None:
-            ranking = success
-        elif rank_by == "product" and success is not None:
-            # log P(success) + the imitation logit: the argmax of P(success | a) * pi_imit(a)
-            # (the softmax's normaliser is the same for every start of the object).
-            ranking = -np.logaddexp(0.0, -success) + logits
-        else:
-            ranking = logits
         info: dict[str, Any] = {
             "executor": "fcn",
             "config": self.config.name,
@@ -659,20 +651,22 @@ class FCNExecutor:
         view = _in_view(tuple(obs.shape), padding.size, layout_margin(geometry))
         if self.collision_check:
             view = _collision_view(view, obs.shape, geometry, aperture, g)
-        # Without a first veto on every start, the counts below read the rest of the map too.
-        ranked = _Ranking(ranking, view.starts, whole_map=not self.collision_check and unknown is None)
+        # Without a first veto on every start, the counts below read the rest of the map too;
+        # otherwise the ranking is computed at the starts in view alone (a fifth of the map).
+        whole_map = not self.collision_check and unknown is None
+        ranked = _Ranking(_ranking_values(rank_by, logits, success, None if whole_map else view.starts.at), view.starts, whole_map)
         # Every check reads each start's finger rows at the aperture predicted there: once.
         fingers = functools.cache(lambda: _fingers_at(geometry, view.starts, aperture, g))
         if self.collision_check:
             free = stacked_collision_check(scene, geometry, g, self.descent_margin, unknown).free(fingers())
             # The fraction of the whole (16, P, P) map, as free.mean() of the map reads it.
-            info["vetoed_fraction"] = float(1.0 - np.count_nonzero(free) / ranking.size)
+            info["vetoed_fraction"] = float(1.0 - np.count_nonzero(free) / logits.size)
             ranked.keep(free)
             if not ranked.any_finite():
                 return ExecutionPlan.no_valid_action("no start in view of the decoder's map is collision-free", **info)
         elif unknown is not None:
             seen = stacked_finger_descent_hits(unknown, fingers()) == 0
-            info["unknown_vetoed_fraction"] = float(1.0 - np.count_nonzero(seen) / ranking.size)
+            info["unknown_vetoed_fraction"] = float(1.0 - np.count_nonzero(seen) / logits.size)
             ranked.keep(seen)
             if not ranked.any_finite():
                 return ExecutionPlan.no_valid_action("every start in view of the decoder's map puts a finger down on a cell no camera saw", **info)
@@ -780,6 +774,23 @@ def _on_starts(fingers: StackedFingers, values: np.ndarray) -> np.ndarray:
     return result.reshape(N_ROTATIONS, fingers.size, fingers.size)
 
 
+def _ranking_values(rank_by: str, logits: np.ndarray, success: np.ndarray | None, at: np.ndarray | None) -> np.ndarray:
+    """What the argmax is taken over (``rank_by``, imitation where there is no ``success``),
+    from (16, P, P) imitation and success logits: the whole map when ``at`` is None, else its
+    values at the flat indices ``at``, (S,). Elementwise, so both give the same values there."""
+    if at is not None:
+        logits = logits.reshape(-1).take(at)
+        success = None if success is None else success.reshape(-1).take(at)
+    if rank_by == "success" and success is not None:
+        return success
+    if rank_by == "product" and success is not None:
+        # log P(success) + the imitation logit: the argmax of P(success | a) * pi_imit(a)
+        # (the softmax's normaliser is the same for every start of the object).
+        product: np.ndarray = -np.logaddexp(0.0, -success) + logits
+        return product
+    return logits
+
+
 class _Ranking:
     """One object's ranking map at the starts the checks test (:class:`_InView`), through the
     checks' vetoes.
@@ -790,19 +801,23 @@ class _Ranking:
     ``whole_map`` the finite values the rest of the map holds are counted per bin.
 
     Args:
-        full: (16, P, P) the ranking map.
+        ranking: (16, P, P) the whole ranking map with ``whole_map``, else (S,) its values at
+            ``starts.at`` (:func:`_ranking_values`).
         starts: the starts tested.
         whole_map: count the rest (no check will first veto every start).
     """
 
-    def __init__(self, full: np.ndarray, starts: StackedStarts, whole_map: bool) -> None:
+    def __init__(self, ranking: np.ndarray, starts: StackedStarts, whole_map: bool) -> None:
         self.starts = starts
-        self.values: np.ndarray = full.reshape(-1).take(starts.at)
+        expected = (N_ROTATIONS * starts.size * starts.size,) if whole_map else starts.at.shape
+        if ranking.reshape(-1).shape != expected:
+            raise ValueError(f"the ranking has {ranking.size} values, the starts need {expected[0]} ({'whole map' if whole_map else 'one per start'})")
+        self.values: np.ndarray = ranking.reshape(-1).take(starts.at) if whole_map else ranking
         self.outside = np.zeros(N_ROTATIONS, dtype=np.int64)
         if whole_map:
             bounds = starts.bounds
             in_view = np.concatenate([[0], np.cumsum(np.isfinite(self.values))])
-            self.outside = np.isfinite(full).reshape(N_ROTATIONS, -1).sum(axis=1) - (in_view[bounds[1:]] - in_view[bounds[:-1]])
+            self.outside = np.isfinite(ranking).reshape(N_ROTATIONS, -1).sum(axis=1) - (in_view[bounds[1:]] - in_view[bounds[:-1]])
 
     def copy(self) -> _Ranking:
         other = object.__new__(_Ranking)
