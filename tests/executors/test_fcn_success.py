@@ -153,6 +153,21 @@ def test_the_ranking_at_the_starts_in_view_is_the_whole_maps_there(tmp_path, mon
         fcn._Ranking(np.zeros(5, dtype=np.float32), fcn._in_view(obs.shape, 144, 4).starts, whole_map=False)
 
 
+def test_the_scene_stream_runs_once_per_observation(tmp_path, monkeypatch):
+    import dataclasses
+
+    executor, obs = tiny(tmp_path), scene(2, 7)
+    encoded = []
+    encode = executor.network.encode_scene
+    monkeypatch.setattr(executor.network, "encode_scene", lambda scenes: encoded.append(len(scenes)) or encode(scenes))
+    first, second = executor.plan_objects(obs, [0])[0], executor.plan_objects(obs, [3, 5])
+    assert encoded == [16]  # the second call on the same frame reused the features
+    for index, plan in zip([0, 3, 5], [first, *second]):
+        same_plan(plan, tiny(tmp_path).plan_objects(obs, [index])[0])
+    executor.plan_objects(dataclasses.replace(obs), [0])  # a new frame: encoded anew
+    assert encoded == [16, 16]
+
+
 # -- sampling ----------------------------------------------------------------------------------
 
 

@@ -158,7 +158,9 @@ def per_bin_checked(executor, obs, index, logits, aperture, success):
     g = executor.gripper
     widths = (g.aperture_min + aperture * (g.aperture_max - g.aperture_min)).astype(np.float32)
     rank_by = executor.rank_by if success is not None else "imitation"
-    ranking = {"success": success, "product": None if success is None else -np.logaddexp(0.0, -success) + logits}.get(rank_by, logits)
+    # log P(success) + the imitation logit, in torch's log-sigmoid as the decoder computes it.
+    product = None if success is None else (torch.nn.functional.logsigmoid(torch.from_numpy(success)) + torch.from_numpy(logits)).numpy()
+    ranking = {"success": success, "product": product}.get(rank_by, logits)
     if ranking is None:
         ranking = logits
     info = {

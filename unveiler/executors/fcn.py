@@ -605,11 +605,12 @@ class FCNExecutor:
                 to_run.append(position)
         if to_run:
             scene = rotated_scene(obs)
-            scenes, padding = rotated_scene_inputs(obs, self.config)
+            scenes, features = self._scene_features(obs, scene)
             conditioned = [conditioning_inputs(obs, indices[position], self.config) for position in to_run]
             objects = conditioned[0] if len(conditioned) == 1 else torch.cat(conditioned)
             with torch.inference_mode():
-                out = self.network.maps(scenes, objects, self.network.encode_scene(scenes))
+                out = self.network.maps(scenes, objects, features)
+            padding = scene.padding
             for j, position in enumerate(to_run):
                 rows = slice(j * N_ROTATIONS, (j + 1) * N_ROTATIONS)
                 # Contiguous maps: the checks gather the starts in view from them (a view into
@@ -618,6 +619,19 @@ class FCNExecutor:
                 logits, aperture = out.logits[rows].contiguous().numpy(), out.aperture[rows].contiguous().numpy()
                 results[position] = self._checked(obs, indices[position], scene, padding, logits, aperture, success)
         return [r for r in results if r is not None]
+
+    def _scene_features(self, obs: Observation, scene: RotatedScene) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """The scene stream's (16, 1, P, P) inputs and their features (:meth:`FCNNetwork.encode_scene`)
+        for ``obs``, computed once per observation and network and kept with its rotated scene:
+        the progress decision's second batched call on the same frame (the selector's pick after
+        the target) runs only the object stream. The network is not trained between plans."""
+
+        def encode() -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+            scenes, _ = rotated_scene_inputs(obs, self.config)
+            with torch.inference_mode():
+                return scenes, self.network.encode_scene(scenes)
+
+        return scene.memo(("fcn.scene_features", self.network, self.config.max_height), encode)
 
     def _checked(
         self,
@@ -785,8 +799,9 @@ def _ranking_values(rank_by: str, logits: np.ndarray, success: np.ndarray | None
         return success
     if rank_by == "product" and success is not None:
         # log P(success) + the imitation logit: the argmax of P(success | a) * pi_imit(a)
-        # (the softmax's normaliser is the same for every start of the object).
-        product: np.ndarray = -np.logaddexp(0.0, -success) + logits
+        # (the softmax's normaliser is the same for every start of the object). torch's
+        # vectorised log-sigmoid: numpy's logaddexp took 1.1 ms for the 70,000 starts in view.
+        product: np.ndarray = (F.logsigmoid(torch.from_numpy(success)) + torch.from_numpy(logits)).numpy()
         return product
     return logits
 

@@ -194,6 +194,11 @@ def load_for_inference(
     else:
         raise CheckpointError(f"no {kind} weights at {path} (train them with `{train_command}`, or pass allow_random=True)")
     network.eval()
+    # The convolutions run in channels-last layout: oneDNN's CPU kernels are faster in it
+    # (the SRE's encoder 7.3 -> 6.1 ms and the decoder's 16-rotation pass 16.3 -> 13.0 ms on
+    # two threads; ../../benchmarks/test_learned_speed.py times the decision). Inputs stay in
+    # the usual layout: a channels-last weight makes the convolution's output channels-last.
+    network.to(memory_format=torch.channels_last)
     return metadata
 
 
