@@ -98,7 +98,8 @@ def test_decision_default_planner_12_objects(time_fresh_decisions, scene12, seed
     2026's scene: the SRE picks the target, one object is planned. Seed 2030's: it picks an
     obstacle, and the visible target, planned first, is predicted to succeed above the
     obstacle value, so it alone is planned. Seed 2028's: the target's predicted success is
-    below it, so the pick is planned too (a second batched call)."""
+    below it, so the pick is planned too (a second batched call, which reuses the scene
+    stream's features: only the object stream runs again)."""
     scene = scene12 if seed == 2026 else observe(*random_scene(np.random.default_rng(seed), 12))
     policy = PolicySpec.parse(default_planner()).build()
     decision = time_fresh_decisions(policy, scene, rounds=20)

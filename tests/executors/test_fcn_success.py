@@ -145,7 +145,9 @@ def test_the_ranking_at_the_starts_in_view_is_the_whole_maps_there(tmp_path, mon
     at_starts = [tiny(tmp_path, rank_by=rank_by).plan(obs, index) for index in range(0, 7, 2)]
     whole = fcn._ranking_values
     # The whole map computed first, then read at the starts: what the checks saw before.
-    monkeypatch.setattr(fcn, "_ranking_values", lambda rank, logits, success, at: whole(rank, logits, success, None).reshape(-1)[at if at is not None else slice(None)])
+    monkeypatch.setattr(
+        fcn, "_ranking_values", lambda rank, logits, success, at: whole(rank, logits, success, None).reshape(-1)[at if at is not None else slice(None)]
+    )
     for index, plan in zip(range(0, 7, 2), at_starts):
         assert plan.is_valid
         same_plan(plan, tiny(tmp_path, rank_by=rank_by).plan(obs, index))

@@ -196,9 +196,9 @@ def load_for_inference(
     network.eval()
     # The convolutions run in channels-last layout: oneDNN's CPU kernels are faster in it
     # (the SRE's encoder 7.3 -> 6.1 ms and the decoder's 16-rotation pass 16.3 -> 13.0 ms on
-    # two threads; ../../benchmarks/test_learned_speed.py times the decision). Inputs stay in
+    # two threads; benchmarks/test_learned_speed.py times the decision). Inputs stay in
     # the usual layout: a channels-last weight makes the convolution's output channels-last.
-    network.to(memory_format=torch.channels_last)
+    network.to(memory_format=torch.channels_last)  # type: ignore[call-overload]  # documented, missing from torch's overloads
     return metadata
 
 
