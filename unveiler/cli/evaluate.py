@@ -297,9 +297,45 @@ def prune_records(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grasp_ceiling_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.core.geometry import GRIPPERS
+
+    p.add_argument("--cases", nargs="+", required=True, help="folders of case files (e.g. data/tuning-compact/9-12-full); each is a row")
+    p.add_argument("--policy", default=None, help="the planner's label (default: the gripper's default planner)")
+    p.add_argument("--samples", type=int, default=16, help="push-grasps drawn from the decoder's map per state (default 16)")
+    p.add_argument("--analytic", type=int, default=8, help="push-grasps from the analytic planner's sampling per state (default 8)")
+    p.add_argument("--temperature", type=float, default=1.0, help="the decoder's sampling temperature (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seeds the draws, with each case's own seed (default 0)")
+    p.add_argument("--gripper", choices=tuple(GRIPPERS), default="compact", help="the simulated gripper and the planners' (default compact)")
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--out", required=True, help="the folder written: cases/ (one result per case; a rerun resumes), ceiling.json, README.md")
+
+
+def grasp_ceiling_command(args: argparse.Namespace) -> int:
+    """From each case's first state, how many of many proposed push-grasps lift the object the planner names."""
+    from unveiler.eval.grasp_ceiling import CeilingConfig, grasp_ceiling
+
+    try:
+        config = CeilingConfig(args.policy, args.samples, args.analytic, args.temperature, args.seed, args.gripper)
+        summaries = grasp_ceiling(args.cases, args.out, config, workers=args.workers, command=args.command_line)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ConfigurationError(f"grasp-ceiling: {exc}") from None
+    for name, s in summaries.items():
+        rates = " ".join(f"{key} {s[key]['rate']:.3f}" for key in ("top", "sampled", "analytic", "best_of_all") if s[key]["rate"] is not None)
+        print(f"{name}: {s['probed']} states probed, {s['errors']} errors; lift rates {rates}")
+    print(f"Report: {Path(args.out) / 'README.md'}")
+    return 0
+
+
 COMMANDS = (
     Command("eval", "evaluate selector+executor pairs on the grid: report, error decomposition, bound check", _eval_arguments, evaluate),
     Command("experiment", "run an experiment spec (baselines/*.toml): one table of the paper, every method side by side", _experiment_arguments, experiment),
+    Command(
+        "grasp-ceiling",
+        "from each case's first state, how many of many proposed push-grasps lift the object the planner names",
+        _grasp_ceiling_arguments,
+        grasp_ceiling_command,
+    ),
     Command(
         "prune-records",
         "drop the episode records that a rerun under other segmenter weights or perception settings superseded",

@@ -1,0 +1,88 @@
+"""The grasp ceiling (``unveiler grasp-ceiling``): many push-grasps from one rebuilt state."""
+
+import json
+from dataclasses import asdict
+
+import pytest
+
+from unveiler.eval.cases import shipped_cases
+from unveiler.eval.grasp_ceiling import CeilingConfig, _append_line, _stored, grasp_ceiling, summarise
+
+
+def attempt(source, lifted):
+    return {"source": source, "outcome": "target_retrieved" if lifted else "grasp_missed", "lifted": lifted}
+
+
+def test_the_rates_and_best_of_count_states_and_attempts():
+    results = [
+        {"named_is_target": True, "attempts": [attempt("top", False), attempt("sampled", True), attempt("sampled", False), attempt("analytic", False)]},
+        {"named_is_target": False, "attempts": [attempt("top", False), attempt("sampled", False), attempt("sampled", False), attempt("analytic", True)]},
+        {"named_is_target": True, "attempts": [attempt("top", True), attempt("sampled", True), attempt("sampled", True), attempt("analytic", False)]},
+        {"error": "SimulationFault: boom", "attempts": []},
+        {"named_is_target": True, "no_valid_action": "nothing reaches it", "attempts": []},
+    ]
+    s = summarise(results)
+    assert (s["cases"], s["probed"], s["errors"], s["named_is_target"]) == (5, 3, 1, 2)
+    assert (s["top"]["attempts"], s["top"]["lifted"]) == (3, 1)
+    assert (s["sampled"]["attempts"], s["sampled"]["lifted"], s["sampled"]["rate"]) == (6, 3, 0.5)
+    assert (s["analytic"]["attempts"], s["analytic"]["lifted"]) == (3, 1)
+    # The second state is lifted only by an analytic draw: best of all, not best of the decoder's.
+    assert (s["best_of_top_sampled"]["lifted"], s["best_of_all"]["lifted"], s["best_of_all"]["states"]) == (2, 3, 3)
+    low, high = s["best_of_all"]["ci"]
+    assert low < 1.0 == s["best_of_all"]["rate"] and high == pytest.approx(1.0)
+
+
+def test_stored_results_skip_a_torn_line_and_other_settings(tmp_path):
+    config = CeilingConfig(samples=2, analytic=1)
+    path = tmp_path / "cases.jsonl"
+    _append_line(path, {"folder": "f", "name": "case-1", "config": asdict(config), "attempts": []})
+    _append_line(path, {"folder": "f", "name": "case-2", "config": asdict(CeilingConfig(samples=3)), "attempts": []})
+    with path.open("a") as handle:
+        handle.write('{"folder": "f", "name": "case-3", "conf')  # a stop mid-line
+    assert list(_stored(path, config)) == [("f", "case-1")]
+    assert _stored(tmp_path / "absent.jsonl", config) == {}
+
+
+@pytest.mark.parametrize(
+    "options,match",
+    [({"samples": -1}, "samples"), ({"analytic": 1.5}, "analytic"), ({"temperature": 0.0}, "temperature"), ({"gripper": "big"}, "gripper")],
+)
+def test_bad_settings_are_named(options, match):
+    with pytest.raises(ValueError, match=match):
+        CeilingConfig(**options)
+
+
+@pytest.mark.sim
+def test_the_planners_attempt_is_the_one_an_evaluation_executes_and_a_rerun_resumes(tmp_path):
+    from unveiler.core.policy_spec import PolicySpec
+    from unveiler.core.runner import run_episode
+    from unveiler.sim.env import ClutterEnv
+
+    folder = tmp_path / "9-12-partial"
+    folder.mkdir()
+    case = shipped_cases() / "9-12-partial" / "case-2000040000.json"
+    (folder / case.name).write_text(case.read_text())
+    config = CeilingConfig(samples=2, analytic=1)
+    summaries = grasp_ceiling([folder], tmp_path / "out", config, command="test")
+    stored = [json.loads(line) for line in (tmp_path / "out" / "cases.jsonl").read_text().splitlines()]
+    assert len(stored) == 1 and [a["source"] for a in stored[0]["attempts"]] == ["top", "sampled", "sampled", "analytic"]
+    assert summaries["9-12-partial"]["probed"] == summaries["all"]["probed"] == 1
+    # The planner's attempt is the first step of an episode of the same policy on the same case.
+    env = ClutterEnv()
+    try:
+        policy = PolicySpec.parse(config.policy_label()).build(env)
+        first = run_episode(policy, env, max_steps=1, options={"case": str(case)}).steps[0]
+    finally:
+        env.close()
+    top = stored[0]["attempts"][0]
+    grasp = first.plan.grasp
+    assert (stored[0]["named"], top["rotation_bin"], tuple(top["pixel"]), top["outcome"]) == (
+        first.selection.index,
+        grasp.rotation_bin,
+        tuple(grasp.pixel),
+        first.outcome.value,
+    )
+    # Nothing is run again for the same settings.
+    grasp_ceiling([folder], tmp_path / "out", config, command="test")
+    assert len((tmp_path / "out" / "cases.jsonl").read_text().splitlines()) == 1
+    assert "| 9-12-partial | 1 (" in (tmp_path / "out" / "README.md").read_text()

@@ -1,0 +1,279 @@
+"""How often can the named object be lifted at all? (``unveiler grasp-ceiling``; issue 19)
+
+The default planner lifts the object it names on about 45 % of its attempts at 9-12 objects,
+and with the oracle choosing the object, as often (``reports/execution-aware``). Whether a
+better ranking of the push-grasps the decoder proposes could raise that, or whether few of the
+push-grasps it and the analytic planner propose lift the object from these states at all, is a
+question of the ceiling: from one state, how many of many proposed push-grasps lift the object.
+
+For each case's first state, rebuilt from its case file before every attempt (the simulator is
+deterministic: every attempt starts from the same state, checked on the heightmap):
+
+- ``top``: the planner (a policy label, default the gripper's default planner) names an object
+  and plans its push-grasp, the attempt an evaluation would execute;
+- ``sampled``: ``samples`` push-grasps for the same object drawn from the decoder's checked
+  ranking map at ``temperature`` (:meth:`~unveiler.executors.fcn.FCNExecutor.sample`: every
+  draw passes the decoder's checks);
+- ``analytic``: ``analytic`` push-grasps from the analytic planner's sampling variant (the
+  paper's Algorithm 2, a random aperture).
+
+An attempt lifts the named object when the object the gripper lifted alone is that object's
+mask (several lifted at once is not a lift). Reported per condition folder: the planner's own
+lift rate, each source's mean lift rate over its draws, and the share of states in which some
+attempt lifted the named object ("best of N": what a perfect ranking among those N could
+reach), with 95 % Wilson intervals. Each case's result is appended to ``cases.jsonl`` (one line
+per case, flushed to disk) when it is back, so a stopped run resumes where it was (a line cut
+short by the stop is run again); a case that faults is recorded with its error and left out of
+the rates.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from unveiler.core.geometry import GRIPPERS
+from unveiler.core.protocols import reset_component
+from unveiler.core.records import portable_path, write_text_atomic
+from unveiler.core.registry import make_executor
+from unveiler.eval.metrics import wilson_interval
+from unveiler.eval.rollouts import case_files
+from unveiler.eval.tables import markdown_table, pct, pct_interval
+
+if TYPE_CHECKING:
+    from unveiler.core.types import ExecutionPlan
+    from unveiler.sim.env import ClutterEnv
+
+SOURCES = ("top", "sampled", "analytic")
+
+
+@dataclass(frozen=True)
+class CeilingConfig:
+    """What to try from each state (module docstring).
+
+    Attributes:
+        policy: the planner's label (:class:`~unveiler.core.policy_spec.PolicySpec`); None is
+            :func:`~unveiler.core.policy_spec.default_planner` for ``gripper``. Its executor
+            must sample push-grasps (the fcn decoder) when ``samples`` > 0.
+        samples: push-grasps drawn from the decoder's map per state (>= 0).
+        analytic: push-grasps from the analytic planner's sampling variant per state (>= 0).
+        temperature: the decoder's sampling temperature (> 0; 1 is its ranking map's softmax).
+        seed: seeds the draws (with each case's own seed).
+        gripper: the gripper preset (:data:`~unveiler.core.geometry.GRIPPERS`) of the
+            simulator and the planners.
+    """
+
+    policy: str | None = None
+    samples: int = 16
+    analytic: int = 8
+    temperature: float = 1.0
+    seed: int = 0
+    gripper: str = "compact"
+
+    def __post_init__(self) -> None:
+        for name in ("samples", "analytic", "seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"CeilingConfig.{name} must be an integer >= 0, got {value!r}")
+        if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
+            raise ValueError(f"CeilingConfig.temperature must be a positive number, got {self.temperature!r}")
+        if self.gripper not in GRIPPERS:
+            raise ValueError(f"CeilingConfig.gripper must be one of {sorted(GRIPPERS)}, got {self.gripper!r}")
+
+    def policy_label(self) -> str:
+        from unveiler.core.policy_spec import default_planner
+
+        return self.policy if self.policy is not None else default_planner(GRIPPERS[self.gripper])
+
+
+def _attempt(env: ClutterEnv, case: Any, plan: ExecutionPlan, named: int, heights: np.ndarray, source: str) -> dict[str, Any]:
+    """Execute ``plan`` from the case's first state, rebuilt; what it did."""
+    env.reset(options={"case": case})
+    obs = env.current_observation
+    if obs is None or not np.array_equal(obs.heightmap, heights):
+        raise RuntimeError("the case's first state was not rebuilt as before (the simulator is expected to be deterministic)")
+    assert plan.grasp is not None  # the caller sends valid plans only
+    info = env.step(plan.grasp)[4]
+    return {
+        "source": source,
+        "outcome": info["outcome"].value,
+        "lifted": info.get("grasped_mask") == named,
+        "success_probability": plan.info.get("success_probability"),
+        "rotation_bin": plan.grasp.rotation_bin,
+        "pixel": list(plan.grasp.pixel) if plan.grasp.pixel is not None else None,
+        "aperture": plan.grasp.aperture,
+    }
+
+
+def probe_case(env: ClutterEnv, case_path: str | os.PathLike[str], config: CeilingConfig) -> dict[str, Any]:
+    """Every attempt of :data:`SOURCES` from one case's first state (module docstring)."""
+    from unveiler.core.policy_spec import PolicySpec
+    from unveiler.sim.scenes import SceneCase
+
+    case = SceneCase.load(case_path)
+    env.reset(options={"case": case})
+    obs = env.current_observation
+    if obs is None:
+        raise RuntimeError(f"{case_path}: the case has no observation after reset")
+    policy = PolicySpec.parse(config.policy_label()).build(env)
+    reset_component(policy)
+    decision = policy.act(obs)
+    named = int(decision.selection.index)
+    result: dict[str, Any] = {"named": named, "named_is_target": named == obs.target_index, "n_objects": obs.n_objects, "attempts": []}
+    if not decision.plan.is_valid:
+        result["no_valid_action"] = str(decision.plan.info.get("reason", ""))
+        return result
+    plans: list[tuple[str, ExecutionPlan]] = [("top", decision.plan)]
+    rng = np.random.default_rng([config.seed, int(case.seed or 0)])
+    if config.samples:
+        sample = getattr(policy.executor, "sample", None)
+        if not callable(sample):
+            raise ValueError(f"the planner's executor ({type(policy.executor).__name__}) cannot sample push-grasps; use samples=0 or an fcn decoder")
+        plans += [("sampled", sample(obs, named, rng, config.temperature)) for _ in range(config.samples)]
+    if config.analytic:
+        analytic = make_executor("analytic", variant="sample", seed=int(rng.integers(2**31)), gripper=env.gripper_spec)
+        plans += [("analytic", analytic.plan(obs, named)) for _ in range(config.analytic)]
+    heights = obs.heightmap.copy()
+    for source, plan in plans:
+        if plan.is_valid:
+            result["attempts"].append(_attempt(env, case, plan, named, heights, source))
+        else:
+            result["attempts"].append({"source": source, "outcome": "no_valid_action", "lifted": False})
+    return result
+
+
+def _probe_in_worker(env: ClutterEnv, task: tuple[CeilingConfig, str]) -> dict[str, Any]:
+    config, case_path = task
+    return probe_case(env, case_path, config)
+
+
+def _stored(path: Path, config: CeilingConfig) -> dict[tuple[str, str], dict[str, Any]]:
+    """The results ``path`` (``cases.jsonl``) holds for ``config``, by (folder, case name); a
+    line that does not parse (cut short by a stop) or that another configuration wrote is
+    skipped, so its case runs again."""
+    stored: dict[tuple[str, str], dict[str, Any]] = {}
+    if not path.is_file():
+        return stored
+    for line in path.read_text().splitlines():
+        try:
+            value = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(value, dict) and value.get("config") == asdict(config) and "attempts" in value:
+            stored[(value["folder"], value["name"])] = value
+    return stored
+
+
+def _append_line(path: Path, value: dict[str, Any]) -> None:
+    """One JSON line appended and flushed to disk (what a stop leaves is the lines before it,
+    and at worst a last line cut short, which :func:`_stored` skips)."""
+    with path.open("a") as handle:
+        handle.write(json.dumps(value) + "\n")
+        handle.flush()
+        os.fsync(handle.fileno())
+
+
+def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Rates over the cases of ``results`` that ran (no error, a valid first plan): per source
+    the attempts and lifts, and "best of" (some attempt of the sources so far lifted the object)."""
+    ran = [r for r in results if "error" not in r and r.get("attempts")]
+    summary: dict[str, Any] = {"cases": len(results), "probed": len(ran), "errors": sum("error" in r for r in results)}
+    summary["named_is_target"] = sum(bool(r["named_is_target"]) for r in ran)
+    for source in SOURCES:
+        tried = [a for r in ran for a in r["attempts"] if a["source"] == source]
+        lifts = sum(a["lifted"] for a in tried)
+        summary[source] = {"attempts": len(tried), "lifted": lifts, "rate": lifts / len(tried) if tried else None, "ci": wilson_interval(lifts, len(tried))}
+    for label, sources in (("best_of_top_sampled", ("top", "sampled")), ("best_of_all", SOURCES)):
+        hits = sum(any(a["lifted"] for a in r["attempts"] if a["source"] in sources) for r in ran)
+        summary[label] = {"states": len(ran), "lifted": hits, "rate": hits / len(ran) if ran else None, "ci": wilson_interval(hits, len(ran))}
+    return summary
+
+
+def _rate(entry: dict[str, Any], count: str) -> str:
+    if entry["rate"] is None:
+        return "-"
+    return f"{pct(entry['rate'])} ({pct_interval(entry['ci'])}), {entry[count]}"
+
+
+def grasp_ceiling(
+    case_dirs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], config: CeilingConfig, workers: int = 1, command: str = ""
+) -> dict[str, dict[str, Any]]:
+    """Probe the first state of every case in ``case_dirs`` (folders of case files, e.g. one per
+    condition); writes ``cases.jsonl``, ``ceiling.json`` and ``README.md`` into ``out`` and
+    returns the summary per folder (its name) and ``all``."""
+    from unveiler.sim.pool import simulator_pool
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {Path(d).name: case_files(d) for d in case_dirs}
+    if len(files) != len(case_dirs):
+        raise ValueError(f"two case folders share a name (each names a row): {[str(d) for d in case_dirs]}")
+    stored = _stored(out / "cases.jsonl", config)
+    results: dict[str, dict[str, dict[str, Any]]] = {name: {} for name in files}
+    tasks: list[tuple[str, Path]] = []
+    for name, paths in files.items():
+        for path in paths:
+            if (name, path.stem) in stored:
+                results[name][path.stem] = stored[(name, path.stem)]
+            else:
+                tasks.append((name, path))
+    with simulator_pool(workers, GRIPPERS[config.gripper]) as pool:
+        for done in pool.results(_probe_in_worker, [(config, str(path)) for _, path in tasks]):
+            name, path = tasks[done.index]
+            value = done.value if done.error is None else {"error": done.error, "attempts": []}
+            value = {**(value or {}), "folder": name, "name": path.stem, "case": portable_path(path), "config": asdict(config)}
+            _append_line(out / "cases.jsonl", value)
+            results[name][path.stem] = value
+    summaries = {name: summarise(list(per_case.values())) for name, per_case in results.items()}
+    summaries["all"] = summarise([r for per_case in results.values() for r in per_case.values()])
+    payload = {"command": command, "config": {**asdict(config), "policy": config.policy_label()}, "summaries": summaries}
+    write_text_atomic(out / "ceiling.json", json.dumps(payload, indent=1))
+    write_text_atomic(out / "README.md", markdown(payload))
+    return summaries
+
+
+def markdown(payload: dict[str, Any]) -> str:
+    """The report of :func:`grasp_ceiling`'s payload."""
+    c = payload["config"]
+    rows = []
+    for name, s in payload["summaries"].items():
+        rows.append(
+            [
+                name,
+                f"{s['probed']} ({s['named_is_target']} target)",
+                _rate(s["top"], "attempts"),
+                _rate(s["sampled"], "attempts"),
+                _rate(s["analytic"], "attempts"),
+                _rate(s["best_of_top_sampled"], "states"),
+                _rate(s["best_of_all"], "states"),
+                str(s["errors"]),
+            ]
+        )
+    table = markdown_table(
+        [
+            "cases",
+            "states probed (named the target)",
+            "planner's push-grasp lifts: % (95% CI), attempts",
+            f"decoder samples at T={c['temperature']}",
+            "analytic samples",
+            "some of planner + decoder samples lifts: % of states",
+            "some attempt lifts: % of states",
+            "errors",
+        ],
+        rows,
+    )
+    return (
+        "# How often can the named object be lifted? (grasp ceiling)\n\n"
+        f"Produced by `{payload['command']}`. Planner `{c['policy']}`, gripper {c['gripper']}; from each case's first state "
+        f"(rebuilt from its case file before every attempt) the planner's own push-grasp for the object it names, {c['samples']} "
+        f"push-grasps for that object drawn from the decoder's checked ranking map and {c['analytic']} from the analytic planner's "
+        "sampling variant, each executed in the simulator. An attempt lifts when the gripper lifts the named object alone "
+        "(`unveiler.eval.grasp_ceiling`). States where the planner had no valid push-grasp are left out.\n\n"
+        f"{table}\n"
+    )
