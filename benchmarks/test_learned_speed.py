@@ -1,6 +1,8 @@
 """Learned-component benchmarks (`make bench`): one compact SRE + FCN decision with 12 objects
 on 2 threads (budget 50 ms median), and the configuration choices the docstrings cite."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -52,24 +54,31 @@ def test_sre_input_size_and_width(benchmark, scene12, size, width):
     assert selection.probs.shape == (scene12.n_objects,) and np.isclose(selection.probs.sum(), 1.0)
 
 
+def _time_fresh_plans(benchmark, executor, obs, rounds=20):
+    """``executor.plan(obs, 0)`` on a fresh copy of the observation each round: a plan keeps what
+    it derives from an observation (the rotated scene, the scene stream's features), and timing
+    the same object again would time those, not a plan on a new frame."""
+    return benchmark.pedantic(executor.plan, setup=lambda: ((dataclasses.replace(obs), 0), {}), rounds=rounds, iterations=1, warmup_rounds=1)
+
+
 @pytest.mark.parametrize("channels,stride", [((16, 32, 64), 2), ((16, 32, 64), 4), ((12, 24, 48), 4)])
 def test_fcn_channels_and_stem(benchmark, scene12, channels, stride):
     """The network's sizes (the collision check off: it costs the same for every size)."""
-    plan = benchmark(_fcn(fcn_config("compact", channels=channels, stem_stride=stride), collision_check=False).plan, scene12, 0)
+    plan = _time_fresh_plans(benchmark, _fcn(fcn_config("compact", channels=channels, stem_stride=stride), collision_check=False), scene12)
     assert plan.is_valid and plan.score_maps.shape == (16, *scene12.shape)
 
 
 @pytest.mark.parametrize("upsample", ["bicubic", "bilinear"])
 def test_fcn_upsampling(benchmark, scene12, upsample):
     """Cubic against bilinear upsampling of the compact decoder's output maps (network alone)."""
-    plan = benchmark(_fcn(fcn_config("compact", upsample=upsample), collision_check=False).plan, scene12, 0)
+    plan = _time_fresh_plans(benchmark, _fcn(fcn_config("compact", upsample=upsample), collision_check=False), scene12)
     assert plan.is_valid and plan.score_maps.shape == (16, *scene12.shape)
 
 
-def test_decision_paper_configuration(benchmark, scene12):
+def test_decision_paper_configuration(time_fresh_decisions, scene12):
     """The paper's sizes on this CPU, for the efficiency comparison (not a budget)."""
     policy = FactorisedPolicy(_sre(sre_config("paper")), _fcn(fcn_config("paper")))
-    decision = benchmark.pedantic(policy.act, args=(scene12,), rounds=3, iterations=1)
+    decision = time_fresh_decisions(policy, scene12, rounds=3)
     assert decision.plan.is_valid
 
 

@@ -14,15 +14,16 @@ def attempt(source, lifted):
 
 
 def test_the_rates_and_best_of_count_states_and_attempts():
+    fault = {"source": "sampled", "outcome": "sim_fault", "lifted": False}
     results = [
         {"named_is_target": True, "attempts": [attempt("top", False), attempt("sampled", True), attempt("sampled", False), attempt("analytic", False)]},
-        {"named_is_target": False, "attempts": [attempt("top", False), attempt("sampled", False), attempt("sampled", False), attempt("analytic", True)]},
+        {"named_is_target": False, "attempts": [attempt("top", False), attempt("sampled", False), attempt("sampled", False), fault, attempt("analytic", True)]},
         {"named_is_target": True, "attempts": [attempt("top", True), attempt("sampled", True), attempt("sampled", True), attempt("analytic", False)]},
         {"error": "SimulationFault: boom", "attempts": []},
         {"named_is_target": True, "no_valid_action": "nothing reaches it", "attempts": []},
     ]
     s = summarise(results)
-    assert (s["cases"], s["probed"], s["errors"], s["named_is_target"]) == (5, 3, 1, 2)
+    assert (s["cases"], s["probed"], s["errors"], s["named_is_target"], s["attempt_faults"]) == (5, 3, 1, 2, 1)
     assert (s["top"]["attempts"], s["top"]["lifted"]) == (3, 1)
     assert (s["sampled"]["attempts"], s["sampled"]["lifted"], s["sampled"]["rate"]) == (6, 3, 0.5)
     assert (s["analytic"]["attempts"], s["analytic"]["lifted"]) == (3, 1)
@@ -37,9 +38,12 @@ def test_stored_results_skip_a_torn_line_and_other_settings(tmp_path):
     path = tmp_path / "cases.jsonl"
     _append_line(path, {"folder": "f", "name": "case-1", "config": asdict(config), "attempts": []})
     _append_line(path, {"folder": "f", "name": "case-2", "config": asdict(CeilingConfig(samples=3)), "attempts": []})
+    _append_line(path, {"folder": "f", "name": "case-4", "config": asdict(config), "error": "SimulationFault: boom", "attempts": []})
     with path.open("a") as handle:
         handle.write('{"folder": "f", "name": "case-3", "conf')  # a stop mid-line
-    assert list(_stored(path, config)) == [("f", "case-1")]
+    assert list(_stored(path, config)) == [("f", "case-1")]  # another setting's and an error's case run again
+    _append_line(path, {"folder": "f", "name": "case-3", "config": asdict(config), "attempts": []})  # the rerun
+    assert list(_stored(path, config)) == [("f", "case-1"), ("f", "case-3")]
     assert _stored(tmp_path / "absent.jsonl", config) == {}
 
 

@@ -21,7 +21,8 @@ An attempt lifts the named object when the object the gripper lifted alone is th
 mask (several lifted at once is not a lift). Reported per condition folder: the planner's own
 lift rate, each source's mean lift rate over its draws, and the share of states in which some
 attempt lifted the named object ("best of N": what a perfect ranking among those N could
-reach), with 95 % Wilson intervals. Each case's result is appended to ``cases.jsonl`` (one line
+reach), with 95 % Wilson intervals; an attempt the simulator faulted on is counted apart, not
+as a miss. Each case's result is appended to ``cases.jsonl`` (one line
 per case, flushed to disk) when it is back, so a stopped run resumes where it was (a line cut
 short by the stop is run again); a case that faults is recorded with its error and left out of
 the rates.
@@ -42,6 +43,7 @@ from unveiler.core.geometry import GRIPPERS
 from unveiler.core.protocols import reset_component
 from unveiler.core.records import portable_path, write_text_atomic
 from unveiler.core.registry import make_executor
+from unveiler.core.types import Outcome
 from unveiler.eval.metrics import wilson_interval
 from unveiler.eval.rollouts import case_files
 from unveiler.eval.tables import markdown_table, pct, pct_interval
@@ -131,6 +133,9 @@ def probe_case(env: ClutterEnv, case_path: str | os.PathLike[str], config: Ceili
         return result
     plans: list[tuple[str, ExecutionPlan]] = [("top", decision.plan)]
     rng = np.random.default_rng([config.seed, int(case.seed or 0)])
+    # The decision noted its start as tried on this scene, which would veto the starts around
+    # it; the samples are drawn from the whole checked map, as if it were the first attempt.
+    reset_component(policy)
     if config.samples:
         sample = getattr(policy.executor, "sample", None)
         if not callable(sample):
@@ -155,8 +160,8 @@ def _probe_in_worker(env: ClutterEnv, task: tuple[CeilingConfig, str]) -> dict[s
 
 def _stored(path: Path, config: CeilingConfig) -> dict[tuple[str, str], dict[str, Any]]:
     """The results ``path`` (``cases.jsonl``) holds for ``config``, by (folder, case name); a
-    line that does not parse (cut short by a stop) or that another configuration wrote is
-    skipped, so its case runs again."""
+    line that does not parse (cut short by a stop), that another configuration wrote or that
+    records an error is skipped, so its case runs again."""
     stored: dict[tuple[str, str], dict[str, Any]] = {}
     if not path.is_file():
         return stored
@@ -165,7 +170,7 @@ def _stored(path: Path, config: CeilingConfig) -> dict[tuple[str, str], dict[str
             value = json.loads(line)
         except ValueError:
             continue
-        if isinstance(value, dict) and value.get("config") == asdict(config) and "attempts" in value:
+        if isinstance(value, dict) and value.get("config") == asdict(config) and "attempts" in value and "error" not in value:
             stored[(value["folder"], value["name"])] = value
     return stored
 
@@ -173,8 +178,10 @@ def _stored(path: Path, config: CeilingConfig) -> dict[tuple[str, str], dict[str
 def _append_line(path: Path, value: dict[str, Any]) -> None:
     """One JSON line appended and flushed to disk (what a stop leaves is the lines before it,
     and at worst a last line cut short, which :func:`_stored` skips)."""
+    torn = path.is_file() and path.stat().st_size > 0 and path.read_bytes()[-1:] != b"\n"
     with path.open("a") as handle:
-        handle.write(json.dumps(value) + "\n")
+        # A line cut short by a stop ends here, so that this one stays whole.
+        handle.write(("\n" if torn else "") + json.dumps(value) + "\n")
         handle.flush()
         os.fsync(handle.fileno())
 
@@ -185,8 +192,10 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     ran = [r for r in results if "error" not in r and r.get("attempts")]
     summary: dict[str, Any] = {"cases": len(results), "probed": len(ran), "errors": sum("error" in r for r in results)}
     summary["named_is_target"] = sum(bool(r["named_is_target"]) for r in ran)
+    # An attempt the simulator faulted on says nothing about the push-grasp: counted apart.
+    summary["attempt_faults"] = sum(a["outcome"] == Outcome.SIM_FAULT.value for r in ran for a in r["attempts"])
     for source in SOURCES:
-        tried = [a for r in ran for a in r["attempts"] if a["source"] == source]
+        tried = [a for r in ran for a in r["attempts"] if a["source"] == source and a["outcome"] != Outcome.SIM_FAULT.value]
         lifts = sum(a["lifted"] for a in tried)
         summary[source] = {"attempts": len(tried), "lifted": lifts, "rate": lifts / len(tried) if tried else None, "ci": wilson_interval(lifts, len(tried))}
     for label, sources in (("best_of_top_sampled", ("top", "sampled")), ("best_of_all", SOURCES)):
@@ -219,8 +228,9 @@ def grasp_ceiling(
     tasks: list[tuple[str, Path]] = []
     for name, paths in files.items():
         for path in paths:
-            if (name, path.stem) in stored:
-                results[name][path.stem] = stored[(name, path.stem)]
+            kept = stored.get((name, path.stem))
+            if kept is not None and kept.get("case") == portable_path(path):
+                results[name][path.stem] = kept
             else:
                 tasks.append((name, path))
     with simulator_pool(workers, GRIPPERS[config.gripper]) as pool:
@@ -252,7 +262,7 @@ def markdown(payload: dict[str, Any]) -> str:
                 _rate(s["analytic"], "attempts"),
                 _rate(s["best_of_top_sampled"], "states"),
                 _rate(s["best_of_all"], "states"),
-                str(s["errors"]),
+                f"{s['errors']} / {s['attempt_faults']}",
             ]
         )
     table = markdown_table(
@@ -264,7 +274,7 @@ def markdown(payload: dict[str, Any]) -> str:
             "analytic samples",
             "some of planner + decoder samples lifts: % of states",
             "some attempt lifts: % of states",
-            "errors",
+            "errors: cases / attempts",
         ],
         rows,
     )

@@ -524,6 +524,10 @@ class FCNExecutor:
         self.edge_margin = non_negative_number("edge_margin (metres)", edge_margin)
         self.target_guard_margin = non_negative_number("target_guard_margin (metres)", target_guard_margin)
         self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
+        # The last observation's rotated scene and its scene-stream inputs and features
+        # (:meth:`_scene_features`); one entry, so memory stays bounded however many
+        # observations a caller keeps.
+        self._last_scene: tuple[RotatedScene, torch.Tensor, tuple[torch.Tensor, torch.Tensor]] | None = None
         allow_random, seed = boolean("allow_random", allow_random), integer("seed", seed)
         self.network = seeded_network(lambda: FCNNetwork(self.config), seed)
         self.metadata = load_for_inference(self.network, weights, default, KIND, self.config.to_dict(), allow_random, "unveiler train decoder", LEGACY_FIELDS)
@@ -552,7 +556,8 @@ class FCNExecutor:
         return self.network.success is not None
 
     def reset(self) -> None:
-        """A new episode: forget the starts tried."""
+        """A new episode: forget the starts tried and the last observation's scene features."""
+        self._last_scene = None
         if self.tried is not None:
             self.tried.reset()
 
@@ -622,16 +627,18 @@ class FCNExecutor:
 
     def _scene_features(self, obs: Observation, scene: RotatedScene) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """The scene stream's (16, 1, P, P) inputs and their features (:meth:`FCNNetwork.encode_scene`)
-        for ``obs``, computed once per observation and network and kept with its rotated scene:
+        for ``obs``, whose rotated scene is ``scene``; the last observation's are kept (the
+        scene object itself is held, so a new observation never matches an old one's entry), and
         the progress decision's second batched call on the same frame (the selector's pick after
-        the target) runs only the object stream. The network is not trained between plans."""
-
-        def encode() -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        the target) runs only the object stream. Changing the network's weights between two
+        plans of one observation would leave the old features in use: :meth:`reset` drops them."""
+        last = self._last_scene
+        if last is None or last[0] is not scene:
             scenes, _ = rotated_scene_inputs(obs, self.config)
             with torch.inference_mode():
-                return scenes, self.network.encode_scene(scenes)
-
-        return scene.memo(("fcn.scene_features", self.network, self.config.max_height), encode)
+                features = self.network.encode_scene(scenes)
+            last = self._last_scene = (scene, scenes, features)
+        return last[1], last[2]
 
     def _checked(
         self,
