@@ -9,28 +9,45 @@ from unveiler.eval.cases import shipped_cases
 from unveiler.eval.grasp_ceiling import CeilingConfig, _append_line, _stored, grasp_ceiling, summarise
 
 
-def attempt(source, lifted):
-    return {"source": source, "outcome": "target_retrieved" if lifted else "grasp_missed", "lifted": lifted}
+def attempt(source, lifted, p=None):
+    return {"source": source, "outcome": "target_retrieved" if lifted else "grasp_missed", "lifted": lifted, "success_probability": p}
 
 
 def test_the_rates_and_best_of_count_states_and_attempts():
     fault = {"source": "sampled", "outcome": "sim_fault", "lifted": False}
     results = [
-        {"named_is_target": True, "attempts": [attempt("top", False), attempt("sampled", True), attempt("sampled", False), attempt("analytic", False)]},
+        {
+            "named_is_target": True,
+            "attempts": [attempt("top", False), attempt("sampled", True, 0.3), attempt("sampled", False, 0.9), attempt("analytic", False)],
+        },
         {"named_is_target": False, "attempts": [attempt("top", False), attempt("sampled", False), attempt("sampled", False), fault, attempt("analytic", True)]},
-        {"named_is_target": True, "attempts": [attempt("top", True), attempt("sampled", True), attempt("sampled", True), attempt("analytic", False)]},
+        {"named_is_target": True, "attempts": [attempt("top", True), attempt("sampled", True, 0.5), attempt("sampled", True, 0.4), attempt("analytic", False)]},
         {"error": "SimulationFault: boom", "attempts": []},
+        {
+            "named_is_target": True,
+            "useful": [0, 2],
+            "attempts": [attempt("top", False)],
+            "objects": [
+                {**attempt("object", False), "index": 0},
+                {**attempt("object", True), "index": 1},
+                {"outcome": "no_valid_action", "lifted": False, "index": 2},
+            ],
+        },
         {"named_is_target": True, "no_valid_action": "nothing reaches it", "attempts": []},
     ]
     s = summarise(results)
-    assert (s["cases"], s["probed"], s["errors"], s["named_is_target"], s["attempt_faults"]) == (5, 3, 1, 2, 1)
-    assert (s["top"]["attempts"], s["top"]["lifted"]) == (3, 1)
+    assert (s["cases"], s["probed"], s["errors"], s["named_is_target"], s["attempt_faults"]) == (6, 4, 1, 3, 1)
+    assert (s["top"]["attempts"], s["top"]["lifted"]) == (4, 1)
+    # Only the state probed object by object counts there: object 1 lifts, but it is of no use.
+    assert (s["object"]["attempts"], s["object"]["lifted"]) == (2, 1)
+    assert (s["some_object_lifts"]["lifted"], s["some_useful_object_lifts"]["lifted"], s["some_useful_object_lifts"]["states"]) == (1, 0, 1)
     assert (s["sampled"]["attempts"], s["sampled"]["lifted"], s["sampled"]["rate"]) == (6, 3, 0.5)
     assert (s["analytic"]["attempts"], s["analytic"]["lifted"]) == (3, 1)
+    # The head rated the first state's missed sample above its lifted one; the second has no ratings.
+    assert (s["sampled_best_rated"]["states"], s["sampled_best_rated"]["lifted"]) == (2, 1)
     # The second state is lifted only by an analytic draw: best of all, not best of the decoder's.
-    assert (s["best_of_top_sampled"]["lifted"], s["best_of_all"]["lifted"], s["best_of_all"]["states"]) == (2, 3, 3)
-    low, high = s["best_of_all"]["ci"]
-    assert low < 1.0 == s["best_of_all"]["rate"] and high == pytest.approx(1.0)
+    assert (s["best_of_top_sampled"]["lifted"], s["best_of_all"]["lifted"], s["best_of_all"]["states"]) == (2, 3, 4)
+    assert s["best_of_all"]["rate"] == 0.75
 
 
 def test_stored_results_skip_a_torn_line_and_other_settings(tmp_path):
@@ -86,6 +103,14 @@ def test_the_planners_attempt_is_the_one_an_evaluation_executes_and_a_rerun_resu
         tuple(grasp.pixel),
         first.outcome.value,
     )
+    # Every object's own push-grasp: the named object's is the planner's.
+    every = CeilingConfig(samples=0, analytic=0, every_object=True)
+    grasp_ceiling([folder], tmp_path / "objects", every, command="test")
+    (probed,) = [json.loads(line) for line in (tmp_path / "objects" / "cases.jsonl").read_text().splitlines()]
+    assert [o["index"] for o in probed["objects"]] == list(range(probed["n_objects"]))
+    named = probed["objects"][probed["named"]]
+    assert (named["rotation_bin"], named["pixel"], named["outcome"]) == (top["rotation_bin"], top["pixel"], top["outcome"])
+    assert probed["named"] in probed["useful"] or not probed["named_is_target"]
     # Nothing is run again for the same settings.
     grasp_ceiling([folder], tmp_path / "out", config, command="test")
     assert len((tmp_path / "out" / "cases.jsonl").read_text().splitlines()) == 1

@@ -307,8 +307,9 @@ def _grasp_ceiling_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--temperature", type=float, default=1.0, help="the decoder's sampling temperature (default 1)")
     p.add_argument("--seed", type=int, default=0, help="seeds the draws, with each case's own seed (default 0)")
     p.add_argument("--gripper", choices=tuple(GRIPPERS), default="compact", help="the simulated gripper and the planners' (default compact)")
+    p.add_argument("--every-object", action="store_true", help="also attempt the decoder's own push-grasp for every visible object")
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--out", required=True, help="the folder written: cases/ (one result per case; a rerun resumes), ceiling.json, README.md")
+    p.add_argument("--out", required=True, help="the folder written: cases.jsonl (one result per case; a rerun resumes), ceiling.json, README.md")
 
 
 def grasp_ceiling_command(args: argparse.Namespace) -> int:
@@ -316,7 +317,7 @@ def grasp_ceiling_command(args: argparse.Namespace) -> int:
     from unveiler.eval.grasp_ceiling import CeilingConfig, grasp_ceiling
 
     try:
-        config = CeilingConfig(args.policy, args.samples, args.analytic, args.temperature, args.seed, args.gripper)
+        config = CeilingConfig(args.policy, args.samples, args.analytic, args.temperature, args.seed, args.gripper, args.every_object)
         summaries = grasp_ceiling(args.cases, args.out, config, workers=args.workers, command=args.command_line)
     except (ValueError, FileNotFoundError) as exc:
         raise ConfigurationError(f"grasp-ceiling: {exc}") from None

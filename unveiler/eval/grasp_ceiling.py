@@ -15,7 +15,10 @@ deterministic: every attempt starts from the same state, checked on the heightma
   ranking map at ``temperature`` (:meth:`~unveiler.executors.fcn.FCNExecutor.sample`: every
   draw passes the decoder's checks);
 - ``analytic``: ``analytic`` push-grasps from the analytic planner's sampling variant (the
-  paper's Algorithm 2, a random aperture).
+  paper's Algorithm 2, a random aperture);
+- ``object`` (with ``every_object``): the decoder's own push-grasp for every visible object,
+  each attempted for that object: whether a planner that named another object could lift it.
+  An object is useful when it is the target or one of the oracle's acceptable removals.
 
 An attempt lifts the named object when the object the gripper lifted alone is that object's
 mask (several lifted at once is not a lift). Reported per condition folder: the planner's own
@@ -53,6 +56,7 @@ if TYPE_CHECKING:
     from unveiler.sim.env import ClutterEnv
 
 SOURCES = ("top", "sampled", "analytic")
+"""The attempts at the named object; ``object`` attempts (``every_object``) are counted apart."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +73,7 @@ class CeilingConfig:
         seed: seeds the draws (with each case's own seed).
         gripper: the gripper preset (:data:`~unveiler.core.geometry.GRIPPERS`) of the
             simulator and the planners.
+        every_object: also attempt the decoder's own push-grasp for every visible object.
     """
 
     policy: str | None = None
@@ -77,6 +82,7 @@ class CeilingConfig:
     temperature: float = 1.0
     seed: int = 0
     gripper: str = "compact"
+    every_object: bool = False
 
     def __post_init__(self) -> None:
         for name in ("samples", "analytic", "seed"):
@@ -85,6 +91,8 @@ class CeilingConfig:
                 raise ValueError(f"CeilingConfig.{name} must be an integer >= 0, got {value!r}")
         if not (isinstance(self.temperature, (int, float)) and self.temperature > 0):
             raise ValueError(f"CeilingConfig.temperature must be a positive number, got {self.temperature!r}")
+        if not isinstance(self.every_object, bool):
+            raise ValueError(f"CeilingConfig.every_object must be true or false, got {self.every_object!r}")
         if self.gripper not in GRIPPERS:
             raise ValueError(f"CeilingConfig.gripper must be one of {sorted(GRIPPERS)}, got {self.gripper!r}")
 
@@ -95,7 +103,7 @@ class CeilingConfig:
 
 
 def _attempt(env: ClutterEnv, case: Any, plan: ExecutionPlan, named: int, heights: np.ndarray, source: str) -> dict[str, Any]:
-    """Execute ``plan`` from the case's first state, rebuilt; what it did."""
+    """Execute ``plan`` (meant for object ``named``) from the case's first state, rebuilt; what it did."""
     env.reset(options={"case": case})
     obs = env.current_observation
     if obs is None or not np.array_equal(obs.heightmap, heights):
@@ -127,7 +135,8 @@ def probe_case(env: ClutterEnv, case_path: str | os.PathLike[str], config: Ceili
     reset_component(policy)
     decision = policy.act(obs)
     named = int(decision.selection.index)
-    result: dict[str, Any] = {"named": named, "named_is_target": named == obs.target_index, "n_objects": obs.n_objects, "attempts": []}
+    useful = sorted({*env.acceptable_masks(), *([obs.target_index] if obs.target_index is not None else [])})
+    result: dict[str, Any] = {"named": named, "named_is_target": named == obs.target_index, "n_objects": obs.n_objects, "useful": useful, "attempts": []}
     if not decision.plan.is_valid:
         result["no_valid_action"] = str(decision.plan.info.get("reason", ""))
         return result
@@ -150,6 +159,15 @@ def probe_case(env: ClutterEnv, case_path: str | os.PathLike[str], config: Ceili
             result["attempts"].append(_attempt(env, case, plan, named, heights, source))
         else:
             result["attempts"].append({"source": source, "outcome": "no_valid_action", "lifted": False})
+    if config.every_object:
+        plan_objects = getattr(policy.executor, "plan_objects", None)
+        if not callable(plan_objects):
+            raise ValueError(f"the planner's executor ({type(policy.executor).__name__}) cannot plan every object at once; use every_object=False")
+        reset_component(policy)
+        result["objects"] = [
+            {**(_attempt(env, case, plan, index, heights, "object") if plan.is_valid else {"outcome": "no_valid_action", "lifted": False}), "index": index}
+            for index, plan in enumerate(plan_objects(obs, list(range(obs.n_objects))))
+        ]
     return result
 
 
@@ -170,7 +188,10 @@ def _stored(path: Path, config: CeilingConfig) -> dict[tuple[str, str], dict[str
             value = json.loads(line)
         except ValueError:
             continue
-        if isinstance(value, dict) and value.get("config") == asdict(config) and "attempts" in value and "error" not in value:
+        # A setting a stored line lacks was added later, with the behaviour before it as default.
+        if not isinstance(value, dict) or not isinstance(value.get("config"), dict):
+            continue
+        if {**asdict(CeilingConfig()), **value["config"]} == asdict(config) and "attempts" in value and "error" not in value:
             stored[(value["folder"], value["name"])] = value
     return stored
 
@@ -198,6 +219,28 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
         tried = [a for r in ran for a in r["attempts"] if a["source"] == source and a["outcome"] != Outcome.SIM_FAULT.value]
         lifts = sum(a["lifted"] for a in tried)
         summary[source] = {"attempts": len(tried), "lifted": lifts, "rate": lifts / len(tried) if tried else None, "ci": wilson_interval(lifts, len(tried))}
+    # Of each state's decoder samples, the one the success head rates highest: what a planner
+    # that draws candidates and executes the best-rated would lift.
+    rated = [
+        max(c, key=lambda a: a["success_probability"])
+        for r in ran
+        if (c := [a for a in r["attempts"] if a["source"] == "sampled" and a.get("success_probability") is not None])
+    ]
+    lifts = sum(a["lifted"] for a in rated)
+    summary["sampled_best_rated"] = {
+        "states": len(rated),
+        "lifted": lifts,
+        "rate": lifts / len(rated) if rated else None,
+        "ci": wilson_interval(lifts, len(rated)),
+    }
+    with_objects = [r for r in ran if "objects" in r]
+    if with_objects:
+        tried = [a for r in with_objects for a in r["objects"] if a["outcome"] not in ("no_valid_action", Outcome.SIM_FAULT.value)]
+        lifts = sum(a["lifted"] for a in tried)
+        summary["object"] = {"attempts": len(tried), "lifted": lifts, "rate": lifts / len(tried) if tried else None, "ci": wilson_interval(lifts, len(tried))}
+        for label, only_useful in (("some_object_lifts", False), ("some_useful_object_lifts", True)):
+            hits = sum(any(a["lifted"] and (not only_useful or a["index"] in r["useful"]) for a in r["objects"]) for r in with_objects)
+            summary[label] = {"states": len(with_objects), "lifted": hits, "rate": hits / len(with_objects), "ci": wilson_interval(hits, len(with_objects))}
     for label, sources in (("best_of_top_sampled", ("top", "sampled")), ("best_of_all", SOURCES)):
         hits = sum(any(a["lifted"] for a in r["attempts"] if a["source"] in sources) for r in ran)
         summary[label] = {"states": len(ran), "lifted": hits, "rate": hits / len(ran) if ran else None, "ci": wilson_interval(hits, len(ran))}
@@ -259,18 +302,40 @@ def markdown(payload: dict[str, Any]) -> str:
                 f"{s['probed']} ({s['named_is_target']} target)",
                 _rate(s["top"], "attempts"),
                 _rate(s["sampled"], "attempts"),
+                _rate(s["sampled_best_rated"], "states"),
                 _rate(s["analytic"], "attempts"),
                 _rate(s["best_of_top_sampled"], "states"),
                 _rate(s["best_of_all"], "states"),
                 f"{s['errors']} / {s['attempt_faults']}",
             ]
         )
+    object_rows = [
+        [name, _rate(s["object"], "attempts"), _rate(s["some_object_lifts"], "states"), _rate(s["some_useful_object_lifts"], "states")]
+        for name, s in payload["summaries"].items()
+        if "object" in s
+    ]
+    objects = (
+        "\n\nEvery visible object, each attempted with the decoder's own push-grasp for it (useful: the target or an acceptable "
+        "removal of the oracle's):\n\n"
+        + markdown_table(
+            [
+                "cases",
+                "an object's own push-grasp lifts it: % (95% CI), attempts",
+                "some object is lifted: % of states",
+                "some useful object is lifted: % of states",
+            ],
+            object_rows,
+        )
+        if object_rows
+        else ""
+    )
     table = markdown_table(
         [
             "cases",
             "states probed (named the target)",
             "planner's push-grasp lifts: % (95% CI), attempts",
             f"decoder samples at T={c['temperature']}",
+            "the sample the success head rates highest: % of states",
             "analytic samples",
             "some of planner + decoder samples lifts: % of states",
             "some attempt lifts: % of states",
@@ -285,5 +350,5 @@ def markdown(payload: dict[str, Any]) -> str:
         f"push-grasps for that object drawn from the decoder's checked ranking map and {c['analytic']} from the analytic planner's "
         "sampling variant, each executed in the simulator. An attempt lifts when the gripper lifts the named object alone "
         "(`unveiler.eval.grasp_ceiling`). States where the planner had no valid push-grasp are left out.\n\n"
-        f"{table}\n"
+        f"{table}{objects}\n"
     )
