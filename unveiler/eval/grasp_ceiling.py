@@ -241,6 +241,20 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
         for label, only_useful in (("some_object_lifts", False), ("some_useful_object_lifts", True)):
             hits = sum(any(a["lifted"] and (not only_useful or a["index"] in r["useful"]) for a in r["objects"]) for r in with_objects)
             summary[label] = {"states": len(with_objects), "lifted": hits, "rate": hits / len(with_objects), "ci": wilson_interval(hits, len(with_objects))}
+        # The useful object whose push-grasp the success head rates highest: what a decision
+        # among the useful objects by predicted success alone would lift.
+        rated = [
+            max(c, key=lambda a: a["success_probability"])
+            for r in with_objects
+            if (c := [a for a in r["objects"] if a["index"] in r["useful"] and a.get("success_probability") is not None])
+        ]
+        hits = sum(a["lifted"] for a in rated)
+        summary["useful_best_rated"] = {
+            "states": len(rated),
+            "lifted": hits,
+            "rate": hits / len(rated) if rated else None,
+            "ci": wilson_interval(hits, len(rated)),
+        }
     for label, sources in (("best_of_top_sampled", ("top", "sampled")), ("best_of_all", SOURCES)):
         hits = sum(any(a["lifted"] for a in r["attempts"] if a["source"] in sources) for r in ran)
         summary[label] = {"states": len(ran), "lifted": hits, "rate": hits / len(ran) if ran else None, "ci": wilson_interval(hits, len(ran))}
@@ -310,7 +324,13 @@ def markdown(payload: dict[str, Any]) -> str:
             ]
         )
     object_rows = [
-        [name, _rate(s["object"], "attempts"), _rate(s["some_object_lifts"], "states"), _rate(s["some_useful_object_lifts"], "states")]
+        [
+            name,
+            _rate(s["object"], "attempts"),
+            _rate(s["some_object_lifts"], "states"),
+            _rate(s["some_useful_object_lifts"], "states"),
+            _rate(s["useful_best_rated"], "states"),
+        ]
         for name, s in payload["summaries"].items()
         if "object" in s
     ]
@@ -323,6 +343,7 @@ def markdown(payload: dict[str, Any]) -> str:
                 "an object's own push-grasp lifts it: % (95% CI), attempts",
                 "some object is lifted: % of states",
                 "some useful object is lifted: % of states",
+                "the useful object the success head rates highest is lifted: % of states",
             ],
             object_rows,
         )
