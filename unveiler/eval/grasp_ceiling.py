@@ -207,57 +207,49 @@ def _append_line(path: Path, value: dict[str, Any]) -> None:
         os.fsync(handle.fileno())
 
 
+def _proportion(lifted: int, n: int, counted: str) -> dict[str, Any]:
+    """``lifted`` of ``n`` (``counted``: "attempts" or "states") with its rate and 95 % Wilson interval."""
+    return {counted: n, "lifted": lifted, "rate": lifted / n if n else None, "ci": wilson_interval(lifted, n)}
+
+
+def _best_rated(candidates: Sequence[list[dict[str, Any]]]) -> dict[str, Any]:
+    """Per state, the attempt of its candidates the success head rated highest: how often it lifted."""
+    rated = [max(c, key=lambda a: a["success_probability"]) for c in candidates if c]
+    return _proportion(sum(a["lifted"] for a in rated), len(rated), "states")
+
+
 def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Rates over the cases of ``results`` that ran (no error, a valid first plan): per source
     the attempts and lifts, and "best of" (some attempt of the sources so far lifted the object)."""
+    fault = Outcome.SIM_FAULT.value
     ran = [r for r in results if "error" not in r and r.get("attempts")]
     summary: dict[str, Any] = {"cases": len(results), "probed": len(ran), "errors": sum("error" in r for r in results)}
     summary["named_is_target"] = sum(bool(r["named_is_target"]) for r in ran)
     # An attempt the simulator faulted on says nothing about the push-grasp: counted apart.
-    summary["attempt_faults"] = sum(a["outcome"] == Outcome.SIM_FAULT.value for r in ran for a in r["attempts"])
+    summary["attempt_faults"] = sum(a["outcome"] == fault for r in ran for a in r["attempts"])
     for source in SOURCES:
-        tried = [a for r in ran for a in r["attempts"] if a["source"] == source and a["outcome"] != Outcome.SIM_FAULT.value]
-        lifts = sum(a["lifted"] for a in tried)
-        summary[source] = {"attempts": len(tried), "lifted": lifts, "rate": lifts / len(tried) if tried else None, "ci": wilson_interval(lifts, len(tried))}
+        tried = [a for r in ran for a in r["attempts"] if a["source"] == source and a["outcome"] != fault]
+        summary[source] = _proportion(sum(a["lifted"] for a in tried), len(tried), "attempts")
     # Of each state's decoder samples, the one the success head rates highest: what a planner
     # that draws candidates and executes the best-rated would lift.
-    rated = [
-        max(c, key=lambda a: a["success_probability"])
-        for r in ran
-        if (c := [a for a in r["attempts"] if a["source"] == "sampled" and a.get("success_probability") is not None])
-    ]
-    lifts = sum(a["lifted"] for a in rated)
-    summary["sampled_best_rated"] = {
-        "states": len(rated),
-        "lifted": lifts,
-        "rate": lifts / len(rated) if rated else None,
-        "ci": wilson_interval(lifts, len(rated)),
-    }
+    summary["sampled_best_rated"] = _best_rated(
+        [[a for a in r["attempts"] if a["source"] == "sampled" and a.get("success_probability") is not None] for r in ran]
+    )
     with_objects = [r for r in ran if "objects" in r]
     if with_objects:
-        tried = [a for r in with_objects for a in r["objects"] if a["outcome"] not in ("no_valid_action", Outcome.SIM_FAULT.value)]
-        lifts = sum(a["lifted"] for a in tried)
-        summary["object"] = {"attempts": len(tried), "lifted": lifts, "rate": lifts / len(tried) if tried else None, "ci": wilson_interval(lifts, len(tried))}
+        tried = [a for r in with_objects for a in r["objects"] if a["outcome"] not in ("no_valid_action", fault)]
+        summary["object"] = _proportion(sum(a["lifted"] for a in tried), len(tried), "attempts")
         for label, only_useful in (("some_object_lifts", False), ("some_useful_object_lifts", True)):
             hits = sum(any(a["lifted"] and (not only_useful or a["index"] in r["useful"]) for a in r["objects"]) for r in with_objects)
-            summary[label] = {"states": len(with_objects), "lifted": hits, "rate": hits / len(with_objects), "ci": wilson_interval(hits, len(with_objects))}
+            summary[label] = _proportion(hits, len(with_objects), "states")
         # The useful object whose push-grasp the success head rates highest: what a decision
         # among the useful objects by predicted success alone would lift.
-        rated = [
-            max(c, key=lambda a: a["success_probability"])
-            for r in with_objects
-            if (c := [a for a in r["objects"] if a["index"] in r["useful"] and a.get("success_probability") is not None])
-        ]
-        hits = sum(a["lifted"] for a in rated)
-        summary["useful_best_rated"] = {
-            "states": len(rated),
-            "lifted": hits,
-            "rate": hits / len(rated) if rated else None,
-            "ci": wilson_interval(hits, len(rated)),
-        }
+        summary["useful_best_rated"] = _best_rated(
+            [[a for a in r["objects"] if a["index"] in r["useful"] and a.get("success_probability") is not None] for r in with_objects]
+        )
     for label, sources in (("best_of_top_sampled", ("top", "sampled")), ("best_of_all", SOURCES)):
         hits = sum(any(a["lifted"] for a in r["attempts"] if a["source"] in sources) for r in ran)
-        summary[label] = {"states": len(ran), "lifted": hits, "rate": hits / len(ran) if ran else None, "ci": wilson_interval(hits, len(ran))}
+        summary[label] = _proportion(hits, len(ran), "states")
     return summary
 
 
