@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from tqdm import tqdm
 
 from unveiler.core.geometry import GRIPPERS
 from unveiler.core.protocols import reset_component
@@ -260,11 +261,17 @@ def _rate(entry: dict[str, Any], count: str) -> str:
 
 
 def grasp_ceiling(
-    case_dirs: Sequence[str | os.PathLike[str]], out: str | os.PathLike[str], config: CeilingConfig, workers: int = 1, command: str = ""
+    case_dirs: Sequence[str | os.PathLike[str]],
+    out: str | os.PathLike[str],
+    config: CeilingConfig,
+    workers: int = 1,
+    command: str = "",
+    progress: bool = True,
 ) -> dict[str, dict[str, Any]]:
     """Probe the first state of every case in ``case_dirs`` (folders of case files, e.g. one per
     condition); writes ``cases.jsonl``, ``ceiling.json`` and ``README.md`` into ``out`` and
-    returns the summary per folder (its name) and ``all``."""
+    returns the summary per folder (its name) and ``all``. ``progress``: a bar of the states
+    probed (those stored by an earlier run count as done)."""
     from unveiler.sim.pool import simulator_pool
 
     out = Path(out)
@@ -282,8 +289,11 @@ def grasp_ceiling(
                 results[name][path.stem] = kept
             else:
                 tasks.append((name, path))
-    with simulator_pool(workers, GRIPPERS[config.gripper]) as pool:
+    total = sum(len(paths) for paths in files.values())
+    bar = tqdm(total=total, initial=total - len(tasks), desc="states", unit="state", disable=not progress)
+    with bar, simulator_pool(workers, GRIPPERS[config.gripper]) as pool:
         for done in pool.results(_probe_in_worker, [(config, str(path)) for _, path in tasks]):
+            bar.update()
             name, path = tasks[done.index]
             value = done.value if done.error is None else {"error": done.error, "attempts": []}
             value = {**(value or {}), "folder": name, "name": path.stem, "case": portable_path(path), "config": asdict(config)}
