@@ -1,5 +1,9 @@
 """The cap is only a reset option: on the shipped cases, an episode run at cap 15 and cut to 6
-steps (EpisodeRecord.at_cap) is the episode run at cap 6, decision for decision."""
+steps (EpisodeRecord.at_cap) is the episode run at cap 6, decision for decision.
+
+Which case goes past 6 steps depends on the simulator's floating point, which differs between
+CPUs (a random+analytic case that took 8 steps on one machine took 5 on another), so each test
+plays the shipped cases in order until one has been cut, comparing every one it plays."""
 
 from pathlib import Path
 
@@ -17,8 +21,8 @@ CONDITION = "9-12-partial"
 @pytest.mark.parametrize(
     "label, cases",
     [
-        ("heuristic+analytic", slice(1, 3)),  # at least one of the two goes past 6 steps at cap 15
-        ("random+analytic", slice(2, 3)),  # 8 steps at cap 15
+        ("heuristic+analytic", slice(1, 8)),
+        ("random+analytic", slice(2, 8)),
     ],
 )
 def test_a_cap_15_episode_cut_to_6_steps_is_the_cap_6_episode(label, cases, tmp_path):
@@ -38,6 +42,8 @@ def test_a_cap_15_episode_cut_to_6_steps_is_the_cap_6_episode(label, cases, tmp_
             assert (derived.success, derived.n_steps, derived.error, derived.end_reason) == (short.success, short.n_steps, short.error, short.end_reason)
             assert comparable(derived) == comparable(short)  # every other field too, timings aside
             cut.append(long.n_steps > 6)
+            if cut[-1]:
+                break
     finally:
         env.close()
     assert any(cut), "no episode went past 6 steps: the truncation was not exercised"

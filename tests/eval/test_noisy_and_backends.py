@@ -138,6 +138,8 @@ def test_ray_backend_gives_the_local_results(tmp_path):
     local = run_jobs([Job(policy, c, tmp_path / "local.jsonl.gz", 3) for c in cases], workers=1, progress=False)
     remote = run_jobs([Job(policy, c, tmp_path / "ray.jsonl.gz", 3) for c in cases], workers=2, progress=False, backend="ray")
     assert [_comparable(r) for r in local] == [_comparable(r) for r in remote]
-    assert [_comparable(r) for r in EpisodeStore(tmp_path / "ray.jsonl.gz").read()] == [_comparable(r) for r in remote]  # the driver wrote them
+    # The driver wrote them, in the order the workers finished them (either case can end first).
+    stored = sorted(EpisodeStore(tmp_path / "ray.jsonl.gz").read(), key=lambda r: r.episode_id)
+    assert [_comparable(r) for r in stored] == sorted((_comparable(r) for r in remote), key=lambda d: d["episode_id"])
     with pytest.raises(ValueError, match="backend"):
         run_jobs([], backend="dask")

@@ -159,7 +159,10 @@ def test_compact_cases_still_come_from_the_first_release_generator():
     spec = SceneSpec(tuple(shipped.spec["n_objects"]), shipped.spec["occlusion"], shipped.spec["object_set"], shipped.spec["spread"])
     regenerated = generate_scene(spec, shipped.seed)
     assert [o.name for o in regenerated.objects] == [o.name for o in shipped.objects]
-    assert np.allclose([o.position for o in regenerated.objects], [o.position for o in shipped.objects], atol=1e-9)
+    # The poses are the settled ones, and how a pile settles differs by a millimetre or so
+    # between CPUs (the simulator's floating point); another placement would move objects by
+    # centimetres.
+    assert np.allclose([o.position for o in regenerated.objects], [o.position for o in shipped.objects], atol=0.005)
 
 
 @pytest.mark.sim

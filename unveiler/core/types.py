@@ -318,12 +318,20 @@ class SelectionError(ValueError):
     """A Selection is malformed (probabilities, index or scores)."""
 
 
+SUM_SLACK = 1e-12
+"""How far from 1 a :class:`Selection`'s probabilities may sum and be kept as given. Dividing
+by a sum that is 1 within rounding moves values by an ulp, and the rounding of the sum depends
+on the CPU's vector width (numpy's pairwise sum), so a record read back from its JSON would not
+be the record that was written; the slack keeps such sums as they are."""
+
+
 @dataclass(frozen=True, eq=False)
 class Selection:
     """A selector's answer: a distribution over the N visible objects and the chosen one.
 
     Attributes:
-        probs: (N,) float64, non-negative, summing to 1 (within 1e-6; renormalised exactly).
+        probs: (N,) float64, non-negative, summing to 1 (within 1e-6; renormalised where the
+            sum is off by more than :data:`SUM_SLACK`).
         index: the object to remove next, in [0, N).
         scores: optional (N,) float64 per-object scores (their meaning is the selector's; see its
             docstring). NaN is not allowed; +-inf is (e.g. an excluded object).
@@ -344,7 +352,8 @@ class Selection:
         total = float(probs.sum())
         if abs(total - 1.0) > 1e-6:
             raise SelectionError(f"Selection.probs must sum to 1, got {total}")
-        probs = probs / total
+        if abs(total - 1.0) > SUM_SLACK:
+            probs = probs / total
         index = _int_scalar(self.index, "Selection.index", SelectionError)
         if not 0 <= index < probs.size:
             raise SelectionError(f"Selection.index {index} is out of range for N = {probs.size}")
