@@ -151,7 +151,7 @@ def test_a_bare_file_name_loads_a_file_shipped_beside_the_default(tmp_path, monk
         load_for_inference(SRENetwork(TINY), "sre-missing.safetensors", folder / "sre-default.safetensors", "sre", TINY.to_dict(), False, "train")
 
 
-def test_a_network_loaded_for_inference_is_channels_last_and_saves_as_it_was_trained(tmp_path):
+def test_a_network_loaded_for_inference_is_channels_last_folded_and_not_saved_again(tmp_path):
     from unveiler.nn.checkpoints import load_for_inference
 
     trained = SRENetwork(TINY).eval()
@@ -161,15 +161,13 @@ def test_a_network_loaded_for_inference_is_channels_last_and_saves_as_it_was_tra
     kernels = [p for p in loaded.parameters() if p.dim() == 4]
     assert kernels and all(p.is_contiguous(memory_format=torch.channels_last) for p in kernels)
     assert not all(p.is_contiguous() for p in kernels)  # 1 x 1 kernels are both
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in loaded.modules())
     obs = observe(*random_scene(np.random.default_rng(4), 5))
     inputs = (*sre_inputs(obs, TINY), torch.ones(1, obs.n_objects, dtype=torch.bool))
     with torch.inference_mode():
-        assert torch.allclose(loaded(*inputs)[0], trained(*inputs)[0], atol=1e-4)  # the layout, not the function, changed
-    # Saved again (contiguous tensors), it loads into a network in the usual layout unchanged.
-    save_checkpoint(tmp_path / "again.safetensors", loaded, "sre", TINY.to_dict())
-    plain = SRENetwork(TINY)
-    load_checkpoint(tmp_path / "again.safetensors", plain, "sre", TINY.to_dict())
-    assert all(torch.equal(a, b) for a, b in zip(plain.state_dict().values(), trained.state_dict().values()))
+        assert torch.allclose(loaded(*inputs)[0], trained(*inputs)[0], atol=1e-4)  # the layout and the folding, not the function, changed
+    with pytest.raises(CheckpointError, match="folded"):
+        save_checkpoint(tmp_path / "again.safetensors", loaded, "sre", TINY.to_dict())
 
 
 def test_building_the_selector_leaves_torchs_random_state_and_threads_alone(tmp_path):

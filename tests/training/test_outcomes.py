@@ -374,11 +374,13 @@ def test_initialise_from_copies_every_tensor_but_the_new_head(tmp_path):
 
 
 def test_initialise_from_a_shipped_name_fine_tunes_the_shipped_decoder():
-    from unveiler.executors.fcn import FCNExecutor
+    from safetensors.torch import load_file
+
+    from unveiler.executors.fcn import default_weights
 
     network = FCNNetwork(fcn_config("compact", success_head=True))
     imitation.initialise_from(network, "fcn-compact.safetensors", "fcn")
-    shipped = FCNExecutor().network.state_dict()
+    shipped = load_file(str(default_weights().with_name("fcn-compact.safetensors")))
     own = network.state_dict()
     assert set(own) - set(shipped) == {"success.weight", "success.bias"}
     assert all(torch.equal(own[k], v) for k, v in shipped.items())

@@ -24,6 +24,7 @@ from safetensors.torch import load_file, safe_open, save_file
 from unveiler.core.records import atomic_path
 from unveiler.core.seeding import torch_state_kept
 from unveiler.core.validation import OptionError, boolean, integer, non_negative_number
+from unveiler.nn.folding import fold_batch_norms, is_folded
 
 if TYPE_CHECKING:
     from _typeshed import DataclassInstance
@@ -39,11 +40,20 @@ class CheckpointError(ValueError):
 def save_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module, kind: str, config: dict[str, Any], **provenance: Any) -> Path:
     """Write weights and metadata atomically (:func:`unveiler.core.records.atomic_path`)."""
     path = Path(path)
+    _refuse_folded(model, f"cannot save {kind} weights to {path}")
     metadata = {"kind": kind, "config": json.dumps(config, sort_keys=True), **{k: json.dumps(v) for k, v in provenance.items()}}
     tensors = {name: t.detach().contiguous().cpu() for name, t in model.state_dict().items()}
     with atomic_path(path) as tmp:
         save_file(tensors, str(tmp), metadata=metadata)
     return path
+
+
+def _refuse_folded(model: torch.nn.Module, action: str) -> None:
+    if is_folded(model):
+        raise CheckpointError(
+            f"{action}: the network's batch normalisation was folded into its convolutions for inference "
+            "(load_for_inference), so its tensors are not a checkpoint of its architecture; use a network built afresh"
+        )
 
 
 def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -79,6 +89,7 @@ def load_checkpoint(
     that reproduces how those checkpoints were trained; a file without such a field is read as
     having that value (so it loads only into a model configured the old way)."""
     path = Path(path)
+    _refuse_folded(model, f"cannot load {path}")
     metadata = read_metadata(path)
     if metadata.get("kind") != kind:
         raise CheckpointError(f"{path} holds a {metadata.get('kind')!r} checkpoint, not {kind!r}")
@@ -181,7 +192,9 @@ def load_for_inference(
     """Load ``weights`` (``default`` when None; a bare file name that is not a file here names
     a file shipped beside ``default``, e.g. ``sre-compact-il.safetensors``; hash-checked when
     listed in a shipped manifest) into ``network`` and put it in eval mode (no dropout, frozen
-    batch statistics). Without a file, ``allow_random`` keeps the random initialisation;
+    batch statistics), with its batch normalisation folded into the convolutions
+    (:func:`unveiler.nn.folding.fold_batch_norms`: the network is for inference only, and
+    cannot be saved or loaded into again). Without a file, ``allow_random`` keeps the random initialisation;
     otherwise CheckpointError says how to make the weights. ``legacy`` as in
     :func:`load_checkpoint`."""
     if weights is not None and not (isinstance(weights, os.PathLike) or (isinstance(weights, str) and weights.strip())):
@@ -194,6 +207,9 @@ def load_for_inference(
     else:
         raise CheckpointError(f"no {kind} weights at {path} (train them with `{train_command}`, or pass allow_random=True)")
     network.eval()
+    # Inference only from here: each batch norm becomes part of the convolution before it
+    # (unveiler.nn.folding, about 2 ms of a 38 ms decision).
+    fold_batch_norms(network)
     # The convolutions run in channels-last layout: oneDNN's CPU kernels are faster in it
     # (the SRE's encoder 7.3 -> 6.1 ms and the decoder's 16-rotation pass 16.3 -> 13.0 ms on
     # two threads; benchmarks/test_learned_speed.py times the decision). Inputs stay in

@@ -20,6 +20,8 @@ class BasicBlock(nn.Module):
     """Two 3x3 convolutions with a residual connection (torchvision's BasicBlock)."""
 
     expansion = 1
+    conv_bn_pairs = (("conv1", "bn1"), ("conv2", "bn2"))
+    """Each norm applied directly to its convolution's output (``unveiler.nn.folding``)."""
 
     def __init__(self, in_channels: int, channels: int, stride: int = 1) -> None:
         super().__init__()
@@ -46,6 +48,9 @@ class ResNet18(nn.Module):
         width: channels of the first stage (64 is the standard network).
         num_classes: size of ``fc``; 0 drops it (``forward`` then returns pooled features).
     """
+
+    conv_bn_pairs = (("conv1", "bn1"),)
+    """The stem's norm applied directly to its convolution's output (``unveiler.nn.folding``)."""
 
     def __init__(self, width: int = 64, num_classes: int = 1000) -> None:
         super().__init__()
