@@ -78,7 +78,7 @@ from torch import nn
 from unveiler.core.geometry import GRIPPERS, N_ROTATIONS, GripperSpec, bin_angle
 from unveiler.core.registry import register_executor
 from unveiler.core.types import ExecutionPlan, Observation, PushGrasp
-from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, optional_path
+from unveiler.core.validation import OptionError, boolean, integer, non_negative_number, one_of, optional_path, real_number
 from unveiler.executors.footprints import (
     FingerGeometry,
     StackedFingers,
@@ -480,6 +480,12 @@ class FCNExecutor:
             "no valid action"; sizes scaled 0.4-1.6 and heights 5-90 mm: 187 of 1,487 (12.6 %)
             became "no valid action" (objects below the 15 mm grasp height), 2 changed. It
             costs about 1-5 ms per plan.
+        start_offset: metres; every push-grasp of the network's map moved this far along its
+            push direction (rounded to whole cells; negative moves it back): the action the
+            network predicts at a start is taken from the start that far ahead, and the
+            checks judge it there. 0 (default) takes the map as it is.
+        aperture_margin: metres added to every aperture the network predicts (within the
+            gripper's limits), before the checks. 0 (default) adds none.
         overrides: FCNConfig fields changed from the named configuration, e.g.
             ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """
@@ -499,6 +505,8 @@ class FCNExecutor:
         reach_check: bool = True,
         rank_by: str = "product",
         gripper_check: bool = True,
+        start_offset: float = 0.0,
+        aperture_margin: float = 0.0,
         **overrides: Any,
     ) -> None:
         weights = optional_path("weights", weights)
@@ -523,6 +531,8 @@ class FCNExecutor:
         self.descent_margin = non_negative_number("descent_margin (metres)", descent_margin)
         self.edge_margin = non_negative_number("edge_margin (metres)", edge_margin)
         self.target_guard_margin = non_negative_number("target_guard_margin (metres)", target_guard_margin)
+        self.start_offset = real_number("start_offset (metres)", start_offset, minimum=-0.05, maximum=0.05)
+        self.aperture_margin = real_number("aperture_margin (metres)", aperture_margin, minimum=-0.05, maximum=0.05)
         self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
         # The last observation's rotated scene and its scene-stream inputs and features
         # (:meth:`_scene_features`); one entry, so memory stays bounded however many
@@ -622,6 +632,8 @@ class FCNExecutor:
                 # the network's stacked output channels would be copied whole at every gather).
                 success = None if out.success is None else out.success[rows].contiguous().numpy()
                 logits, aperture = out.logits[rows].contiguous().numpy(), out.aperture[rows].contiguous().numpy()
+                if self.start_offset or self.aperture_margin:
+                    logits, aperture, success = self._moved_actions(logits, aperture, success, obs.pixel_size)
                 results[position] = self._checked(obs, indices[position], scene, padding, logits, aperture, success)
         return [r for r in results if r is not None]
 
@@ -639,6 +651,22 @@ class FCNExecutor:
                 features = self.network.encode_scene(scenes)
             last = self._last_scene = (scene, scenes, features)
         return last[1], last[2]
+
+    def _moved_actions(
+        self, logits: np.ndarray, aperture: np.ndarray, success: np.ndarray | None, pixel_size: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The network's (16, P, P) maps (rotated frames, the push along +col) with every action
+        moved ``start_offset`` along its push (whole cells; the cells it leaves read -inf) and
+        ``aperture_margin`` added to its aperture (fractions of the gripper's range, kept in
+        [0, 1])."""
+        cells = round(self.start_offset / pixel_size)
+        if cells:
+            logits, aperture = _shifted_along_push(logits, cells, -np.inf), _shifted_along_push(aperture, cells, 0.0)
+            success = None if success is None else _shifted_along_push(success, cells, -np.inf)
+        if self.aperture_margin:
+            g = self.gripper
+            aperture = np.clip(aperture + np.float32(self.aperture_margin / (g.aperture_max - g.aperture_min)), 0.0, 1.0, dtype=np.float32)
+        return logits, aperture, success
 
     def _checked(
         self,
@@ -665,6 +693,8 @@ class FCNExecutor:
             "reach_check": self.reach_check,
             "rank_by": rank_by,
         }
+        if self.start_offset or self.aperture_margin:
+            info["moved_actions"] = {"start_offset_m": self.start_offset, "aperture_margin_m": self.aperture_margin}
         unknown = unknown_in_bins(obs)
         if obs.unknown is not None:
             info["unknown_cells"] = int(np.count_nonzero(obs.unknown))
@@ -778,6 +808,17 @@ class FCNExecutor:
         bool) during the push from that start, at the aperture ``widths`` predicts there."""
         fingers = self._all_fingers(cells.shape, widths, pixel_size)
         return _on_starts(fingers, stacked_finger_sweep_hits(to_bin_frames(cells), fingers) > 0)
+
+
+def _shifted_along_push(maps: np.ndarray, cells: int, fill: float) -> np.ndarray:
+    """(16, P, P) maps moved ``cells`` columns toward +col (the push direction of every bin's
+    frame; negative moves them back), ``fill`` where nothing moved in."""
+    moved = np.full_like(maps, fill)
+    if cells > 0:
+        moved[..., cells:] = maps[..., :-cells]
+    else:
+        moved[..., :cells] = maps[..., -cells:]
+    return moved
 
 
 def _fingers_at(geometry: FingerGeometry, starts: StackedStarts, aperture: np.ndarray, gripper: GripperSpec) -> StackedFingers:
