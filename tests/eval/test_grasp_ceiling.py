@@ -9,8 +9,18 @@ from unveiler.eval.cases import shipped_cases
 from unveiler.eval.grasp_ceiling import CeilingConfig, _append_line, _stored, grasp_ceiling, summarise
 
 
-def attempt(source, lifted, p=None):
-    return {"source": source, "outcome": "target_retrieved" if lifted else "grasp_missed", "lifted": lifted, "success_probability": p}
+def attempt(source, lifted, p=None, pixel=(50, 50), rotation_bin=0, aperture=0.06):
+    """One attempt's record as ``unveiler.eval.grasp_ceiling`` stores it."""
+    outcome = "target_retrieved" if lifted else "grasp_missed"
+    return {
+        "source": source,
+        "outcome": outcome,
+        "lifted": lifted,
+        "success_probability": p,
+        "rotation_bin": rotation_bin,
+        "pixel": list(pixel),
+        "aperture": aperture,
+    }
 
 
 def test_the_rates_and_best_of_count_states_and_attempts():
@@ -115,3 +125,30 @@ def test_the_planners_attempt_is_the_one_an_evaluation_executes_and_a_rerun_resu
     grasp_ceiling([folder], tmp_path / "out", config, command="test")
     assert len((tmp_path / "out" / "cases.jsonl").read_text().splitlines()) == 1
     assert "| 9-12-partial | 1 (" in (tmp_path / "out" / "README.md").read_text()
+
+
+def test_sample_offsets_compare_samples_ahead_along_the_push_and_wider_with_the_rest():
+    from unveiler.eval.grasp_ceiling import sample_offsets
+
+    # Bin 0 pushes along +x, which is +col; bin 4 along +y, which is -row (DESIGN).
+    along_x = {
+        "attempts": [
+            attempt("top", False, pixel=(50, 50), rotation_bin=0, aperture=0.06),
+            attempt("sampled", True, pixel=(50, 52), rotation_bin=0, aperture=0.06),  # ahead
+            attempt("sampled", False, pixel=(50, 48), rotation_bin=0, aperture=0.07),  # behind, wider
+            attempt("sampled", False, pixel=(53, 50), rotation_bin=0, aperture=0.06),  # beside
+            attempt("sampled", True, pixel=(50, 60), rotation_bin=3, aperture=0.06),  # another bin: left out
+        ]
+    }
+    along_y = {
+        "attempts": [
+            attempt("top", True, pixel=(50, 50), rotation_bin=4, aperture=0.06),
+            attempt("sampled", True, pixel=(48, 50), rotation_bin=4, aperture=0.06),  # ahead
+            attempt("sampled", False, pixel=(52, 50), rotation_bin=4, aperture=0.06),  # behind
+        ]
+    }
+    only_top = {"attempts": [attempt("top", True, pixel=(50, 50), rotation_bin=0, aperture=0.06)]}
+    effects = sample_offsets([along_x, along_y, only_top])
+    assert effects["ahead"] == {"states": 2, "mean_difference": 1.0, "standard_error": 0.0}
+    # Only the first state has samples on both sides of the aperture test: wider 0 of 1, the rest 1 of 2.
+    assert effects["wider"]["states"] == 1 and effects["wider"]["mean_difference"] == -0.5 and effects["wider"]["standard_error"] is None

@@ -34,6 +34,7 @@ the rates.
 from __future__ import annotations
 
 import json
+import math
 import os
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
@@ -43,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from tqdm import tqdm
 
-from unveiler.core.geometry import GRIPPERS
+from unveiler.core.geometry import GRIPPERS, bin_angle
 from unveiler.core.protocols import reset_component
 from unveiler.core.records import portable_path, write_text_atomic
 from unveiler.core.registry import make_executor
@@ -219,6 +220,58 @@ def _best_rated(candidates: Sequence[list[dict[str, Any]]]) -> dict[str, Any]:
     return _proportion(sum(a["lifted"] for a in rated), len(rated), "states")
 
 
+AHEAD_CELLS = 0.5
+"""A decoder sample starts "ahead" of the planner's push-grasp when it lies more than this many
+heightmap cells further along the push (2.5 mm at 5 mm cells)."""
+WIDER_M = 0.001
+"""A decoder sample is "wider" than the planner's push-grasp when its aperture exceeds it by
+more than this, metres."""
+
+
+def _along_push_cells(attempt: dict[str, Any], reference: dict[str, Any]) -> float:
+    """How far ``attempt``'s start lies ahead of ``reference``'s along ``reference``'s push, in
+    heightmap cells (DESIGN: x grows with the column, y falls with the row)."""
+    angle = bin_angle(reference["rotation_bin"])
+    rows, cols = (a - b for a, b in zip(attempt["pixel"], reference["pixel"]))
+    return cols * math.cos(angle) - rows * math.sin(angle)
+
+
+def sample_offsets(ran: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """Where the decoder samples that lift lie, against the planner's own push-grasp of the same
+    state: among each state's samples in the planner's rotation bin, the lift rate of those
+    ahead along the push (:data:`AHEAD_CELLS`) minus that of the others, and of those wider
+    (:data:`WIDER_M`) minus the others; the mean of those differences over the states that have
+    samples on both sides, with its standard error. A positive mean says the planner's choices
+    stop short of (or narrower than) the ones that lift more often in the same state."""
+    effects: dict[str, Any] = {}
+    tests = {"ahead": lambda a, top: _along_push_cells(a, top) > AHEAD_CELLS, "wider": lambda a, top: a["aperture"] - top["aperture"] > WIDER_M}
+    for name, is_more in tests.items():
+        differences = []
+        for r in ran:
+            top = next((a for a in r["attempts"] if a["source"] == "top"), None)
+            if top is None or top.get("pixel") is None:
+                continue
+            same_bin = [
+                a
+                for a in r["attempts"]
+                if a["source"] == "sampled"
+                and a.get("pixel") is not None
+                and a["rotation_bin"] == top["rotation_bin"]
+                and a["outcome"] != Outcome.SIM_FAULT.value
+            ]
+            more = [a["lifted"] for a in same_bin if is_more(a, top)]
+            rest = [a["lifted"] for a in same_bin if not is_more(a, top)]
+            if more and rest:
+                differences.append(float(np.mean(more)) - float(np.mean(rest)))
+        n = len(differences)
+        effects[name] = {
+            "states": n,
+            "mean_difference": float(np.mean(differences)) if n else None,
+            "standard_error": float(np.std(differences) / math.sqrt(n)) if n > 1 else None,
+        }
+    return effects
+
+
 def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Rates over the cases of ``results`` that ran (no error, a valid first plan): per source
     the attempts and lifts, and "best of" (some attempt of the sources so far lifted the object)."""
@@ -251,6 +304,7 @@ def summarise(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
     for label, sources in (("best_of_top_sampled", ("top", "sampled")), ("best_of_all", SOURCES)):
         hits = sum(any(a["lifted"] for a in r["attempts"] if a["source"] in sources) for r in ran)
         summary[label] = _proportion(hits, len(ran), "states")
+    summary["sample_offsets"] = sample_offsets(ran)
     return summary
 
 
@@ -366,6 +420,21 @@ def markdown(payload: dict[str, Any]) -> str:
         ],
         rows,
     )
+    offset_rows = [
+        [name, *(_difference(s["sample_offsets"][test]) for test in ("ahead", "wider"))]
+        for name, s in payload["summaries"].items()
+        # A run without decoder samples (--samples 0) has nothing to compare.
+        if any(effect["states"] for effect in s.get("sample_offsets", {}).values())
+    ]
+    offsets = (
+        "\n\nWhere the decoder samples that lift lie, against the planner's own push-grasp of the same state (its rotation bin's "
+        f"samples; ahead: more than {AHEAD_CELLS:g} cell further along the push; wider: an aperture more than {WIDER_M * 1000:g} mm "
+        "larger): the lift rate of those samples minus that of the others, averaged over the states that have both, with its "
+        "standard error (`sample_offsets`).\n\n"
+        + markdown_table(["cases", "ahead minus the rest: points (se), states", "wider minus the rest: points (se), states"], offset_rows)
+        if offset_rows
+        else ""
+    )
     return (
         "# How often can the named object be lifted? (grasp ceiling)\n\n"
         f"Produced by `{payload['command']}`. Planner `{c['policy']}`, gripper {c['gripper']}; from each case's first state "
@@ -373,5 +442,12 @@ def markdown(payload: dict[str, Any]) -> str:
         f"push-grasps for that object drawn from the decoder's checked ranking map and {c['analytic']} from the analytic planner's "
         "sampling variant, each executed in the simulator. An attempt lifts when the gripper lifts the named object alone "
         "(`unveiler.eval.grasp_ceiling`). States where the planner had no valid push-grasp are left out.\n\n"
-        f"{table}{objects}\n"
+        f"{table}{objects}{offsets}\n"
     )
+
+
+def _difference(effect: dict[str, Any]) -> str:
+    if effect["mean_difference"] is None:
+        return "-"
+    se = "-" if effect["standard_error"] is None else f"{100 * effect['standard_error']:.1f}"
+    return f"{100 * effect['mean_difference']:+.1f} ({se}), {effect['states']}"
