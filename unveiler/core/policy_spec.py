@@ -23,15 +23,18 @@ _NOT_PLAIN = re.compile(r"[^A-Za-z0-9_+=,.\[\]-]+")
 _DECISION_OPTIONS = ("top_k", "selector_weight", "objective", "obstacle_value")
 """Options of the joint decision (:class:`~unveiler.core.policy.FactorisedPolicy`)."""
 DEFAULT_PLANNERS = {
-    "compact": "sre+fcn[weights=fcn-compact-outcomes-r2.safetensors]+joint[objective=progress,obstacle_value=0.5,top_k=1]",
+    "compact": "sre+fcn[aperture_margin=0.008,start_offset=0.005,weights=fcn-compact-outcomes-r2.safetensors]+joint[objective=progress,obstacle_value=0.5,top_k=1]",
     "household": "sre+fcn+joint[objective=progress,obstacle_value=0.5,top_k=1]",
 }
 """The default planner for each gripper preset (what :class:`~unveiler.planner.RGBDPlanner`
 builds when it is given no selector or executor): the shipped SRE in front of the outcome
 decoder for that gripper, deciding on the expected progress toward the target between the
-SRE's pick and the visible target (:mod:`unveiler.core.policy`). Chosen on tuning cases and
-measured on the shipped cases in ``reports/execution-aware/README.md``. Policy labels name
-what they run, so ``sre+fcn`` stays the sequential pair with the imitation decoder."""
+SRE's pick and the visible target (:mod:`unveiler.core.policy`). The compact decoder's
+push-grasps are taken 5 mm further along their push and 8 mm wider than it predicts them
+(``FCNExecutor(start_offset=, aperture_margin=)``); the household decoder's are not, since the
+same move lost completion at full occlusion on the household tuning cases. Chosen on tuning
+cases and measured on the shipped cases in ``reports/execution-aware/README.md``. Policy labels
+name what they run, so ``sre+fcn`` stays the sequential pair with the imitation decoder."""
 _SLUG_LENGTH = 100  # characters of the slug before the hash: far below the 255-byte name limit
 _HASH_LENGTH = 12  # hex digits of sha256(label) after the slug
 
