@@ -48,3 +48,14 @@ def test_no_offset_plans_as_before_and_a_bad_offset_is_named():
         FCNExecutor(start_offset=0.2)
     with pytest.raises(OptionError, match="aperture_margin"):
         FCNExecutor(aperture_margin="wide")
+
+
+def test_move_only_target_leaves_the_obstacles_push_grasps_as_predicted():
+    obs = next(o for o in (observe(*random_scene(np.random.default_rng(seed), 8)) for seed in range(20)) if o.target_index is not None)
+    plain = FCNExecutor(weights="fcn-compact-outcomes-r2.safetensors", **UNCHECKED)
+    targeted = FCNExecutor(weights="fcn-compact-outcomes-r2.safetensors", start_offset=0.01, aperture_margin=0.004, move_only_target=True, **UNCHECKED)
+    other = next(i for i in range(obs.n_objects) if i != obs.target_index)
+    assert targeted.plan(obs, other).grasp == plain.plan(obs, other).grasp
+    assert "moved_actions" not in targeted.plan(obs, other).info
+    moved = targeted.plan(obs, obs.target_index)
+    assert moved.info["moved_actions"]["start_offset_m"] == 0.01 and moved.grasp != plain.plan(obs, obs.target_index).grasp

@@ -485,7 +485,19 @@ class FCNExecutor:
             network predicts at a start is taken from the start that far ahead, and the
             checks judge it there. 0 (default) takes the map as it is.
         aperture_margin: metres added to every aperture the network predicts (within the
-            gripper's limits), before the checks. 0 (default) adds none.
+            gripper's limits), before the checks. 0 (default) adds none. Why both exist: in
+            the grasp ceiling's samples of the compact tuning cases, the decoder's push-grasps
+            that start more than 2.5 mm further along the push than the planner's own lifted
+            the named object 10.1 points more often than the others of the same state (se
+            1.7, 178 states), and those more than 1 mm wider 6.6 points more (se 2.1). With
+            the compact outcome decoder, 5 mm and 8 mm (chosen on 200 tuning cases among nine
+            pairs and confirmed on 200 others) lifted the named object on 57.3 / 47.3 % of the
+            attempts at 9-12 shipped objects (partial / full occlusion) against 45.9 / 43.4 %
+            (``reports/execution-aware/moved-actions-compact``); on the household tuning cases
+            the same move lost 22 points of completion at full occlusion, so it is the compact
+            default planner's alone.
+        move_only_target: move the push-grasps of the visible target only (the obstacles'
+            are taken as the network predicts them).
         overrides: FCNConfig fields changed from the named configuration, e.g.
             ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """
@@ -507,6 +519,7 @@ class FCNExecutor:
         gripper_check: bool = True,
         start_offset: float = 0.0,
         aperture_margin: float = 0.0,
+        move_only_target: bool = False,
         **overrides: Any,
     ) -> None:
         weights = optional_path("weights", weights)
@@ -533,6 +546,7 @@ class FCNExecutor:
         self.target_guard_margin = non_negative_number("target_guard_margin (metres)", target_guard_margin)
         self.start_offset = real_number("start_offset (metres)", start_offset, minimum=-0.05, maximum=0.05)
         self.aperture_margin = real_number("aperture_margin (metres)", aperture_margin, minimum=-0.05, maximum=0.05)
+        self.move_only_target = boolean("move_only_target", move_only_target)
         self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
         # The last observation's rotated scene and its scene-stream inputs and features
         # (:meth:`_scene_features`); one entry, so memory stays bounded however many
@@ -632,7 +646,7 @@ class FCNExecutor:
                 # the network's stacked output channels would be copied whole at every gather).
                 success = None if out.success is None else out.success[rows].contiguous().numpy()
                 logits, aperture = out.logits[rows].contiguous().numpy(), out.aperture[rows].contiguous().numpy()
-                if self.start_offset or self.aperture_margin:
+                if self._moves(obs, indices[position]):
                     logits, aperture, success = self._moved_actions(logits, aperture, success, obs.pixel_size)
                 results[position] = self._checked(obs, indices[position], scene, padding, logits, aperture, success)
         return [r for r in results if r is not None]
@@ -651,6 +665,11 @@ class FCNExecutor:
                 features = self.network.encode_scene(scenes)
             last = self._last_scene = (scene, scenes, features)
         return last[1], last[2]
+
+    def _moves(self, obs: Observation, index: int) -> bool:
+        """Whether object ``index``'s push-grasps are moved (``start_offset``, ``aperture_margin``,
+        ``move_only_target``)."""
+        return bool(self.start_offset or self.aperture_margin) and (not self.move_only_target or index == obs.target_index)
 
     def _moved_actions(
         self, logits: np.ndarray, aperture: np.ndarray, success: np.ndarray | None, pixel_size: float
@@ -693,7 +712,7 @@ class FCNExecutor:
             "reach_check": self.reach_check,
             "rank_by": rank_by,
         }
-        if self.start_offset or self.aperture_margin:
+        if self._moves(obs, index):
             info["moved_actions"] = {"start_offset_m": self.start_offset, "aperture_margin_m": self.aperture_margin}
         unknown = unknown_in_bins(obs)
         if obs.unknown is not None:
