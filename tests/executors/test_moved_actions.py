@@ -19,6 +19,7 @@ def test_maps_move_toward_the_push_and_fill_what_they_leave():
     assert np.array_equal(ahead[..., 1:], maps[..., :-1]) and np.all(ahead[..., 0] == -np.inf)
     back = _shifted_along_push(maps, -2, 0.0)
     assert np.array_equal(back[..., :2], maps[..., 2:]) and np.all(back[..., 2:] == 0.0)
+    assert np.array_equal(_shifted_along_push(maps, 0, -np.inf), maps)
 
 
 def test_a_moved_plan_is_the_plain_plan_ahead_along_its_push_and_wider():

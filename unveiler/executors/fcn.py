@@ -832,6 +832,8 @@ class FCNExecutor:
 def _shifted_along_push(maps: np.ndarray, cells: int, fill: float) -> np.ndarray:
     """(16, P, P) maps moved ``cells`` columns toward +col (the push direction of every bin's
     frame; negative moves them back), ``fill`` where nothing moved in."""
+    if cells == 0:
+        return maps.copy()
     moved = np.full_like(maps, fill)
     if cells > 0:
         moved[..., cells:] = maps[..., :-cells]
