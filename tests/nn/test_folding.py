@@ -5,7 +5,7 @@ from torch import nn
 
 from unveiler.executors.fcn import FCNNetwork, fcn_config
 from unveiler.nn.checkpoints import CheckpointError, load_checkpoint, save_checkpoint
-from unveiler.nn.folding import fold_batch_norms, is_folded
+from unveiler.nn.folding import fold_batch_norms, is_folded, trained_parameter_count
 from unveiler.nn.resnet import ResNet18
 from unveiler.perception.learned_segmenter import IN_CHANNELS, SegmenterNetConfig, build_network
 
@@ -94,3 +94,16 @@ def test_a_folded_network_is_neither_saved_nor_loaded_into(tmp_path):
     with pytest.raises(CheckpointError, match="cannot load .*plain.safetensors.*folded"):
         load_checkpoint(tmp_path / "plain.safetensors", network, "resnet", {})
     assert np.isfinite(network(torch.zeros(1, 3, 32, 32)).detach().numpy()).all()
+
+
+def test_a_folded_network_still_counts_the_parameters_it_was_trained_with():
+    from unveiler.eval.efficiency import parameter_count
+    from unveiler.executors.fcn import FCNExecutor
+
+    network = ResNet18(width=4, num_classes=0).eval()
+    trained = sum(p.numel() for p in network.parameters())
+    fold_batch_norms(network)
+    fold_batch_norms(network)  # a second fold finds nothing and keeps the first count
+    assert sum(p.numel() for p in network.parameters()) < trained == trained_parameter_count(network)
+    executor = FCNExecutor()
+    assert parameter_count(executor) == sum(p.numel() for p in FCNNetwork(executor.config).parameters())

@@ -39,10 +39,13 @@ class ParameterCount:
 
 
 def parameter_count(component: Any) -> int:
-    """Learned parameters of a component (the elements of its ``network``'s parameters), 0 for
-    a component without a ``network``."""
+    """Learned parameters of a component (the elements of its ``network``'s parameters as
+    trained, before any batch-norm fold for inference), 0 for a component without a ``network``."""
+    # Imported here: the folding module needs torch, which a component with a network has loaded.
+    from unveiler.nn.folding import trained_parameter_count
+
     network = getattr(component, "network", None)
-    return int(sum(p.numel() for p in network.parameters())) if network is not None else 0
+    return trained_parameter_count(network) if network is not None else 0
 
 
 def count_parameters(policies: Sequence[PolicySpec]) -> dict[str, ParameterCount]:

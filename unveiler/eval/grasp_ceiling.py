@@ -267,7 +267,7 @@ def sample_offsets(ran: Sequence[dict[str, Any]]) -> dict[str, Any]:
         effects[name] = {
             "states": n,
             "mean_difference": float(np.mean(differences)) if n else None,
-            "standard_error": float(np.std(differences) / math.sqrt(n)) if n > 1 else None,
+            "standard_error": float(np.std(differences, ddof=1) / math.sqrt(n)) if n > 1 else None,
         }
     return effects
 

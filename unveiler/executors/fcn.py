@@ -482,8 +482,9 @@ class FCNExecutor:
             costs about 1-5 ms per plan.
         start_offset: metres; every push-grasp of the network's map moved this far along its
             push direction (rounded to whole cells; negative moves it back): the action the
-            network predicts at a start is taken from the start that far ahead, and the
-            checks judge it there. 0 (default) takes the map as it is.
+            network predicts at a start is executed from the start that far ahead, with the
+            aperture and success probability predicted for the start it came from, and the
+            checks judge it where it goes down. 0 (default) takes the map as it is.
         aperture_margin: metres added to every aperture the network predicts (within the
             gripper's limits), before the checks. 0 (default) adds none. Why both exist: in
             the grasp ceiling's samples of the compact tuning cases, the decoder's push-grasps
@@ -787,7 +788,9 @@ class FCNExecutor:
 
     def _grasp_plan(self, scored: _Scored, k: int, r: int, c: int, extra: dict[str, Any]) -> ExecutionPlan:
         """The push-grasp from start (r, c) at rotation bin k, with the aperture (and, with a
-        success head, the success probability) the network predicts there."""
+        success head, the success probability) the network predicts there; with moved actions
+        (``start_offset``, ``aperture_margin``) the aperture, widened, and the probability
+        the network predicted for the start the action was moved from."""
         g = self.gripper
         # Only the chosen start's aperture (and success) is needed: read the pixel of bin k's map
         # that turning it back puts at (r, c) (nearest neighbour; the fill outside the map).

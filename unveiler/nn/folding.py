@@ -27,6 +27,8 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 FOLDED_ATTRIBUTE = "folded_batch_norms"
 """Set on a network by :func:`fold_batch_norms` to the number of normalisations it folded."""
+TRAINED_PARAMETERS_ATTRIBUTE = "trained_parameter_count"
+"""Set on a network by :func:`fold_batch_norms`: its parameter elements before the first fold."""
 
 
 def _fused(conv: object, norm: object) -> nn.Conv2d | None:
@@ -43,6 +45,8 @@ def fold_batch_norms(network: nn.Module) -> int:
     Returns the number of pairs folded and records it on the network (:func:`is_folded`)."""
     if network.training:
         raise ValueError("fold_batch_norms needs a network in eval mode (call .eval() first): training normalises with batch statistics")
+    if not hasattr(network, TRAINED_PARAMETERS_ATTRIBUTE):
+        setattr(network, TRAINED_PARAMETERS_ATTRIBUTE, _elements(network))
     folded = 0
     for module in list(network.modules()):
         if isinstance(module, nn.Sequential):
@@ -65,3 +69,14 @@ def fold_batch_norms(network: nn.Module) -> int:
 def is_folded(network: nn.Module) -> bool:
     """Whether :func:`fold_batch_norms` folded any normalisation of ``network``."""
     return bool(getattr(network, FOLDED_ATTRIBUTE, 0))
+
+
+def trained_parameter_count(network: nn.Module) -> int:
+    """The parameter elements of ``network``'s architecture as trained: counted before folding
+    when it was folded (a fold drops each norm's 2 C and adds a C-element bias)."""
+    recorded = getattr(network, TRAINED_PARAMETERS_ATTRIBUTE, None)
+    return int(recorded) if recorded is not None else _elements(network)
+
+
+def _elements(network: nn.Module) -> int:
+    return int(sum(p.numel() for p in network.parameters()))
