@@ -499,6 +499,19 @@ class FCNExecutor:
             default planner's alone.
         move_only_target: move the push-grasps of the visible target only (the obstacles'
             are taken as the network predicts them).
+        inner_clearance: metres the collision check grows each finger's descent footprint
+            inward, toward the other finger (rounded up to whole cells); 0 (default) checks
+            the cells the fingers cover and their outward and along-the-push margin only. Why:
+            a heightmap cell reads the height of the surface at its sampled points, so an
+            object edge that ends in the outer part of the cell next to a finger's inner face
+            can read as table. Replayed with pybullet's contact points during the descent
+            (``reports/execution-aware/tuning-inner-clearance/where_collisions_touch.py``), 20
+            of the household default planner's first collisions in 26 tuning episodes came on
+            a finger's inner face, within 2 mm of half the aperture.
+            On 100 household tuning cases per 9-12 condition (partial / full occlusion), 5 mm
+            halved the collisions (46 -> 22) but the next-ranked starts missed more (114 -> 151)
+            and completion did not change (84 / 82 % against 82 / 88 %; 10 mm: 84 / 88 %), so it
+            is off in every default (``reports/execution-aware/tuning-inner-clearance``).
         overrides: FCNConfig fields changed from the named configuration, e.g.
             ``fcn[stem_stride=2,weights=...]`` in a policy name.
     """
@@ -521,6 +534,7 @@ class FCNExecutor:
         start_offset: float = 0.0,
         aperture_margin: float = 0.0,
         move_only_target: bool = False,
+        inner_clearance: float = 0.0,
         **overrides: Any,
     ) -> None:
         weights = optional_path("weights", weights)
@@ -548,6 +562,7 @@ class FCNExecutor:
         self.start_offset = real_number("start_offset (metres)", start_offset, minimum=-0.05, maximum=0.05)
         self.aperture_margin = real_number("aperture_margin (metres)", aperture_margin, minimum=-0.05, maximum=0.05)
         self.move_only_target = boolean("move_only_target", move_only_target)
+        self.inner_clearance = real_number("inner_clearance (metres)", inner_clearance, minimum=0.0, maximum=0.05)
         self.tried = TriedStarts() if boolean("avoid_repeats", avoid_repeats) else None
         # The last observation's rotated scene and its scene-stream inputs and features
         # (:meth:`_scene_features`); one entry, so memory stays bounded however many
@@ -729,7 +744,8 @@ class FCNExecutor:
         # Every check reads each start's finger rows at the aperture predicted there: once.
         fingers = functools.cache(lambda: _fingers_at(geometry, view.starts, aperture, g))
         if self.collision_check:
-            free = stacked_collision_check(scene, geometry, g, self.descent_margin, unknown).free(fingers())
+            check = stacked_collision_check(scene, geometry, g, self.descent_margin, unknown)
+            free = check.free(_grown_inward(fingers(), self.inner_clearance, obs.pixel_size))
             # The fraction of the whole (16, P, P) map, as free.mean() of the map reads it.
             info["vetoed_fraction"] = float(1.0 - np.count_nonzero(free) / logits.size)
             ranked.keep(free)
@@ -850,6 +866,16 @@ def _fingers_at(geometry: FingerGeometry, starts: StackedStarts, aperture: np.nd
     (``aperture``, (16, P, P) fractions of the gripper's range)."""
     inner, outer = geometry.finger_rows(_widths(aperture.reshape(-1).take(starts.at), gripper))
     return StackedFingers(geometry, starts, inner, outer)
+
+
+def _grown_inward(fingers: StackedFingers, clearance: float, pixel_size: float) -> StackedFingers:
+    """``fingers`` with each finger's footprint grown ``clearance`` metres toward the other
+    (whole cells, rounded up; the rows between the fingers never go below the centre row), for
+    the collision check (``FCNExecutor(inner_clearance=)``); ``fingers`` itself without one."""
+    cells = math.ceil(clearance / pixel_size - 1e-9)
+    if cells <= 0:
+        return fingers
+    return StackedFingers(fingers.geometry, fingers.starts, np.maximum(fingers.inner - cells, 0), fingers.outer)
 
 
 def _on_starts(fingers: StackedFingers, values: np.ndarray) -> np.ndarray:
