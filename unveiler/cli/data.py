@@ -147,6 +147,26 @@ def collect_outcomes(args: argparse.Namespace) -> int:
     return 0
 
 
+def _probe_outcomes_arguments(p: argparse.ArgumentParser) -> None:
+    from unveiler.core.geometry import GRIPPERS
+
+    p.add_argument("records", nargs="+", help="cases.jsonl files of unveiler grasp-ceiling (run from the folder they were made in)")
+    p.add_argument("--gripper", default="compact", choices=sorted(GRIPPERS), help="the gripper the probes were made with (default compact)")
+    p.add_argument("--out", required=True, help="the outcome folder (a rerun keeps the shards written)")
+
+
+def probe_outcomes(args: argparse.Namespace) -> int:
+    """Turn the grasp ceiling's probes (many push-grasps from one rebuilt state) into outcome shards."""
+    from unveiler.training.probe_outcomes import probe_outcomes as convert
+
+    try:
+        manifest = convert(args.records, args.out, gripper=args.gripper)
+    except (ValueError, FileNotFoundError) as exc:
+        raise ConfigurationError(str(exc)) from None
+    print(f"{manifest['episodes']} states, {manifest['attempts']} executed attempts {manifest['results']}. Manifest: {Path(args.out) / 'manifest.json'}")
+    return 0
+
+
 def _collect_segmentation_arguments(p: argparse.ArgumentParser) -> None:
     from unveiler.sim.segmentation_data import SegmentationDataConfig
 
@@ -176,6 +196,7 @@ COMMANDS = (
     Command("export-scenes", "write simulated scenes as labelled RGB-D scene folders (a realistic sensor model)", _export_scenes_arguments, export_scenes),
     Command("collect", "collect teacher demonstrations for imitation learning (resumable)", _collect_arguments, collect),
     Command("collect-outcomes", "execute and label push-grasps for the decoder's success head (resumable)", _collect_outcomes_arguments, collect_outcomes),
+    Command("probe-outcomes", "turn grasp-ceiling probes (many push-grasps from one state) into outcome shards", _probe_outcomes_arguments, probe_outcomes),
     Command(
         "collect-segmentation",
         "render randomised scenes and cameras with true instance labels for the learned segmenter (resumable)",
