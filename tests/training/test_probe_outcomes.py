@@ -56,8 +56,13 @@ def test_every_executed_attempt_becomes_an_example_of_its_state(tmp_path, monkey
         assert d.grasp_aperture == pytest.approx(a["aperture"]) and (d.result == "lifted_named") == a["lifted"]
         assert d.explore == a.get("source", "object")
     assert np.array_equal(demos[0].heightmap, demos[-1].heightmap)  # one state, rebuilt once
-    # A second run keeps the shard; a case of the shipped (evaluation) seeds is refused.
-    assert probe_outcomes(records, tmp_path / "out", progress=False)["attempts"] == len(demos)
+    # A second run keeps the shard; one from other records is written again.
+    shard = tmp_path / "out" / f"episode-{seed}.npz"
+    written = shard.stat().st_mtime_ns
+    assert probe_outcomes(records, tmp_path / "out", progress=False)["attempts"] == len(demos) and shard.stat().st_mtime_ns == written
+    assert probe_outcomes(records[:1], tmp_path / "out", progress=False)["attempts"] == len(probed["attempts"])
+    assert len(load_demonstrations(tmp_path / "out")) == len(probed["attempts"])
+    # A case of the shipped (evaluation) seeds is refused.
     shipped_record = tmp_path / "shipped.jsonl"
     shipped_record.write_text(json.dumps({**probed, "case": str(shipped_cases() / "9-12-partial" / "case-2000040000.json")}) + "\n")
     with pytest.raises(ValueError, match="evaluation-split"):

@@ -18,7 +18,8 @@ attempt's source (``top``, ``sampled``, ``analytic``, ``object``), ``label`` the
 meant for. A lifted object other than the named one is not recorded by the probe, so those
 attempts keep ``grasped_mask`` -1 (result ``lifted_other``). Cases of evaluation-split seeds
 are refused, as training refuses them. The folder's ``manifest.json`` names the records and the
-counts; a shard already written is kept (a stopped conversion resumes).
+counts; a shard an earlier run wrote from the same record files is kept (a stopped conversion
+resumes), one from other record files is written again.
 """
 
 from __future__ import annotations
@@ -108,6 +109,17 @@ def pack_probe(obs: Observation, acceptable: Sequence[int], attempt: dict[str, A
     return arrays
 
 
+def _kept_results(shard: Path, records: list[str]) -> list[str] | None:
+    """The results of a shard an earlier run wrote from the same record files, or None when
+    there is none (or it came from other records: it is written again)."""
+    if not shard.exists():
+        return None
+    with np.load(shard, allow_pickle=False) as data:
+        if json.loads(str(data["meta"])).get("records") != records:
+            return None
+        return [str(v) for v in data["result"]] if "result" in data else []
+
+
 def probe_outcomes(
     records: Sequence[str | os.PathLike[str]], folder: str | os.PathLike[str], gripper: str = "compact", progress: bool = True
 ) -> dict[str, Any]:
@@ -119,6 +131,7 @@ def probe_outcomes(
     from unveiler.sim.scenes import SceneCase
 
     folder = Path(folder)
+    names = [str(r) for r in records]
     by_case = read_probes(records, gripper)
     if not by_case:
         raise ValueError(f"no probe records in {', '.join(str(r) for r in records)}")
@@ -137,8 +150,8 @@ def probe_outcomes(
                 raise ValueError(f"{case_path} is an evaluation-split scene (seed {seed}): training must never see the shipped cases' scenes")
             seeds.append(seed)
             shard = folder / f"episode-{seed}.npz"
-            if shard.exists():
-                kept = [str(v) for v in np.load(shard, allow_pickle=False)["result"]]
+            kept = _kept_results(shard, names)
+            if kept is not None:
                 results.update(kept)
                 continue
             env.reset(options={"case": case})
@@ -154,7 +167,7 @@ def probe_outcomes(
                         "(probed on another machine or another version of the case)"
                     )
                 rows += [pack_probe(obs, acceptable, attempt, index, source, workspace) for attempt, index, source in _attempts(line)]
-            meta = {"seed": seed, "case": case_path, "kept": len(rows), "records": len(lines)}
+            meta = {"seed": seed, "case": case_path, "kept": len(rows), "records": names}
             save_shard(shard, rows, meta)
             results.update(str(r["result"]) for r in rows)
             sources.update(str(r["explore"]) for r in rows)
@@ -164,7 +177,7 @@ def probe_outcomes(
         "schema": 1,
         "kind": "outcomes",
         "source": "grasp-ceiling probes",
-        "records": [str(r) for r in records],
+        "records": names,
         "config": {"gripper": gripper, "object_set": "from the cases"},
         "seeds": seeds,
         "episodes": len(seeds),
