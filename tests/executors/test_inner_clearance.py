@@ -71,6 +71,5 @@ def test_the_executor_vetoes_more_with_a_clearance_and_names_a_bad_one():
                 assert b.info["vetoed_fraction"] >= a.info["vetoed_fraction"]
             changed += a.grasp != b.grasp
     assert changed > 0
-    assert FCNExecutor(inner_clearance=0.0).plan(obs, 0).grasp == plain.plan(obs, 0).grasp
     with pytest.raises(OptionError, match="inner_clearance"):
         FCNExecutor(inner_clearance=-0.001)

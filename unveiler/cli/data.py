@@ -150,7 +150,11 @@ def collect_outcomes(args: argparse.Namespace) -> int:
 def _probe_outcomes_arguments(p: argparse.ArgumentParser) -> None:
     from unveiler.core.geometry import GRIPPERS
 
-    p.add_argument("records", nargs="+", help="cases.jsonl files of unveiler grasp-ceiling (run from the folder they were made in)")
+    p.add_argument(
+        "records",
+        nargs="+",
+        help="cases.jsonl files of unveiler grasp-ceiling (run from the folder their case paths are relative to: the repository root for cases inside it)",
+    )
     p.add_argument("--gripper", default="compact", choices=sorted(GRIPPERS), help="the gripper the probes were made with (default compact)")
     p.add_argument("--out", required=True, help="the outcome folder (a rerun keeps the shards written)")
 

@@ -16,14 +16,21 @@ an example in the shard format of :mod:`unveiler.training.outcomes`: one
 ``episode-<case seed>.npz`` per case with every record's attempts of it, ``explore`` the
 attempt's source (``top``, ``sampled``, ``analytic``, ``object``), ``label`` the object it was
 meant for. A lifted object other than the named one is not recorded by the probe, so those
-attempts keep ``grasped_mask`` -1 (result ``lifted_other``). Cases of evaluation-split seeds
-are refused, as training refuses them. The folder's ``manifest.json`` names the records and the
-counts; a shard an earlier run wrote from the same record files is kept (a stopped conversion
-resumes), one from other record files is written again.
+attempts keep ``grasped_mask`` -1 (result ``lifted_other``). Every record repeats the planner's
+own attempt (``top``) from the same state, so several records of one case give it once each:
+the same start and outcome a few times, kept as executed. Cases of evaluation-split seeds are
+refused, as training refuses them; the manifest counts the splits of the others (probes of
+tuning cases make those cases training data: tune on other cases afterwards). The records and
+the cases are checked before anything is written (a rebuilt state that differs from the probe's
+stops the run at its case); the folder's ``manifest.json`` names the records and the
+counts; a shard an earlier run wrote from the same record lines is kept (a stopped conversion
+resumes), one from other lines is written again, and a folder of another collection is
+refused.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections import Counter
@@ -33,21 +40,64 @@ from typing import Any
 
 import numpy as np
 
-from unveiler.core.geometry import Workspace, bin_angle, gripper_for
+from unveiler.core.geometry import N_ROTATIONS, Workspace, bin_angle, gripper_for
 from unveiler.core.records import to_jsonable, write_text_atomic
-from unveiler.core.seeding import SPLIT_OFFSETS, SPLIT_SIZE
+from unveiler.core.seeding import split_of_seed
 from unveiler.core.types import Decision, ExecutionPlan, Observation, Outcome, PushGrasp, Selection, Timings
 from unveiler.training.demonstrations import attempt_result, pack_step, save_shard
 
 SOURCES = ("top", "sampled", "analytic", "object")
 """The probe's attempt sources kept as examples (``explore`` of each row)."""
+SOURCE = "grasp-ceiling probes"
+"""The manifest's ``source``: what the folder holds (another collection's folder is refused)."""
 
 
-def read_probes(records: Sequence[str | os.PathLike[str]], gripper: str) -> dict[str, list[dict[str, Any]]]:
+def _checked_attempt(attempt: Any, where: str) -> None:
+    """A ValueError naming ``where`` unless ``attempt`` is an executed probe attempt: a known
+    outcome, a (row, col) pixel, a rotation bin in 0..15 and a positive aperture."""
+    if not isinstance(attempt, dict):
+        raise ValueError(f"{where}: an attempt must be an object, got {attempt!r}")
+    known = {o.value for o in Outcome}
+    if attempt.get("outcome") not in known:
+        raise ValueError(f"{where}: outcome {attempt.get('outcome')!r} is none of {sorted(known)}")
+    pixel, k, aperture = attempt.get("pixel"), attempt.get("rotation_bin"), attempt.get("aperture")
+    if not (isinstance(pixel, list) and len(pixel) == 2 and all(isinstance(v, int) for v in pixel)):
+        raise ValueError(f"{where}: pixel must be a (row, col) pair of integers, got {pixel!r}")
+    if not (isinstance(k, int) and 0 <= k < N_ROTATIONS):
+        raise ValueError(f"{where}: rotation_bin must be an integer in 0..{N_ROTATIONS - 1}, got {k!r}")
+    if not (isinstance(aperture, (int, float)) and aperture > 0):
+        raise ValueError(f"{where}: aperture must be positive metres, got {aperture!r}")
+
+
+def _executed(line: dict[str, Any], where: str) -> list[tuple[dict[str, Any], int, str]]:
+    """(attempt, the object it was meant for, source) of every attempt of one record line that
+    was executed from a start (not a "no valid action" nor a simulator fault), each checked
+    (:func:`_checked_attempt`, errors naming ``where``)."""
+    named = int(line["named"])
+    found = [(a, named, str(a.get("source", ""))) for a in line["attempts"]]
+    for a in line.get("objects", []):
+        if not isinstance(a, dict) or not isinstance(a.get("index"), int):
+            raise ValueError(f"{where}: an every-object attempt needs the integer index of its object, got {a!r}")
+        found.append((a, int(a["index"]), "object"))
+    kept = []
+    for a, index, source in found:
+        if source not in SOURCES or not isinstance(a, dict) or a.get("pixel") is None or a.get("outcome") == Outcome.SIM_FAULT.value:
+            continue  # no push-grasp was executed from a start
+        _checked_attempt(a, where)
+        if attempt_result(Outcome(a["outcome"]), index if a.get("lifted") else None, index) is not None:
+            kept.append((a, index, source))
+    return kept
+
+
+def read_probes(records: Sequence[str | os.PathLike[str]], gripper: str) -> tuple[dict[str, list[dict[str, Any]]], int]:
     """The record lines of ``records`` (``cases.jsonl`` files of ``unveiler grasp-ceiling``),
-    grouped by the case file they name, in the order first met. A ValueError names a file and
-    line that is not a probe record, or one probed with another gripper than ``gripper``."""
+    grouped by the case file they name in the order first met, each line with its executed
+    attempts under ``"executed"``; and how many lines did not parse (a line cut short by a
+    stop, which ``grasp-ceiling`` leaves and skips too). A ValueError names the file and line of
+    a record that is not a probe's, an attempt that is not an executed one's, or a line probed
+    with another gripper than ``gripper``."""
     by_case: dict[str, list[dict[str, Any]]] = {}
+    torn = 0
     for record in records:
         path = Path(record)
         if not path.is_file():
@@ -57,33 +107,63 @@ def read_probes(records: Sequence[str | os.PathLike[str]], gripper: str) -> dict
                 continue
             try:
                 line = json.loads(text)
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path} line {number} is not JSON ({exc.msg}): not a grasp-ceiling record") from None
+            except json.JSONDecodeError:
+                torn += 1
+                continue
+            where = f"{path} line {number}"
             if isinstance(line, dict) and ("error" in line or "no_valid_action" in line):
                 continue  # a state the probe could not run, or whose planner had no push-grasp: no attempts
             if not isinstance(line, dict) or not {"case", "named", "n_objects", "attempts"} <= set(line):
-                raise ValueError(f"{path} line {number} lacks a grasp-ceiling record's case, named, n_objects and attempts")
+                raise ValueError(f"{where} lacks a grasp-ceiling record's case, named, n_objects and attempts")
             probed_with = (line.get("config") or {}).get("gripper", "compact")
             if probed_with != gripper:
-                raise ValueError(f"{path} line {number} was probed with the {probed_with!r} gripper, not {gripper!r}")
-            by_case.setdefault(str(line["case"]), []).append(line)
-    return by_case
+                raise ValueError(f"{where} was probed with the {probed_with!r} gripper, not {gripper!r}")
+            by_case.setdefault(str(line["case"]), []).append({**line, "executed": _executed(line, where)})
+    return by_case, torn
 
 
-def _attempts(line: dict[str, Any]) -> list[tuple[dict[str, Any], int, str]]:
-    """(attempt, the object it was meant for, source) of every attempt of one record line that
-    was executed from a start (not a "no valid action" nor a simulator fault)."""
-    named = int(line["named"])
-    found = [(a, named, str(a.get("source", ""))) for a in line["attempts"]]
-    found += [(a, int(a["index"]), "object") for a in line.get("objects", [])]
-    return [
-        (a, index, source)
-        for a, index, source in found
-        if source in SOURCES
-        and a.get("pixel") is not None
-        and a.get("rotation_bin") is not None
-        and attempt_result(Outcome(a["outcome"]), index if a.get("lifted") else None, index) is not None
-    ]
+def _case_seeds(by_case: dict[str, list[dict[str, Any]]]) -> dict[str, int]:
+    """Each case file's scene seed, every case loaded before anything is written. A ValueError
+    names a case that does not load, has no seed, is an evaluation-split scene (training must
+    never see the shipped cases' scenes), or shares its seed (the shard's name) with another."""
+    from unveiler.sim.scenes import SceneCase
+
+    seeds: dict[str, int] = {}
+    owner: dict[int, str] = {}
+    for case_path in by_case:
+        try:
+            case = SceneCase.load(case_path)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise ValueError(
+                f"{case_path}, named by the probe records, does not load ({exc}); run from the folder the probe's case paths are relative to"
+            ) from None
+        if case.seed is None:
+            raise ValueError(f"{case_path} has no scene seed: its shard could not be named")
+        seed = int(case.seed)
+        if split_of_seed(seed) == "eval":
+            raise ValueError(f"{case_path} is an evaluation-split scene (seed {seed}): training must never see the shipped cases' scenes")
+        if seed in owner:
+            raise ValueError(f"{case_path} and {owner[seed]} share the scene seed {seed}: name each case file one way in every record")
+        seeds[case_path], owner[seed] = seed, case_path
+    return seeds
+
+
+def _lines_digest(lines: list[dict[str, Any]]) -> str:
+    """SHA-256 of a case's record lines: a shard made from other lines is made again."""
+    return hashlib.sha256(json.dumps([{k: v for k, v in line.items() if k != "executed"} for line in lines], sort_keys=True).encode("utf-8")).hexdigest()
+
+
+def _check_folder(folder: Path, gripper: str) -> None:
+    """A ValueError when ``folder`` holds another collection (an exploration, another gripper's
+    probes): converting into it would overwrite its shards."""
+    manifest = folder / "manifest.json"
+    if not manifest.is_file():
+        return
+    previous = json.loads(manifest.read_text(encoding="utf-8"))
+    if previous.get("source") != SOURCE:
+        raise ValueError(f"{folder} holds another collection ({previous.get('kind', 'demonstrations')}), not {SOURCE}; use another folder")
+    if (previous.get("config") or {}).get("gripper") != gripper:
+        raise ValueError(f"{folder} holds probes of the {(previous.get('config') or {}).get('gripper')!r} gripper; use another folder for {gripper!r}")
 
 
 def pack_probe(obs: Observation, acceptable: Sequence[int], attempt: dict[str, Any], index: int, source: str, workspace: Workspace) -> dict[str, np.ndarray]:
@@ -109,13 +189,13 @@ def pack_probe(obs: Observation, acceptable: Sequence[int], attempt: dict[str, A
     return arrays
 
 
-def _kept_results(shard: Path, records: list[str]) -> list[str] | None:
-    """The results of a shard an earlier run wrote from the same record files, or None when
-    there is none (or it came from other records: it is written again)."""
+def _kept_results(shard: Path, digest: str) -> list[str] | None:
+    """The results of a shard an earlier run wrote from the same record lines (``digest``), or
+    None when there is none or it came from other lines (it is written again)."""
     if not shard.exists():
         return None
     with np.load(shard, allow_pickle=False) as data:
-        if json.loads(str(data["meta"])).get("records") != records:
+        if json.loads(str(data["meta"])).get("lines_sha256") != digest:
             return None
         return [str(v) for v in data["result"]] if "result" in data else []
 
@@ -128,33 +208,28 @@ def probe_outcomes(
     from tqdm import tqdm
 
     from unveiler.sim.env import ClutterEnv
-    from unveiler.sim.scenes import SceneCase
 
     folder = Path(folder)
     names = [str(r) for r in records]
-    by_case = read_probes(records, gripper)
+    by_case, torn = read_probes(records, gripper)
     if not by_case:
-        raise ValueError(f"no probe records in {', '.join(str(r) for r in records)}")
+        raise ValueError(f"no probe records in {', '.join(names)}")
+    seeds = _case_seeds(by_case)
+    _check_folder(folder, gripper)
     folder.mkdir(parents=True, exist_ok=True)
-    evaluation = SPLIT_OFFSETS["eval"]
     env = ClutterEnv(gripper=gripper_for(gripper))
     workspace = env.workspace
     results: Counter[str] = Counter()
     sources: Counter[str] = Counter()
-    seeds = []
     try:
         for case_path, lines in tqdm(by_case.items(), desc="cases", unit="case", disable=not progress):
-            case = SceneCase.load(case_path)
-            seed = int(case.seed or 0)
-            if evaluation <= seed < evaluation + SPLIT_SIZE:
-                raise ValueError(f"{case_path} is an evaluation-split scene (seed {seed}): training must never see the shipped cases' scenes")
-            seeds.append(seed)
+            seed, digest = seeds[case_path], _lines_digest(lines)
             shard = folder / f"episode-{seed}.npz"
-            kept = _kept_results(shard, names)
+            kept = _kept_results(shard, digest)
             if kept is not None:
                 results.update(kept)
                 continue
-            env.reset(options={"case": case})
+            env.reset(options={"case": case_path})
             obs = env.current_observation
             if obs is None:
                 raise ValueError(f"{case_path}: no object is visible in the rebuilt first state")
@@ -166,24 +241,26 @@ def probe_outcomes(
                         f"{case_path}: the rebuilt first state shows {obs.n_objects} objects, the probe recorded {line['n_objects']} "
                         "(probed on another machine or another version of the case)"
                     )
-                rows += [pack_probe(obs, acceptable, attempt, index, source, workspace) for attempt, index, source in _attempts(line)]
-            meta = {"seed": seed, "case": case_path, "kept": len(rows), "records": names}
-            save_shard(shard, rows, meta)
+                rows += [pack_probe(obs, acceptable, attempt, index, source, workspace) for attempt, index, source in line["executed"]]
+            save_shard(shard, rows, {"seed": seed, "case": case_path, "kept": len(rows), "records": names, "lines_sha256": digest})
             results.update(str(r["result"]) for r in rows)
             sources.update(str(r["explore"]) for r in rows)
     finally:
         env.close()
+    splits = Counter(split_of_seed(seed) for seed in seeds.values())
     manifest = {
         "schema": 1,
         "kind": "outcomes",
-        "source": "grasp-ceiling probes",
+        "source": SOURCE,
         "records": names,
         "config": {"gripper": gripper, "object_set": "from the cases"},
-        "seeds": seeds,
+        "seeds": list(seeds.values()),
+        "splits": dict(sorted(splits.items())),
         "episodes": len(seeds),
         "attempts": sum(results.values()),
         "results": dict(sorted(results.items())),
         "sources_this_run": dict(sorted(sources.items())),
+        "torn_lines_skipped": torn,
     }
     write_text_atomic(folder / "manifest.json", json.dumps(to_jsonable(manifest), indent=1))
     return manifest
