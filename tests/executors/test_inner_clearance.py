@@ -70,6 +70,7 @@ def test_the_executor_vetoes_more_with_a_clearance_and_names_a_bad_one():
             if "vetoed_fraction" in a.info and "vetoed_fraction" in b.info:
                 assert b.info["vetoed_fraction"] >= a.info["vetoed_fraction"]
             changed += a.grasp != b.grasp
+            assert b.info["inner_clearance_m"] == 0.005 and "inner_clearance_m" not in a.info
     assert changed > 0
     with pytest.raises(OptionError, match="inner_clearance"):
         FCNExecutor(inner_clearance=-0.001)

@@ -500,8 +500,10 @@ class FCNExecutor:
         move_only_target: move the push-grasps of the visible target only (the obstacles'
             are taken as the network predicts them).
         inner_clearance: metres the collision check grows each finger's descent footprint
-            inward, toward the other finger (rounded up to whole cells); 0 (default) checks
-            the cells the fingers cover and their outward and along-the-push margin only. Why:
+            inward, toward the other finger (rounded up to whole cells, never past the centre
+            row; with ``collision_check`` only, recorded as ``info["inner_clearance_m"]``); 0
+            (default) checks the cells the fingers cover and their outward and along-the-push
+            margin only. Why:
             a heightmap cell reads the height of the surface at its sampled points, so an
             object edge that ends in the outer part of the cell next to a finger's inner face
             can read as table. Replayed with pybullet's contact points during the descent
@@ -728,6 +730,8 @@ class FCNExecutor:
             "reach_check": self.reach_check,
             "rank_by": rank_by,
         }
+        if self.inner_clearance and self.collision_check:
+            info["inner_clearance_m"] = self.inner_clearance
         if self._moves(obs, index):
             info["moved_actions"] = {"start_offset_m": self.start_offset, "aperture_margin_m": self.aperture_margin}
         unknown = unknown_in_bins(obs)
