@@ -456,3 +456,74 @@ def test_pieces_with_a_weak_border_merge_and_a_contact_keeps_two_objects():
     assert merge_weak_borders(np.zeros((4, 4), np.int32), np.zeros((4, 4), np.float32), 0.5).max() == 0
     with pytest.raises(ValueError, match="merge_threshold"):
         LearnedSegmenter(allow_random=True, merge_threshold=1.5)
+
+
+def _vote_field(labels, centres, heights):
+    """(3, H, W) votes that point each labelled cell at its label's (row, column, height)."""
+    rows, cols = np.indices(labels.shape)
+    votes = np.zeros((3, *labels.shape), np.float32)
+    for value, (r, c, h) in centres.items():
+        cells = labels == value
+        votes[0][cells], votes[1][cells], votes[2][cells] = r - rows[cells], c - cols[cells], h - heights[cells]
+    return votes
+
+
+def test_pieces_whose_votes_agree_merge_and_an_object_lying_centred_on_another_does_not():
+    from unveiler.perception.learned_segmenter import merge_agreeing_votes, vote_centres
+
+    # A bottle seen from above, split by the boundary: the neck (label 2) inside the body (1).
+    labels = np.ones((20, 20), np.int32)
+    labels[8:12, 8:12] = 2
+    heights = np.where(labels == 2, 0.20, 0.12).astype(np.float32)
+    one_object = _vote_field(labels, {1: (9.5, 9.5, 0.13), 2: (9.5, 9.5, 0.13)}, heights)
+    assert np.allclose(vote_centres(labels, one_object, heights)[2], (9.5, 9.5, 0.13))
+    assert set(np.unique(merge_agreeing_votes(labels, one_object, heights, 3.0, 0.02))) == {1}
+    # A box lying centred on a flat pack: the same centre across, 6 cm apart in height.
+    two_objects = _vote_field(labels, {1: (9.5, 9.5, 0.12), 2: (9.5, 9.5, 0.20)}, heights)
+    assert set(np.unique(merge_agreeing_votes(labels, two_objects, heights, 3.0, 0.02))) == {1, 2}
+    # Side by side, the centres 4 cells apart across: two objects at 3 cells, one at 5.
+    side = np.zeros((10, 12), np.int32)
+    side[2:8, 1:6], side[2:8, 6:11] = 1, 2
+    flat = np.full(side.shape, 0.05, np.float32)
+    apart = _vote_field(side, {1: (4.5, 4.0, 0.05), 2: (4.5, 8.0, 0.05)}, flat)
+    assert set(np.unique(merge_agreeing_votes(side, apart, flat, 3.0, 0.02))) == {0, 1, 2}
+    assert set(np.unique(merge_agreeing_votes(side, apart, flat, 5.0, 0.02))) == {0, 1}
+    # Pieces that do not touch are never merged, however their votes agree.
+    gap = side.copy()
+    gap[:, 6] = 0
+    assert set(np.unique(merge_agreeing_votes(gap, _vote_field(gap, {1: (4.5, 6, 0.05), 2: (4.5, 6, 0.05)}, flat), flat, 3.0, 0.02))) == {0, 1, 2}
+
+
+def test_instances_from_maps_merges_agreeing_pieces_only_with_votes():
+    body, band = np.zeros((10, 12), bool), np.zeros((10, 12), bool)
+    body[2:8, 1:11], band[2:8, 5:7] = True, True
+    fg, bd = maps(body, band)
+    heights = np.where(fg > 0.5, 0.05, 0.0).astype(np.float32)
+    split = instances_from_maps(fg, bd, 0.5, 0.3, 3, 4, heights=heights)
+    assert len(split) == 2
+    labels = np.zeros(fg.shape, np.int32)
+    for k, mask in enumerate(split):
+        labels[mask] = k + 1
+    votes = _vote_field(labels, {1: (4.5, 5.5, 0.05), 2: (4.5, 5.5, 0.05)}, heights)
+    merged = instances_from_maps(fg, bd, 0.5, 0.3, 3, 4, heights=heights, votes=votes, vote_merge_px=3.0, vote_merge_m=0.02)
+    assert len(merged) == 1 and np.array_equal(merged[0], split.any(axis=0))
+
+
+@pytest.mark.parametrize("option, value", [("vote_merge_px", -1.0), ("vote_merge_m", -0.01)])
+def test_bad_vote_agreements_are_named(option, value):
+    with pytest.raises(ValueError, match=option):
+        LearnedSegmenter(allow_random=True, **{option: value})
+
+
+def test_a_segmenter_with_a_vote_head_gives_votes_and_none_in_unknown_cells(tmp_path):
+    untrained = tmp_path / "none.safetensors"
+    segmenter = LearnedSegmenter(weights=untrained, allow_random=True, config=SegmenterNetConfig(widths=(4, 8), vote_head=True))
+    heights = np.zeros((30, 30), np.float32)
+    heights[5:15, 5:15] = 0.05
+    unknown = np.zeros((30, 30), bool)
+    unknown[:, :4] = True
+    probs, votes = segmenter.maps(heights, None, unknown)
+    assert probs.shape == (2, 30, 30) and votes is not None and votes.shape == (3, 30, 30)
+    assert (votes[:, unknown] == 0).all() and np.isfinite(votes).all()
+    assert np.array_equal(segmenter.probabilities(heights, None, unknown), probs)
+    assert LearnedSegmenter(weights=untrained, allow_random=True, config=SegmenterNetConfig(widths=(4, 8))).maps(heights)[1] is None

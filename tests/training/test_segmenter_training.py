@@ -16,7 +16,7 @@ from unveiler.nn.checkpoints import read_metadata
 from unveiler.perception import segmentation
 from unveiler.perception.learned_segmenter import LearnedSegmenter, SegmenterNetConfig
 from unveiler.sim.segmentation_data import load_segmentation_data
-from unveiler.training.segmenter import SegmenterTrainConfig, boundary_target, core_target, train_segmenter, true_masks
+from unveiler.training.segmenter import SegmenterTrainConfig, boundary_target, core_target, train_segmenter, true_masks, turn_votes, vote_target
 
 SIZE = 32
 TINY = SegmenterTrainConfig(epochs=2, batch_size=4, crop=16, threads=1, network=SegmenterNetConfig(widths=(4, 8)))
@@ -134,6 +134,50 @@ def test_every_instance_has_a_core_and_touching_cores_never_touch():
     np.testing.assert_array_equal(core_target(np.stack([labels, edge[:1, :1].repeat(12, 0).repeat(12, 1)]))[0], core)
 
 
+def test_each_instance_cell_votes_for_its_instances_mean_row_column_and_height():
+    heights = np.arange(16, dtype=np.float32).reshape(4, 4) / 100
+    votes = vote_target(LABELS, heights)
+    rows, cols = np.indices(LABELS.shape)
+    points = np.stack([rows + votes[0], cols + votes[1], heights + votes[2]])
+    for value in (1, 2, 3):
+        cells = LABELS == value
+        expected = [rows[cells].mean(), cols[cells].mean(), heights[cells].mean()]
+        np.testing.assert_allclose(points[:, cells], np.repeat(np.array(expected)[:, None], cells.sum(), 1), atol=1e-6)
+    assert not votes[:, LABELS <= 0].any()
+    assert not vote_target(np.zeros((3, 3), np.int16), np.zeros((3, 3), np.float32)).any()
+
+
+@pytest.mark.parametrize("turns", [0, 1, 2, 3])
+@pytest.mark.parametrize("flip", [False, True])
+def test_turned_votes_are_the_votes_of_the_turned_map(turns, flip):
+    rng = np.random.default_rng(turns)
+    heights, _, _, labels = box_scene(rng)
+    heights = heights[:, :20]  # not square, so a turn moves rows into columns
+    labels = labels[:, :20]
+
+    def moved(a):
+        a = np.rot90(a, turns)
+        return a[:, ::-1] if flip else a
+
+    np.testing.assert_allclose(turn_votes(vote_target(labels, heights), turns, flip), vote_target(moved(labels), moved(heights)), atol=1e-5)
+
+
+def test_the_vote_loss_is_zero_for_right_votes_and_counts_foreground_cells_only():
+    config = dataclasses.replace(TINY, network=SegmenterNetConfig(widths=(4, 8), vote_head=True))
+    targets = torch.zeros(1, 2, 4, 4)
+    targets[0, 0, :2, :2] = 1.0
+    votes = torch.randn(1, 3, 4, 4)
+    logits = torch.zeros(1, 5, 4, 4)
+    logits[:, 2:] = votes
+    without = segmenter_training._loss(logits[:, :2], targets, config)
+    assert torch.isclose(segmenter_training._loss(logits, targets, config, votes), without)
+    off_object = logits.clone()
+    off_object[0, 2:, 3, 3] += 5.0  # a wrong vote on the table costs nothing
+    assert torch.isclose(segmenter_training._loss(off_object, targets, config, votes), without)
+    logits[0, 2, 0, 0] += 1.0  # a wrong vote on the object does
+    assert segmenter_training._loss(logits, targets, config, votes) > without
+
+
 def test_true_masks_are_the_instances_in_order():
     masks = true_masks(LABELS)
     assert masks.shape == (3, 4, 4) and masks.dtype == np.bool_
@@ -219,10 +263,31 @@ def test_a_network_with_a_core_head_trains_and_seeds_from_its_cores(collection, 
     assert np.array_equal(boundary_seeded, expected)
 
 
+def test_a_network_with_a_vote_head_trains_and_merges_on_its_votes(collection, tmp_path):
+    from unveiler.perception.learned_segmenter import instances_from_maps
+
+    config = dataclasses.replace(TINY, epochs=1, network=SegmenterNetConfig(widths=(4, 8), vote_head=True))
+    result = train_segmenter([collection], tmp_path, config, progress=False)
+    assert np.isfinite(result["history"][0]["train_loss"])
+    assert read_metadata(tmp_path / "best.safetensors")["config"]["vote_head"] is True
+    segmenter = LearnedSegmenter(weights=tmp_path / "best.safetensors")
+    assert segmenter.config.vote_head and segmenter.config.outputs == ("foreground", "boundary")
+    heights = np.zeros((40, 40), np.float32)
+    heights[10:20, 10:20] = 0.05
+    probs, votes = segmenter.maps(heights)
+    assert votes is not None and votes.shape == (3, 40, 40)
+    expected = instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8, votes=votes, vote_merge_px=3.0, vote_merge_m=0.02)
+    assert np.array_equal(segmenter.segment(heights), expected)
+    # vote_merge_px=None segments as the same maps do without a vote head.
+    unmerged = LearnedSegmenter(weights=tmp_path / "best.safetensors", vote_merge_px=None).segment(heights)
+    assert np.array_equal(unmerged, instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8))
+
+
 def test_a_checkpoint_without_a_core_head_loads_as_before(trained):
     out, _ = trained
     assert "seed_head" not in read_metadata(out / "best.safetensors")["config"] or not read_metadata(out / "best.safetensors")["config"]["seed_head"]
     assert not LearnedSegmenter(weights=out / "best.safetensors").config.seed_head
+    assert not LearnedSegmenter(weights=out / "best.safetensors").config.vote_head
 
 
 def test_a_rerun_of_a_finished_run_trains_no_further(trained, collection):

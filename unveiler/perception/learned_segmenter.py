@@ -9,7 +9,8 @@ heightmap cell and predicts two maps:
   a contact between two objects: within one cell of a cell of another object), and, in a
   network configured with ``seed_head``, ``core`` (the cell is in its object's core: at least
   two cells from any other object's or the table's cells, or, for an object nowhere that
-  wide, as far from them as its cells get).
+  wide, as far from them as its cells get), and, in one configured with ``vote_head``, three
+  unbounded maps: each cell's *vote* for its object's centre (:func:`vote_centres`).
 
 Instances come out of them as in boundary-aware nuclei segmentation (e.g. DCAN, Chen et al.
 2016): the foreground cells away from any boundary are seeds, each 4-connected group of seeds
@@ -30,11 +31,21 @@ core's groups of at least ``min_core_px`` cells instead. On held-out views it di
 better than the boundary seeds (``reports/perception/held-out/core-head.md``), so the shipped
 weights have no core head.
 
+An object the boundary splits (a bottle's neck and body, a mug's handle, a toy's lumps: shapes
+whose valleys and steps look like contacts) is still one object to its cells' votes. As in
+UOIS-Net (Xie et al. 2020), which groups unseen objects by the 3D centres their pixels vote
+for, a vote head predicts for every foreground cell the offset to its object's centre: across
+(rows and columns, in cells) and in height (the object's mean visible height, metres). Two
+touching pieces whose votes agree in all three are merged (:func:`merge_agreeing_votes`). The
+height keeps apart an object lying centred on another, whose visible ring votes for the same
+point across but lower down.
+
 Cells that no camera saw (``unknown``) are never part of a mask.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -53,6 +64,12 @@ SHIPPED_WEIGHTS = "segmenter-unet.safetensors"
 IN_CHANNELS = 6
 OUTPUTS = ("foreground", "boundary")
 CORE_OUTPUT = "core"
+VOTE_OUTPUTS = ("vote_row", "vote_col", "vote_height")
+"""The vote head's maps, after the probabilities: offsets to the object's centre in rows and
+columns (cells / :data:`VOTE_SCALE_PX`) and in height (metres / ``height_scale``)."""
+VOTE_SCALE_PX = 20.0
+"""Cells of lateral offset that the vote head's row and column maps give as 1 (the network's
+outputs stay of order one for objects up to 20 cm across at 5 mm cells)."""
 
 
 @dataclass(frozen=True)
@@ -69,11 +86,19 @@ class SegmenterNetConfig:
     widths: tuple[int, ...] = field(default=(16, 32, 64, 96), metadata={"help": "U-Net channels per level, full resolution first"})
     height_scale: float = field(default=0.10, metadata={"help": "metres that map to 1 in the height channel"})
     seed_head: bool = field(default=False, metadata={"help": "a third output: each object's core, seeds for thin pieces (module docstring)"})
+    vote_head: bool = field(
+        default=False, metadata={"help": "three more outputs: each cell's vote for its object's centre, to merge split pieces (module docstring)"}
+    )
 
     @property
     def outputs(self) -> tuple[str, ...]:
-        """The network's output maps, in channel order."""
+        """The network's probability maps, in channel order (the vote maps follow them)."""
         return (*OUTPUTS, CORE_OUTPUT) if self.seed_head else OUTPUTS
+
+    @property
+    def channels(self) -> int:
+        """The network's output channels: the probabilities, then the votes."""
+        return len(self.outputs) + (len(VOTE_OUTPUTS) if self.vote_head else 0)
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -82,7 +107,7 @@ class SegmenterNetConfig:
 
 
 def build_network(config: SegmenterNetConfig) -> UNet:
-    return UNet(IN_CHANNELS, len(config.outputs), tuple(config.widths))
+    return UNet(IN_CHANNELS, config.channels, tuple(config.widths))
 
 
 def network_inputs(heightmap: np.ndarray, color: np.ndarray | None, observed: np.ndarray, height_scale: float) -> np.ndarray:
@@ -159,7 +184,13 @@ def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: floa
     see a contact between two pieces, they are one object (a seed split by a short stretch of
     doubtful boundary). Merges chain (union-find over the pairs)."""
     keys, means = border_means(labels, boundary)
-    if not len(keys):
+    return merge_pairs(labels, keys[means < threshold])
+
+
+def merge_pairs(labels: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """(H, W) labels (0 = none) with the objects of each (P, 2) pair of labels merged into the
+    lower label of its group; merges chain (union-find)."""
+    if not len(pairs):
         return labels
     parent = {int(v): int(v) for v in np.unique(labels[labels > 0])}
 
@@ -169,15 +200,42 @@ def merge_weak_borders(labels: np.ndarray, boundary: np.ndarray, threshold: floa
             v = parent[v]
         return v
 
-    for (a, b), mean in zip(keys.tolist(), means.tolist()):
-        if mean < threshold:
-            ra, rb = root(a), root(b)
-            parent[max(ra, rb)] = min(ra, rb)
+    for a, b in np.asarray(pairs).tolist():
+        ra, rb = root(a), root(b)
+        parent[max(ra, rb)] = min(ra, rb)
     lookup = np.arange(int(labels.max()) + 1)
     for v in parent:
         lookup[v] = root(v)
     merged: np.ndarray = lookup[labels]
     return merged
+
+
+def vote_centres(labels: np.ndarray, votes: np.ndarray, heights: np.ndarray) -> dict[int, np.ndarray]:
+    """Each object's centre as its cells vote for it: for every label of an (H, W) label map
+    (0 = none), the median over its cells of (row + row offset, column + column offset, height
+    + height offset), a (3,) array in cells, cells and metres. ``votes`` is (3, H, W): the row
+    and column offsets in cells and the height offset in metres; ``heights`` (H, W) metres.
+    The median, as a few cells of a piece (its rim, where the network is least sure which
+    object a cell belongs to) vote far off."""
+    rows, cols = np.indices(labels.shape)
+    points = np.stack([rows + votes[0], cols + votes[1], heights + votes[2]])
+    return {int(v): np.median(points[:, labels == v], axis=1) for v in np.unique(labels[labels > 0])}
+
+
+def merge_agreeing_votes(labels: np.ndarray, votes: np.ndarray, heights: np.ndarray, max_px: float, max_height_m: float) -> np.ndarray:
+    """(H, W) labels with every two 4-touching objects merged whose vote centres
+    (:func:`vote_centres`) lie at most ``max_px`` cells apart across and ``max_height_m``
+    metres apart in height: two pieces of one object split by the boundary. Merges chain."""
+    pairs, _ = border_means(labels, np.zeros(labels.shape, np.float32))
+    if not len(pairs):
+        return labels
+    centres = vote_centres(labels, votes, heights)
+    agree = [
+        (a, b)
+        for a, b in pairs.tolist()
+        if math.hypot(*(centres[a][:2] - centres[b][:2])) <= max_px and abs(float(centres[a][2] - centres[b][2])) <= max_height_m
+    ]
+    return merge_pairs(labels, np.array(agree, np.int64).reshape(-1, 2))
 
 
 SMALL_SEED_RULES = ("contact", "height")
@@ -200,6 +258,9 @@ def instances_from_maps(
     min_core_px: int = 3,
     small_seed_rule: str = "contact",
     seed_contact: float = 0.7,
+    votes: np.ndarray | None = None,
+    vote_merge_px: float = 3.0,
+    vote_merge_m: float = 0.02,
 ) -> np.ndarray:
     """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
     (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
@@ -224,7 +285,13 @@ def instances_from_maps(
     With ``core`` ((H, W) probabilities of a core head), the seeds are the foreground cells whose
     core probability exceeds ``core_threshold``, in 4-connected groups of at least
     ``min_core_px`` cells; ``min_seed_px``, ``boundary_threshold`` and the small-seed rule then
-    play no part (the boundary still orders the flood)."""
+    play no part (the boundary still orders the flood).
+
+    With ``votes`` ((3, H, W): a vote head's offsets to the object's centre, rows and columns in
+    cells, height in metres) and ``heights``, touching objects whose vote centres agree within
+    ``vote_merge_px`` cells across and ``vote_merge_m`` metres in height are merged
+    (:func:`merge_agreeing_votes`), after the small seeds are settled and before a weak-border
+    merge."""
     if small_seed_rule not in SMALL_SEED_RULES:
         raise ValueError(f"small_seed_rule must be one of {SMALL_SEED_RULES}, got {small_seed_rule!r}")
     fg = foreground > fg_threshold
@@ -255,6 +322,8 @@ def instances_from_maps(
         if rejected:
             seed_labels[np.isin(seed_labels, rejected)] = 0
             labels = grow_seeds(seed_labels, fg, boundary)
+    if votes is not None and heights is not None:
+        labels = merge_agreeing_votes(labels, votes, heights, vote_merge_px, vote_merge_m)
     if merge_threshold is not None:
         labels = merge_weak_borders(labels, boundary, merge_threshold)
     values = [v for v in np.unique(labels) if v > 0]
@@ -310,6 +379,11 @@ class LearnedSegmenter:
             (``boundary_threshold``, ``min_seed_px``, ``small_seed_px``) are then not used.
         core_seeds: with a core head, seed from its cores; False seeds from the boundary as a
             network without one does (to compare the two on the same weights).
+        vote_merge_px, vote_merge_m: with weights of a network with a vote head
+            (``SegmenterNetConfig.vote_head``), touching objects whose vote centres lie within
+            this many cells across and metres in height are one object
+            (:func:`merge_agreeing_votes`); ``vote_merge_px=None`` merges none (to compare on
+            the same weights).
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -350,6 +424,8 @@ class LearnedSegmenter:
     core_threshold: float = 0.5
     min_core_px: int = 3
     core_seeds: bool = True
+    vote_merge_px: float | None = 3.0
+    vote_merge_m: float = 0.02
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -367,6 +443,10 @@ class LearnedSegmenter:
                 raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
         if self.small_seed_px is not None and self.small_seed_px < 1:
             raise ValueError(f"LearnedSegmenter.small_seed_px must be None or >= 1 cell, got {self.small_seed_px}")
+        if self.vote_merge_px is not None and not self.vote_merge_px >= 0:
+            raise ValueError(f"LearnedSegmenter.vote_merge_px must be None or >= 0 cells, got {self.vote_merge_px}")
+        if not self.vote_merge_m >= 0:
+            raise ValueError(f"LearnedSegmenter.vote_merge_m must be >= 0 metres, got {self.vote_merge_m}")
         if not self.seed_step_m > 0:
             raise ValueError(f"LearnedSegmenter.seed_step_m must be positive metres, got {self.seed_step_m}")
         default = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))
@@ -382,12 +462,18 @@ class LearnedSegmenter:
             self.config.to_dict(),
             self.allow_random,
             "unveiler train-segmenter --data DIR --out DIR",
-            legacy={"seed_head": False},  # checkpoints written before the core head
+            legacy={"seed_head": False, "vote_head": False},  # checkpoints written before the core and vote heads
         )
 
     def probabilities(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:
         """(C, H, W) float32 probabilities of one heightmap, one map per output in
         ``config.outputs`` order: foreground, boundary (and core with a core head)."""
+        return self.maps(heightmap, color, unknown)[0]
+
+    def maps(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+        """One forward pass: the (C, H, W) probabilities of :meth:`probabilities`, and with a
+        vote head its (3, H, W) float32 votes (offsets to the object's centre: rows and
+        columns in cells, height in metres; 0 in unknown cells), else None."""
         heights = np.asarray(heightmap, dtype=np.float32)
         if heights.ndim != 2:
             raise PerceptionError(f"heightmap must be (H, W), got {heights.shape}")
@@ -409,18 +495,25 @@ class LearnedSegmenter:
             torch.set_num_threads(self.threads)
         try:
             with torch.inference_mode():
-                probs = torch.sigmoid(self.network(x))[0].numpy()
+                out = self.network(x)[0]
+                count = len(self.config.outputs)
+                probs = torch.sigmoid(out[:count]).numpy()
+                raw_votes = out[count:].numpy()
         finally:
             if self.threads is not None:
                 torch.set_num_threads(previous)
         unseen = {"foreground": 0.0, "boundary": 1.0, CORE_OUTPUT: 0.0}  # nothing is known to be an object there
         probs[:, ~observed] = np.array([unseen[name] for name in self.config.outputs], np.float32)[:, None]
-        return probs
+        if not self.config.vote_head:
+            return probs, None
+        scale = np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, self.config.height_scale], np.float32)[:, None, None]
+        votes = raw_votes * scale * observed
+        return probs, votes.astype(np.float32)
 
     def segment(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:
         """(N, H, W) bool disjoint masks of the objects in ``heightmap`` ((H, W) metres), with
         optional ``color`` ((H, W, 3) uint8) and ``unknown`` ((H, W) bool, cells no camera saw)."""
-        probs = self.probabilities(heightmap, color, unknown)
+        probs, votes = self.maps(heightmap, color, unknown)
         return instances_from_maps(
             probs[0],
             probs[1],
@@ -437,6 +530,9 @@ class LearnedSegmenter:
             self.min_core_px,
             self.small_seed_rule,
             self.seed_contact,
+            votes if self.vote_merge_px is not None else None,
+            self.vote_merge_px or 0.0,
+            self.vote_merge_m,
         )
 
 
@@ -452,6 +548,7 @@ def _stored_config(path: Path) -> SegmenterNetConfig:
             widths=tuple(int(w) for w in stored["widths"]),
             height_scale=float(stored["height_scale"]),
             seed_head=bool(stored.get("seed_head", False)),  # checkpoints before the core head have none
+            vote_head=bool(stored.get("vote_head", False)),  # nor before the vote head
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise PerceptionError(f"{path}: its configuration is not a segmenter's ({exc})") from None

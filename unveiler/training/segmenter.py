@@ -7,12 +7,15 @@ camera saw at the table's height and marked unknown); a gap takes the label of i
 observed cell (:func:`fill_label_gaps`). Targets per heightmap cell: foreground (an instance label is there, however small) and
 boundary (an instance cell with a cell of another instance among its 8 neighbours: a band two
 cells wide along each contact), and for a network with a core head the core
-(:func:`core_target`). Loss: binary cross-entropy of the foreground over every cell plus
+(:func:`core_target`), and for one with a vote head each cell's offset to its object's
+centre (:func:`vote_target`). Loss: binary cross-entropy of the foreground over every cell plus
 ``boundary_weight`` times that of the boundary over the foreground cells (with
 ``boundary_pos_weight`` on its positives, which are rare), plus ``core_weight`` times that of
-the core over every cell. Batches are random ``crop`` x
+the core over every cell, plus ``vote_weight`` times the smooth L1 error of the votes over
+the foreground cells. Batches are random ``crop`` x
 ``crop`` windows (the network is fully convolutional; a crop costs a third of the full map),
-turned by a random multiple of 90 degrees and mirrored; the colour is withheld from
+turned by a random multiple of 90 degrees and mirrored (the votes' offsets turned and
+mirrored with them, :func:`turn_votes`); the colour is withheld from
 ``color_dropout`` of the examples so that the network also works from depth alone.
 
 Validation: whole shards (whole scenes) are held out (``val_fraction``, the last shards), and
@@ -40,7 +43,7 @@ from torch.nn import functional as F
 from unveiler.core.records import atomic_path, write_text_atomic
 from unveiler.core.seeding import torch_state_kept
 from unveiler.nn.checkpoints import save_checkpoint, seeded_network
-from unveiler.perception.learned_segmenter import KIND, SegmenterNetConfig, build_network, instances_from_maps, network_inputs
+from unveiler.perception.learned_segmenter import KIND, VOTE_SCALE_PX, SegmenterNetConfig, build_network, instances_from_maps, network_inputs
 from unveiler.perception.segmentation import mask_precision_recall, segmentation_input
 from unveiler.sim.segmentation_data import load_segmentation_data
 
@@ -59,6 +62,7 @@ class SegmenterTrainConfig:
     boundary_pos_weight: float = field(default=3.0, metadata={"help": "weight of the boundary loss's positive cells"})
     color_dropout: float = field(default=0.2, metadata={"help": "share of examples trained without colour"})
     core_weight: float = field(default=1.0, metadata={"help": "weight of the core loss (a network with a core head)"})
+    vote_weight: float = field(default=1.0, metadata={"help": "weight of the vote loss (a network with a vote head)"})
     seed: int = field(default=0, metadata={"help": "seeds the initialisation, the batches and the crops"})
     threads: int = field(default=2, metadata={"help": "torch threads"})
     network: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -69,8 +73,8 @@ class SegmenterTrainConfig:
                 raise ValueError(f"SegmenterTrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.val_fraction < 1 or not 0 <= self.color_dropout <= 1:
             raise ValueError(f"SegmenterTrainConfig: val_fraction must be in (0, 1) and color_dropout in [0, 1], got {self.val_fraction}, {self.color_dropout}")
-        if self.lr <= 0 or self.boundary_weight < 0 or self.boundary_pos_weight <= 0 or self.core_weight < 0:
-            raise ValueError("SegmenterTrainConfig: lr and boundary_pos_weight must be positive, boundary_weight and core_weight non-negative")
+        if self.lr <= 0 or self.boundary_weight < 0 or self.boundary_pos_weight <= 0 or self.core_weight < 0 or self.vote_weight < 0:
+            raise ValueError("SegmenterTrainConfig: lr and boundary_pos_weight must be positive, boundary_weight, core_weight and vote_weight non-negative")
 
 
 def boundary_target(labels: np.ndarray) -> np.ndarray:
@@ -110,6 +114,39 @@ def core_target(labels: np.ndarray) -> np.ndarray:
             depth = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
             out[k] |= inside & (depth >= min(CORE_DEPTH, float(depth[inside].max())) - 1e-6)
     return out.reshape(labels.shape)
+
+
+def vote_target(labels: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """(3, H, W) float32 votes of an (H, W) label map over (H, W) heights in metres: in each
+    instance's cells the offset to its centre, the mean of its cells' rows, columns (in cells)
+    and heights (metres); 0 elsewhere. The centre of the cells the camera saw, not of the whole
+    object: a network can only point at what it can infer from the cells it is given."""
+    out = np.zeros((3, *labels.shape), np.float32)
+    inside = labels > 0
+    if not inside.any():
+        return out
+    _, index = np.unique(labels[inside], return_inverse=True)
+    index = index.ravel()
+    rows, cols = np.nonzero(inside)
+    counts = np.bincount(index).astype(np.float64)
+    for k, values in enumerate((rows, cols, heights[inside])):
+        values = np.asarray(values, np.float64)
+        mean = np.bincount(index, weights=values) / counts
+        out[k][inside] = mean[index] - values
+    return out
+
+
+def turn_votes(votes: np.ndarray, turns: int, flip: bool) -> np.ndarray:
+    """(3, H, W) votes of a map turned by ``np.rot90(..., turns, axes=(-2, -1))`` and then, with
+    ``flip``, mirrored along its last axis: the maps moved with the cells and their offsets
+    turned with them (a quarter turn takes a (row, column) offset (dr, dc) to (-dc, dr), the
+    mirror to (dr, -dc)); the height offset does not change."""
+    rows, cols, height = (np.rot90(v, turns) for v in votes)
+    for _ in range(turns % 4):
+        rows, cols = -cols, rows
+    if flip:
+        rows, cols, height = rows[:, ::-1], -cols[:, ::-1], height[:, ::-1]
+    return np.stack([rows, cols, height]).astype(np.float32)
 
 
 def true_masks(labels: np.ndarray) -> np.ndarray:
@@ -156,15 +193,20 @@ def _inputs(data: dict[str, np.ndarray], index: np.ndarray, scale: float, no_col
     return np.stack([network_inputs(data["heights"][i], None if drop else data["color"][i], ~data["unknown"][i], scale) for i, drop in zip(index, no_color)])
 
 
-def _batch(data: dict[str, np.ndarray], index: np.ndarray, config: SegmenterTrainConfig, rng: np.random.Generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """Inputs (B, 6, c, c) and targets (B, T, c, c) of random crops: foreground, boundary
-    (and the core for a network with a core head)."""
+def _batch(
+    data: dict[str, np.ndarray], index: np.ndarray, config: SegmenterTrainConfig, rng: np.random.Generator
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """Inputs (B, 6, c, c), probability targets (B, T, c, c) of random crops (foreground,
+    boundary, and the core for a network with a core head) and, for a network with a vote
+    head, their vote targets (B, 3, c, c), else None."""
     x = _inputs(data, index, config.network.height_scale, rng.random(len(index)) < config.color_dropout)
-    maps = ["foreground", "boundary", "core"][: len(config.network.outputs)]
-    targets = np.stack([data[name][index] for name in maps], axis=1)
+    targets = np.stack([data[name][index] for name in config.network.outputs], axis=1)
+    # The network's vote maps are the offsets in units of VOTE_SCALE_PX cells and height_scale metres.
+    scale = np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, config.network.height_scale], np.float32)[None, :, None, None]
+    votes = data["votes"][index] / scale if config.network.vote_head else None
     h, w = targets.shape[-2:]
     c = min(config.crop, h, w)
-    xs, ts = [], []
+    xs, ts, vs = [], [], []
     for k in range(len(index)):
         r, q = int(rng.integers(0, h - c + 1)), int(rng.integers(0, w - c + 1))
         turns, flip = int(rng.integers(4)), bool(rng.random() < 0.5)
@@ -174,42 +216,76 @@ def _batch(data: dict[str, np.ndarray], index: np.ndarray, config: SegmenterTrai
             parts = [p[..., ::-1] for p in parts]
         xs.append(parts[0])
         ts.append(parts[1])
-    return torch.from_numpy(np.ascontiguousarray(np.stack(xs))), torch.from_numpy(np.stack(ts).astype(np.float32))
+        if votes is not None:
+            vs.append(turn_votes(votes[k, :, r : r + c, q : q + c], turns, flip))
+    vote_batch = torch.from_numpy(np.stack(vs)) if vs else None
+    return torch.from_numpy(np.ascontiguousarray(np.stack(xs))), torch.from_numpy(np.stack(ts).astype(np.float32)), vote_batch
 
 
-def _loss(logits: torch.Tensor, targets: torch.Tensor, config: SegmenterTrainConfig) -> torch.Tensor:
+def _loss(logits: torch.Tensor, targets: torch.Tensor, config: SegmenterTrainConfig, votes: torch.Tensor | None = None) -> torch.Tensor:
     fg, bd = targets[:, 0], targets[:, 1]
     fg_loss = F.binary_cross_entropy_with_logits(logits[:, 0], fg)
     per_cell = F.binary_cross_entropy_with_logits(logits[:, 1], bd, pos_weight=torch.tensor(config.boundary_pos_weight), reduction="none")
     bd_loss = (per_cell * fg).sum() / fg.sum().clamp(min=1.0)
     loss = fg_loss + config.boundary_weight * bd_loss
-    if targets.shape[1] > 2:
+    count = targets.shape[1]
+    if count > 2:
         loss = loss + config.core_weight * F.binary_cross_entropy_with_logits(logits[:, 2], targets[:, 2])
+    if votes is not None:
+        # beta 0.05: quadratic only within a cell across (5 mm in height), so that errors of a
+        # few cells, the ones that decide a merge, weigh as much as the probabilities' losses.
+        error = F.smooth_l1_loss(logits[:, count : count + 3], votes, reduction="none", beta=0.05).sum(dim=1)
+        loss = loss + config.vote_weight * (error * fg).sum() / fg.sum().clamp(min=1.0)
     return loss
 
 
-def evaluate_instances(network: torch.nn.Module, data: dict[str, np.ndarray], index: Sequence[int], scale: float, batch: int = 64) -> dict[str, float]:
+def evaluate_instances(
+    network: torch.nn.Module, data: dict[str, np.ndarray], index: Sequence[int], config: SegmenterNetConfig, batch: int = 64
+) -> dict[str, float]:
     """Pooled precision, recall and F1 at IoU 0.5 on the full heightmaps ``index`` (colour
-    given), with fixed post-processing (foreground 0.5, boundary 0.5, seeds of 3 cells, objects
-    of 8; with a core head, its cores above 0.5 as the seeds): the epochs are compared on the
-    network alone; the shipped post-processing settings are chosen afterwards on the same
-    held-out views."""
+    given) of a network built with ``config``, with fixed post-processing (foreground 0.5,
+    boundary 0.5, seeds of 3 cells, objects of 8; with a core head, its cores above 0.5 as the
+    seeds; with a vote head, pieces merged at :data:`EPOCH_VOTE_MERGE`): the epochs are
+    compared on the network alone; the shipped post-processing settings are chosen afterwards
+    on the same held-out views."""
     network.eval()
     tp, predicted, true = 0, 0, 0
     index = list(index)
+    count = len(config.outputs)
+    scale = np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, config.height_scale], np.float32)[:, None, None]
     with torch.inference_mode():
         for start in range(0, len(index), batch):
             chunk = np.array(index[start : start + batch])
-            probs = torch.sigmoid(network(torch.from_numpy(_inputs(data, chunk, scale, np.zeros(len(chunk), bool))))).numpy()
+            logits = network(torch.from_numpy(_inputs(data, chunk, config.height_scale, np.zeros(len(chunk), bool))))
+            probs = torch.sigmoid(logits[:, :count]).numpy()
+            raw_votes = logits[:, count:].numpy()
             for k, i in enumerate(chunk):
                 known = ~data["unknown"][i]
                 fg, bd = probs[k, 0] * known, np.where(known, probs[k, 1], 1.0)
-                core = probs[k, 2] * known if probs.shape[1] > 2 else None
-                masks = instances_from_maps(fg, bd, 0.5, 0.5, 3, 8, core=core)
+                core = probs[k, 2] * known if count > 2 else None
+                votes = raw_votes[k] * scale if config.vote_head else None
+                masks = instances_from_maps(
+                    fg,
+                    bd,
+                    0.5,
+                    0.5,
+                    3,
+                    8,
+                    heights=data["heights"][i],
+                    core=core,
+                    votes=votes,
+                    vote_merge_px=EPOCH_VOTE_MERGE[0],
+                    vote_merge_m=EPOCH_VOTE_MERGE[1],
+                )
                 score = mask_precision_recall(masks, true_masks(data["labels"][i]))
                 tp, predicted, true = tp + int(score["true_positives"]), predicted + int(score["predicted"]), true + int(score["true"])
     precision, recall = tp / max(predicted, 1), tp / max(true, 1)
     return {"precision": precision, "recall": recall, "f1": 2 * precision * recall / max(precision + recall, 1e-9)}
+
+
+EPOCH_VOTE_MERGE = (3.0, 0.02)
+"""The vote agreement (cells across, metres in height) with which :func:`evaluate_instances`
+merges pieces while choosing the epoch (``LearnedSegmenter``'s defaults when the head came)."""
 
 
 def _split(data: dict[str, Any], folders: Sequence[Path], fraction: float) -> tuple[np.ndarray, np.ndarray]:
@@ -249,6 +325,7 @@ def load_training_data(folders: Sequence[str | Path], held_out_only: float | Non
     data["foreground"] = data["labels"] != 0
     data["boundary"] = boundary_target(data["labels"])
     data["core"] = core_target(data["labels"])
+    data["votes"] = np.stack([vote_target(lab, h) for lab, h in zip(data["labels"], data["heights"])])
     return data
 
 
@@ -313,14 +390,14 @@ def _train(
         with torch_state_kept():
             torch.manual_seed(config.seed * 1000 + epoch)
             for b in range(steps_per_epoch):
-                x, targets = _batch(data, order[b * config.batch_size : (b + 1) * config.batch_size], config, rng)
-                loss = _loss(network(x), targets, config)
+                x, targets, votes = _batch(data, order[b * config.batch_size : (b + 1) * config.batch_size], config, rng)
+                loss = _loss(network(x), targets, config, votes)
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
                 scheduler.step()
                 losses.append(loss.item())
-        val = evaluate_instances(network, data, val_index.tolist(), config.network.height_scale)
+        val = evaluate_instances(network, data, val_index.tolist(), config.network)
         record = {"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val": val, "wall_s": round(time.time() - began, 1)}
         history.append(record)
         if progress:
