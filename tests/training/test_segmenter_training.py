@@ -278,9 +278,10 @@ def test_a_network_with_a_vote_head_trains_and_merges_on_its_votes(collection, t
     assert votes is not None and votes.shape == (3, 40, 40)
     expected = instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8, votes=votes, vote_merge_px=3.0, vote_merge_m=0.02)
     assert np.array_equal(segmenter.segment(heights), expected)
-    # vote_merge_px=None segments as the same maps do without a vote head.
-    unmerged = LearnedSegmenter(weights=tmp_path / "best.safetensors", vote_merge_px=None).segment(heights)
-    assert np.array_equal(unmerged, instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8))
+    # No vote agreement (None, or 0 on a command line) segments as the same maps do without a vote head.
+    plain = instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8)
+    for off in (None, 0):
+        assert np.array_equal(LearnedSegmenter(weights=tmp_path / "best.safetensors", vote_merge_px=off).segment(heights), plain)
 
 
 def test_a_checkpoint_without_a_core_head_loads_as_before(trained):

@@ -382,8 +382,8 @@ class LearnedSegmenter:
         vote_merge_px, vote_merge_m: with weights of a network with a vote head
             (``SegmenterNetConfig.vote_head``), touching objects whose vote centres lie within
             this many cells across and metres in height are one object
-            (:func:`merge_agreeing_votes`); ``vote_merge_px=None`` merges none (to compare on
-            the same weights).
+            (:func:`merge_agreeing_votes`); None or 0 (``vote_merge_px=0`` on a command line)
+            merges none, to compare with and without on the same weights.
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -530,7 +530,7 @@ class LearnedSegmenter:
             self.min_core_px,
             self.small_seed_rule,
             self.seed_contact,
-            votes if self.vote_merge_px is not None else None,
+            votes if self.vote_merge_px else None,
             self.vote_merge_px or 0.0,
             self.vote_merge_m,
         )
