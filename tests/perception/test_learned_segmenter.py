@@ -509,7 +509,7 @@ def test_instances_from_maps_merges_agreeing_pieces_only_with_votes():
     assert len(merged) == 1 and np.array_equal(merged[0], split.any(axis=0))
 
 
-@pytest.mark.parametrize("option, value", [("vote_merge_px", -1.0), ("vote_merge_m", -0.01)])
+@pytest.mark.parametrize("option, value", [("vote_merge_px", -1.0), ("vote_merge_m", -0.01), ("vote_merge_px", "none"), ("vote_merge_m", None)])
 def test_bad_vote_agreements_are_named(option, value):
     with pytest.raises(ValueError, match=option):
         LearnedSegmenter(allow_random=True, **{option: value})

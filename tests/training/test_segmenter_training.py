@@ -162,19 +162,21 @@ def test_turned_votes_are_the_votes_of_the_turned_map(turns, flip):
     np.testing.assert_allclose(turn_votes(vote_target(labels, heights), turns, flip), vote_target(moved(labels), moved(heights)), atol=1e-5)
 
 
-def test_the_vote_loss_is_zero_for_right_votes_and_counts_foreground_cells_only():
-    config = dataclasses.replace(TINY, network=SegmenterNetConfig(widths=(4, 8), vote_head=True))
-    targets = torch.zeros(1, 2, 4, 4)
+@pytest.mark.parametrize("seed_head", [False, True])
+def test_the_vote_loss_is_zero_for_right_votes_and_counts_foreground_cells_only(seed_head):
+    config = dataclasses.replace(TINY, network=SegmenterNetConfig(widths=(4, 8), seed_head=seed_head, vote_head=True))
+    count = len(config.network.outputs)  # the votes follow the probability maps
+    targets = torch.zeros(1, count, 4, 4)
     targets[0, 0, :2, :2] = 1.0
     votes = torch.randn(1, 3, 4, 4)
-    logits = torch.zeros(1, 5, 4, 4)
-    logits[:, 2:] = votes
-    without = segmenter_training._loss(logits[:, :2], targets, config)
+    logits = torch.zeros(1, count + 3, 4, 4)
+    logits[:, count:] = votes
+    without = segmenter_training._loss(logits[:, :count], targets, config)
     assert torch.isclose(segmenter_training._loss(logits, targets, config, votes), without)
     off_object = logits.clone()
-    off_object[0, 2:, 3, 3] += 5.0  # a wrong vote on the table costs nothing
+    off_object[0, count:, 3, 3] += 5.0  # a wrong vote on the table costs nothing
     assert torch.isclose(segmenter_training._loss(off_object, targets, config, votes), without)
-    logits[0, 2, 0, 0] += 1.0  # a wrong vote on the object does
+    logits[0, count, 0, 0] += 1.0  # a wrong vote on the object does
     assert segmenter_training._loss(logits, targets, config, votes) > without
 
 
@@ -263,9 +265,7 @@ def test_a_network_with_a_core_head_trains_and_seeds_from_its_cores(collection, 
     assert np.array_equal(boundary_seeded, expected)
 
 
-def test_a_network_with_a_vote_head_trains_and_merges_on_its_votes(collection, tmp_path):
-    from unveiler.perception.learned_segmenter import instances_from_maps
-
+def test_a_network_with_a_vote_head_trains_and_merges_on_its_votes(collection, tmp_path, monkeypatch):
     config = dataclasses.replace(TINY, epochs=1, network=SegmenterNetConfig(widths=(4, 8), vote_head=True))
     result = train_segmenter([collection], tmp_path, config, progress=False)
     assert np.isfinite(result["history"][0]["train_loss"])
@@ -275,20 +275,32 @@ def test_a_network_with_a_vote_head_trains_and_merges_on_its_votes(collection, t
     heights = np.zeros((40, 40), np.float32)
     heights[10:20, 10:20] = 0.05
     probs, votes = segmenter.maps(heights)
-    assert votes is not None and votes.shape == (3, 40, 40)
-    expected = instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8, votes=votes, vote_merge_px=3.0, vote_merge_m=0.02)
-    assert np.array_equal(segmenter.segment(heights), expected)
-    # No vote agreement (None, or 0 on a command line) segments as the same maps do without a vote head.
-    plain = instances_from_maps(probs[0], probs[1], 0.5, 0.3, 15, 8, heights=heights, small_seed_px=8)
+    assert probs.shape == (2, 40, 40) and votes is not None and votes.shape == (3, 40, 40)
+    # One body split in two by a band of boundary, every cell voting for its middle: one
+    # object with the vote agreement, two without it (None, or 0 on a command line).
+    fg = np.full((40, 40), 0.05, np.float32)
+    bd = np.full((40, 40), 0.05, np.float32)
+    fg[10:30, 5:35], bd[10:30, 19:21] = 0.95, 0.95
+    rows, cols = np.indices((40, 40))
+    agreeing = np.stack([19.5 - rows, 19.5 - cols, np.zeros((40, 40))]).astype(np.float32) * (fg > 0.5)
+    monkeypatch.setattr(LearnedSegmenter, "maps", lambda self, h, c=None, u=None: (np.stack([fg, bd]), agreeing))
+    assert len(LearnedSegmenter(weights=tmp_path / "best.safetensors").segment(heights)) == 1
     for off in (None, 0):
-        assert np.array_equal(LearnedSegmenter(weights=tmp_path / "best.safetensors", vote_merge_px=off).segment(heights), plain)
+        assert len(LearnedSegmenter(weights=tmp_path / "best.safetensors", vote_merge_px=off).segment(heights)) == 2
+
+
+def test_a_run_written_before_the_vote_head_still_resumes():
+    old = {"config": {"epochs": 3, "network": {"name": "small", "seed_head": False}}, "data": ["d"]}
+    filled = segmenter_training._with_later_defaults(old)
+    assert filled["config"]["vote_weight"] == 1.0 and filled["config"]["network"]["vote_head"] is False
+    assert filled["config"]["epochs"] == 3 and filled["data"] == ["d"]
+    assert segmenter_training._with_later_defaults(filled) == filled
 
 
 def test_a_checkpoint_without_a_core_head_loads_as_before(trained):
     out, _ = trained
     assert "seed_head" not in read_metadata(out / "best.safetensors")["config"] or not read_metadata(out / "best.safetensors")["config"]["seed_head"]
     assert not LearnedSegmenter(weights=out / "best.safetensors").config.seed_head
-    assert not LearnedSegmenter(weights=out / "best.safetensors").config.vote_head
 
 
 def test_a_rerun_of_a_finished_run_trains_no_further(trained, collection):

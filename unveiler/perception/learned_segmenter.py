@@ -35,7 +35,9 @@ An object the boundary splits (a bottle's neck and body, a mug's handle, a toy's
 whose valleys and steps look like contacts) is still one object to its cells' votes. As in
 UOIS-Net (Xie et al. 2020), which groups unseen objects by the 3D centres their pixels vote
 for, a vote head predicts for every foreground cell the offset to its object's centre: across
-(rows and columns, in cells) and in height (the object's mean visible height, metres). Two
+(rows and columns, in cells) and in height (the mean height of the object's cells in the
+segmenter's input, metres; sampling gaps filled as :func:`~unveiler.perception.segmentation.segmentation_input`
+fills them). Two
 touching pieces whose votes agree in all three are merged (:func:`merge_agreeing_votes`). The
 height keeps apart an object lying centred on another, whose visible ring votes for the same
 point across but lower down.
@@ -443,10 +445,12 @@ class LearnedSegmenter:
                 raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
         if self.small_seed_px is not None and self.small_seed_px < 1:
             raise ValueError(f"LearnedSegmenter.small_seed_px must be None or >= 1 cell, got {self.small_seed_px}")
-        if self.vote_merge_px is not None and not self.vote_merge_px >= 0:
-            raise ValueError(f"LearnedSegmenter.vote_merge_px must be None or >= 0 cells, got {self.vote_merge_px}")
-        if not self.vote_merge_m >= 0:
-            raise ValueError(f"LearnedSegmenter.vote_merge_m must be >= 0 metres, got {self.vote_merge_m}")
+        for name in ("vote_merge_px", "vote_merge_m"):
+            value = getattr(self, name)
+            if name == "vote_merge_px" and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+                raise ValueError(f"LearnedSegmenter.{name} must be a number >= 0 (vote_merge_px=0 merges none), got {value!r}")
         if not self.seed_step_m > 0:
             raise ValueError(f"LearnedSegmenter.seed_step_m must be positive metres, got {self.seed_step_m}")
         default = Path(str(resources.files("unveiler.assets") / "weights" / SHIPPED_WEIGHTS))

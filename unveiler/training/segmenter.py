@@ -300,11 +300,12 @@ def _split(data: dict[str, Any], folders: Sequence[Path], fraction: float) -> tu
     return np.flatnonzero(~is_val), np.flatnonzero(is_val)
 
 
-def load_training_data(folders: Sequence[str | Path], held_out_only: float | None = None) -> dict[str, Any]:
+def load_training_data(folders: Sequence[str | Path], held_out_only: float | None = None, votes: bool = False) -> dict[str, Any]:
     """The collections in ``folders`` concatenated, with the targets and each example's
     (folder, shard) in ``"shard"``; with ``held_out_only`` (a validation fraction), only the
     views :func:`train_segmenter` holds out with it (the inputs and targets of the rest are
-    not computed)."""
+    not computed); with ``votes``, the vote head's targets in ``"votes"`` too ((N, 3, H, W)
+    float32, three times the heights' memory, so only when a vote head trains)."""
     parts: dict[str, list[np.ndarray]] = {}
     for f, folder in enumerate(folders):
         loaded = load_segmentation_data(folder)
@@ -325,7 +326,8 @@ def load_training_data(folders: Sequence[str | Path], held_out_only: float | Non
     data["foreground"] = data["labels"] != 0
     data["boundary"] = boundary_target(data["labels"])
     data["core"] = core_target(data["labels"])
-    data["votes"] = np.stack([vote_target(lab, h) for lab, h in zip(data["labels"], data["heights"])])
+    if votes:
+        data["votes"] = np.stack([vote_target(lab, h) for lab, h in zip(data["labels"], data["heights"])])
     return data
 
 
@@ -335,7 +337,7 @@ def train_segmenter(folders: Sequence[str | Path], out: str | Path, config: Segm
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [Path(f) for f in folders]
-    data = load_training_data(paths)
+    data = load_training_data(paths, votes=config.network.vote_head)
     train_index, val_index = _split(data, paths, config.val_fraction)
     if len(train_index) == 0 or len(val_index) == 0:
         raise ValueError(f"segmenter training needs examples in both splits; got {len(train_index)} train, {len(val_index)} validation (more shards?)")
@@ -348,6 +350,20 @@ def train_segmenter(folders: Sequence[str | Path], out: str | Path, config: Segm
         return _train(data, train_index, val_index, paths, out, config, settings, command, progress)
     finally:
         torch.set_num_threads(previous_threads)
+
+
+LATER_SETTINGS = {"vote_weight": 1.0}
+"""Training settings added after runs were written, with the value those runs trained with."""
+LATER_NETWORK_SETTINGS = {"vote_head": False}
+"""The same for the network's configuration."""
+
+
+def _with_later_defaults(stored: dict[str, Any]) -> dict[str, Any]:
+    """A run's stored settings with the settings added since filled in as it trained, so that
+    a run written before them still resumes."""
+    config = {**LATER_SETTINGS, **stored["config"]}
+    config["network"] = {**LATER_NETWORK_SETTINGS, **config.get("network", {})}
+    return {**stored, "config": config}
 
 
 def _train(
@@ -370,7 +386,7 @@ def _train(
     state_path = out / "state.pt"
     if state_path.exists():
         state = torch.load(state_path, weights_only=True)
-        stored = json.loads(state["settings"])
+        stored = _with_later_defaults(json.loads(state["settings"]))
         if stored != settings:
             changed = sorted(k for k in set(stored["config"]) | set(settings["config"]) if stored["config"].get(k) != settings["config"].get(k))
             what = ", ".join(changed) or "the data folders"
