@@ -527,3 +527,17 @@ def test_a_segmenter_with_a_vote_head_gives_votes_and_none_in_unknown_cells(tmp_
     assert (votes[:, unknown] == 0).all() and np.isfinite(votes).all()
     assert np.array_equal(segmenter.probabilities(heights, None, unknown), probs)
     assert LearnedSegmenter(weights=untrained, allow_random=True, config=SegmenterNetConfig(widths=(4, 8))).maps(heights)[1] is None
+
+
+def test_a_chain_of_agreeing_neighbours_does_not_join_objects_whose_centres_are_apart():
+    from unveiler.perception.learned_segmenter import merge_agreeing_votes
+
+    # Three pieces in a row whose centres step 2.5 cells each: the middle one agrees with both
+    # neighbours, but once it has joined the closer one, the joined object's centre and the
+    # third piece's lie farther apart than 3 cells.
+    labels = np.zeros((6, 15), np.int32)
+    labels[1:5, 0:5], labels[1:5, 5:10], labels[1:5, 10:15] = 1, 2, 3
+    flat = np.full(labels.shape, 0.05, np.float32)
+    votes = _vote_field(labels, {1: (2.5, 5.0, 0.05), 2: (2.5, 7.4, 0.05), 3: (2.5, 10.0, 0.05)}, flat)
+    merged = merge_agreeing_votes(labels, votes, flat, 3.0, 0.02)
+    assert set(np.unique(merged)) == {0, 1, 3} and (merged[labels == 2] == 1).all()

@@ -225,19 +225,27 @@ def vote_centres(labels: np.ndarray, votes: np.ndarray, heights: np.ndarray) -> 
 
 
 def merge_agreeing_votes(labels: np.ndarray, votes: np.ndarray, heights: np.ndarray, max_px: float, max_height_m: float) -> np.ndarray:
-    """(H, W) labels with every two 4-touching objects merged whose vote centres
+    """(H, W) labels with 4-touching objects merged while their vote centres
     (:func:`vote_centres`) lie at most ``max_px`` cells apart across and ``max_height_m``
-    metres apart in height: two pieces of one object split by the boundary. Merges chain."""
-    pairs, _ = border_means(labels, np.zeros(labels.shape, np.float32))
-    if not len(pairs):
-        return labels
-    centres = vote_centres(labels, votes, heights)
-    agree = [
-        (a, b)
-        for a, b in pairs.tolist()
-        if math.hypot(*(centres[a][:2] - centres[b][:2])) <= max_px and abs(float(centres[a][2] - centres[b][2])) <= max_height_m
-    ]
-    return merge_pairs(labels, np.array(agree, np.int64).reshape(-1, 2))
+    metres apart in height: two pieces of one object split by the boundary. The closest
+    agreeing pair merges first and the merged object's centre is voted again from all its
+    cells, so a chain of pieces each close to the next does not join two objects whose own
+    centres are far apart."""
+    labels = labels.copy()
+    nowhere = np.zeros(labels.shape, np.float32)
+    while True:
+        pairs, _ = border_means(labels, nowhere)
+        if not len(pairs):
+            return labels
+        centres = vote_centres(labels, votes, heights)
+        best: tuple[float, int, int] | None = None
+        for a, b in pairs.tolist():
+            across = math.hypot(*(centres[a][:2] - centres[b][:2]))
+            if across <= max_px and abs(float(centres[a][2] - centres[b][2])) <= max_height_m and (best is None or across < best[0]):
+                best = (across, a, b)
+        if best is None:
+            return labels
+        labels[labels == best[2]] = best[1]
 
 
 SMALL_SEED_RULES = ("contact", "height")
