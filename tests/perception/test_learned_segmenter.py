@@ -275,6 +275,7 @@ class HeightRule(torch.nn.Module):
 def rule_segmenter(**options):
     segmenter = LearnedSegmenter(allow_random=True, config=SMALL, **options)
     segmenter.network = HeightRule()
+    segmenter.config = SMALL  # the rule gives the two probability maps only, whatever weights are shipped
     return segmenter
 
 

@@ -40,7 +40,9 @@ segmenter's input, metres; sampling gaps filled as :func:`~unveiler.perception.s
 fills them). Two
 touching pieces whose votes agree in all three are merged (:func:`merge_agreeing_votes`). The
 height keeps apart an object lying centred on another, whose visible ring votes for the same
-point across but lower down.
+point across but lower down. The shipped weights (segmenter-6) have a vote head; merging at
+5 cells and 2 cm raised precision on unseen household objects and cost recall on small compact
+ones (``reports/perception/README.md``, "segmenter-6").
 
 Cells that no camera saw (``unknown``) are never part of a mask.
 """
@@ -393,7 +395,13 @@ class LearnedSegmenter:
             (``SegmenterNetConfig.vote_head``), touching objects whose vote centres lie within
             this many cells across and metres in height are one object
             (:func:`merge_agreeing_votes`); None or 0 (``vote_merge_px=0`` on a command line)
-            merges none, to compare with and without on the same weights.
+            merges none, to compare with and without on the same weights. 5 cells and 2 cm
+            were chosen with segmenter-6's weights on held-out views by a rule fixed before it
+            was trained (``reports/perception/held-out/segmenter-6-rule.md``): of 0, 2, 3 and 5
+            cells at 2 cm and 3 cells at 4 cm, the best F1 on validation-split scenes of held-out
+            random shapes (0.743, 0.758, 0.773, 0.799, 0.787) among the settings that kept F1 on
+            the partial-occlusion validation views within 0.003 of segmenter-5's and on every
+            training collection within 0.01.
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -434,7 +442,7 @@ class LearnedSegmenter:
     core_threshold: float = 0.5
     min_core_px: int = 3
     core_seeds: bool = True
-    vote_merge_px: float | None = 3.0
+    vote_merge_px: float | None = 5.0
     vote_merge_m: float = 0.02
     threads: int | None = None
     allow_random: bool = False
@@ -508,6 +516,8 @@ class LearnedSegmenter:
         try:
             with torch.inference_mode():
                 out = self.network(x)[0]
+                if out.shape[0] != self.config.channels:
+                    raise PerceptionError(f"the segmenter's network gave {out.shape[0]} output maps, its configuration {self.config.channels}")
                 count = len(self.config.outputs)
                 probs = torch.sigmoid(out[:count]).numpy()
                 raw_votes = out[count:].numpy()

@@ -285,7 +285,8 @@ def evaluate_instances(
 
 EPOCH_VOTE_MERGE = (3.0, 0.02)
 """The vote agreement (cells across, metres in height) with which :func:`evaluate_instances`
-merges pieces while choosing the epoch (``LearnedSegmenter``'s defaults when the head came)."""
+merges pieces while choosing the epoch: fixed (segmenter-6 chose its epoch with it), while
+``LearnedSegmenter``'s default agreement is chosen afterwards on held-out views."""
 
 
 def _split(data: dict[str, Any], folders: Sequence[Path], fraction: float) -> tuple[np.ndarray, np.ndarray]:
