@@ -542,3 +542,25 @@ def test_a_chain_of_agreeing_neighbours_does_not_join_objects_whose_centres_are_
     votes = _vote_field(labels, {1: (2.5, 5.0, 0.05), 2: (2.5, 7.4, 0.05), 3: (2.5, 10.0, 0.05)}, flat)
     merged = merge_agreeing_votes(labels, votes, flat, 3.0, 0.02)
     assert set(np.unique(merged)) == {0, 1, 3} and (merged[labels == 2] == 1).all()
+
+
+def test_a_relative_agreement_keeps_two_small_neighbours_apart_and_merges_a_large_objects_pieces():
+    from unveiler.perception.learned_segmenter import merge_agreeing_votes
+
+    # Two 5 x 5 objects side by side whose votes, pulled toward each other, lie 4 cells apart:
+    # within 5 cells, but more than half the radius of a disc of 25 cells (2.8 cells).
+    small = np.zeros((7, 12), np.int32)
+    small[1:6, 1:6], small[1:6, 6:11] = 1, 2
+    flat = np.full(small.shape, 0.05, np.float32)
+    pulled = _vote_field(small, {1: (3.0, 4.0, 0.05), 2: (3.0, 8.0, 0.05)}, flat)
+    assert set(np.unique(merge_agreeing_votes(small, pulled, flat, 5.0, 0.02))) == {0, 1}
+    assert set(np.unique(merge_agreeing_votes(small, pulled, flat, 5.0, 0.02, max_rel=0.5))) == {0, 1, 2}
+    # Two pieces of a 20 x 20 object whose votes lie 3 cells apart: half the radius of a disc
+    # of the larger piece's 200 cells is 4.0.
+    large = np.zeros((22, 22), np.int32)
+    large[1:21, 1:11], large[1:21, 11:21] = 1, 2
+    flat = np.full(large.shape, 0.05, np.float32)
+    near = _vote_field(large, {1: (10.5, 9.5, 0.05), 2: (10.5, 12.5, 0.05)}, flat)
+    assert set(np.unique(merge_agreeing_votes(large, near, flat, 5.0, 0.02, max_rel=0.5))) == {0, 1}
+    with pytest.raises(ValueError, match="vote_merge_rel"):
+        LearnedSegmenter(allow_random=True, vote_merge_rel=-0.5)

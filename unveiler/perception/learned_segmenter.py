@@ -226,13 +226,17 @@ def vote_centres(labels: np.ndarray, votes: np.ndarray, heights: np.ndarray) -> 
     return {int(v): np.median(points[:, labels == v], axis=1) for v in np.unique(labels[labels > 0])}
 
 
-def merge_agreeing_votes(labels: np.ndarray, votes: np.ndarray, heights: np.ndarray, max_px: float, max_height_m: float) -> np.ndarray:
+def merge_agreeing_votes(
+    labels: np.ndarray, votes: np.ndarray, heights: np.ndarray, max_px: float, max_height_m: float, max_rel: float | None = None
+) -> np.ndarray:
     """(H, W) labels with 4-touching objects merged while their vote centres
     (:func:`vote_centres`) lie at most ``max_px`` cells apart across and ``max_height_m``
-    metres apart in height: two pieces of one object split by the boundary. The closest
-    agreeing pair merges first and the merged object's centre is voted again from all its
-    cells, so a chain of pieces each close to the next does not join two objects whose own
-    centres are far apart."""
+    metres apart in height: two pieces of one object split by the boundary. With ``max_rel``,
+    at most ``max_rel`` times the radius (cells) of a disc of the larger piece's area across,
+    too: two neighbouring objects' centres lie about the sum of their radii apart, two pieces
+    of one object vote for about one point whatever its size. The closest agreeing pair merges
+    first and the merged object's centre is voted again from all its cells, so a chain of
+    pieces each close to the next does not join two objects whose own centres are far apart."""
     labels = labels.copy()
     nowhere = np.zeros(labels.shape, np.float32)
     while True:
@@ -240,10 +244,12 @@ def merge_agreeing_votes(labels: np.ndarray, votes: np.ndarray, heights: np.ndar
         if not len(pairs):
             return labels
         centres = vote_centres(labels, votes, heights)
+        areas = np.bincount(labels.ravel())
         best: tuple[float, int, int] | None = None
         for a, b in pairs.tolist():
             across = math.hypot(*(centres[a][:2] - centres[b][:2]))
-            if across <= max_px and abs(float(centres[a][2] - centres[b][2])) <= max_height_m and (best is None or across < best[0]):
+            bound = max_px if max_rel is None else min(max_px, max_rel * math.sqrt(max(areas[a], areas[b]) / math.pi))
+            if across <= bound and abs(float(centres[a][2] - centres[b][2])) <= max_height_m and (best is None or across < best[0]):
                 best = (across, a, b)
         if best is None:
             return labels
@@ -273,6 +279,7 @@ def instances_from_maps(
     votes: np.ndarray | None = None,
     vote_merge_px: float = 3.0,
     vote_merge_m: float = 0.02,
+    vote_merge_rel: float | None = None,
 ) -> np.ndarray:
     """(N, H, W) disjoint bool masks from (H, W) foreground and boundary probabilities
     (module docstring: seeds, grown over the foreground by :func:`grow_seeds`, small objects
@@ -301,7 +308,8 @@ def instances_from_maps(
 
     With ``votes`` ((3, H, W): a vote head's offsets to the object's centre, rows and columns in
     cells, height in metres) and ``heights``, touching objects whose vote centres agree within
-    ``vote_merge_px`` cells across and ``vote_merge_m`` metres in height are merged
+    ``vote_merge_px`` cells (and ``vote_merge_rel`` times the larger one's radius) across and
+    ``vote_merge_m`` metres in height are merged
     (:func:`merge_agreeing_votes`), after the small seeds are settled and before a weak-border
     merge."""
     if small_seed_rule not in SMALL_SEED_RULES:
@@ -335,7 +343,7 @@ def instances_from_maps(
             seed_labels[np.isin(seed_labels, rejected)] = 0
             labels = grow_seeds(seed_labels, fg, boundary)
     if votes is not None and heights is not None:
-        labels = merge_agreeing_votes(labels, votes, heights, vote_merge_px, vote_merge_m)
+        labels = merge_agreeing_votes(labels, votes, heights, vote_merge_px, vote_merge_m, vote_merge_rel)
     if merge_threshold is not None:
         labels = merge_weak_borders(labels, boundary, merge_threshold)
     values = [v for v in np.unique(labels) if v > 0]
@@ -402,6 +410,8 @@ class LearnedSegmenter:
             random shapes (0.743, 0.758, 0.773, 0.799, 0.787) among the settings that kept F1 on
             the partial-occlusion validation views within 0.003 of segmenter-5's and on every
             training collection within 0.01.
+        vote_merge_rel: when set, the agreement across is also at most this many times the
+            radius (cells) of a disc of the larger piece's area (:func:`merge_agreeing_votes`).
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -444,6 +454,7 @@ class LearnedSegmenter:
     core_seeds: bool = True
     vote_merge_px: float | None = 5.0
     vote_merge_m: float = 0.02
+    vote_merge_rel: float | None = None
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
@@ -461,9 +472,9 @@ class LearnedSegmenter:
                 raise ValueError(f"LearnedSegmenter.{name} must be >= 1 cell, got {getattr(self, name)}")
         if self.small_seed_px is not None and self.small_seed_px < 1:
             raise ValueError(f"LearnedSegmenter.small_seed_px must be None or >= 1 cell, got {self.small_seed_px}")
-        for name in ("vote_merge_px", "vote_merge_m"):
+        for name in ("vote_merge_px", "vote_merge_m", "vote_merge_rel"):
             value = getattr(self, name)
-            if name == "vote_merge_px" and value is None:
+            if name != "vote_merge_m" and value is None:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
                 raise ValueError(f"LearnedSegmenter.{name} must be a number >= 0 (vote_merge_px=0 merges none), got {value!r}")
@@ -555,6 +566,7 @@ class LearnedSegmenter:
             votes if self.vote_merge_px else None,
             self.vote_merge_px or 0.0,
             self.vote_merge_m,
+            self.vote_merge_rel,
         )
 
 
