@@ -40,9 +40,10 @@ segmenter's input, metres; sampling gaps filled as :func:`~unveiler.perception.s
 fills them). Two
 touching pieces whose votes agree in all three are merged (:func:`merge_agreeing_votes`). The
 height keeps apart an object lying centred on another, whose visible ring votes for the same
-point across but lower down. The shipped weights (segmenter-6) have a vote head; merging at
-5 cells and 2 cm raised precision on unseen household objects and cost recall on small compact
-ones (``reports/perception/README.md``, "segmenter-6").
+point across but lower down. The shipped weights (segmenter-6) have a vote head. Merging at 5
+cells and 2 cm raised precision on unseen household objects and cost recall on small compact
+ones; bounded by half the larger piece's radius too (the default), it keeps the compact recall
+and less of the household gain (``reports/perception/README.md``, "segmenter-6").
 
 Cells that no camera saw (``unknown``) are never part of a mask.
 """
@@ -412,6 +413,12 @@ class LearnedSegmenter:
             training collection within 0.01.
         vote_merge_rel: when set, the agreement across is also at most this many times the
             radius (cells) of a disc of the larger piece's area (:func:`merge_agreeing_votes`).
+            0.5 with 5 cells was chosen in a second round on the same held-out views, by a rule
+            fixed before it was scored (``held-out/segmenter-6-relative-rule.md``: the first
+            rule, and recall on the partial-occlusion views within 0.003 of segmenter-5's,
+            which 5 cells alone missed, 0.964 against 0.972): F1 on the held-out random shapes
+            0.781 (8 cells with 0.5: 0.778; with 0.35: 0.768, under the first rule's bound),
+            recall on the partial views 0.973.
         threads: torch threads for the forward pass (None: leave torch's setting).
         allow_random: without weights, keep the random initialisation (tests only).
 
@@ -454,7 +461,7 @@ class LearnedSegmenter:
     core_seeds: bool = True
     vote_merge_px: float | None = 5.0
     vote_merge_m: float = 0.02
-    vote_merge_rel: float | None = None
+    vote_merge_rel: float | None = 0.5
     threads: int | None = None
     allow_random: bool = False
     config: SegmenterNetConfig = field(default_factory=SegmenterNetConfig)
