@@ -42,8 +42,8 @@ touching pieces whose votes agree in all three are merged (:func:`merge_agreeing
 height keeps apart an object lying centred on another, whose visible ring votes for the same
 point across but lower down. The shipped weights (segmenter-6) have a vote head. Merging at 5
 cells and 2 cm raised precision on unseen household objects and cost recall on small compact
-ones; bounded by half the larger piece's radius too (the default), it keeps the compact recall
-and less of the household gain (``reports/perception/README.md``, "segmenter-6").
+ones; bounded by half the larger piece's radius too (the default), it keeps most of the
+compact recall and less of the household gain (``reports/perception/README.md``, "segmenter-6").
 
 Cells that no camera saw (``unknown``) are never part of a mask.
 """
