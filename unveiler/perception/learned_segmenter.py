@@ -101,6 +101,11 @@ class SegmenterNetConfig:
         return (*OUTPUTS, CORE_OUTPUT) if self.seed_head else OUTPUTS
 
     @property
+    def vote_scale(self) -> np.ndarray:
+        """(3, 1, 1) float32: what one unit of each vote map is, in cells, cells and metres."""
+        return np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, self.height_scale], np.float32)[:, None, None]
+
+    @property
     def channels(self) -> int:
         """The network's output channels: the probabilities, then the votes."""
         return len(self.outputs) + (len(VOTE_OUTPUTS) if self.vote_head else 0)
@@ -546,8 +551,7 @@ class LearnedSegmenter:
         probs[:, ~observed] = np.array([unseen[name] for name in self.config.outputs], np.float32)[:, None]
         if not self.config.vote_head:
             return probs, None
-        scale = np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, self.config.height_scale], np.float32)[:, None, None]
-        votes = raw_votes * scale * observed
+        votes = raw_votes * self.config.vote_scale * observed
         return probs, votes.astype(np.float32)
 
     def segment(self, heightmap: np.ndarray, color: np.ndarray | None = None, unknown: np.ndarray | None = None) -> np.ndarray:

@@ -43,7 +43,7 @@ from torch.nn import functional as F
 from unveiler.core.records import atomic_path, write_text_atomic
 from unveiler.core.seeding import torch_state_kept
 from unveiler.nn.checkpoints import save_checkpoint, seeded_network
-from unveiler.perception.learned_segmenter import KIND, VOTE_SCALE_PX, SegmenterNetConfig, build_network, instances_from_maps, network_inputs
+from unveiler.perception.learned_segmenter import KIND, SegmenterNetConfig, build_network, instances_from_maps, network_inputs
 from unveiler.perception.segmentation import mask_precision_recall, segmentation_input
 from unveiler.sim.segmentation_data import load_segmentation_data
 
@@ -202,8 +202,7 @@ def _batch(
     x = _inputs(data, index, config.network.height_scale, rng.random(len(index)) < config.color_dropout)
     targets = np.stack([data[name][index] for name in config.network.outputs], axis=1)
     # The network's vote maps are the offsets in units of VOTE_SCALE_PX cells and height_scale metres.
-    scale = np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, config.network.height_scale], np.float32)[None, :, None, None]
-    votes = data["votes"][index] / scale if config.network.vote_head else None
+    votes = data["votes"][index] / config.network.vote_scale[None] if config.network.vote_head else None
     h, w = targets.shape[-2:]
     c = min(config.crop, h, w)
     xs, ts, vs = [], [], []
@@ -252,7 +251,6 @@ def evaluate_instances(
     tp, predicted, true = 0, 0, 0
     index = list(index)
     count = len(config.outputs)
-    scale = np.array([VOTE_SCALE_PX, VOTE_SCALE_PX, config.height_scale], np.float32)[:, None, None]
     with torch.inference_mode():
         for start in range(0, len(index), batch):
             chunk = np.array(index[start : start + batch])
@@ -263,7 +261,7 @@ def evaluate_instances(
                 known = ~data["unknown"][i]
                 fg, bd = probs[k, 0] * known, np.where(known, probs[k, 1], 1.0)
                 core = probs[k, 2] * known if count > 2 else None
-                votes = raw_votes[k] * scale if config.vote_head else None
+                votes = raw_votes[k] * config.vote_scale if config.vote_head else None
                 masks = instances_from_maps(
                     fg,
                     bd,
